@@ -1,0 +1,56 @@
+//! The `bevtrack` command line: one module per subcommand, each a thin layer over the library.
+
+pub mod bench;
+pub mod eval;
+pub mod simulate;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bevtrack",
+    version,
+    about = "3D single-object tracking in LIDAR with Bird Eye View proposals"
+)]
+pub struct Cli {
+    /// Configuration file (default: the embedded configs/bevtrack.toml).
+    #[arg(long, global = true, env = "BEVTRACK_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Log format.
+    #[arg(
+        long,
+        global = true,
+        default_value = "text",
+        env = "BEVTRACK_LOG_FORMAT"
+    )]
+    pub log_format: LogFormat,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write a simulated KITTI tracking data set, or print a data set's sensor statistics.
+    Simulate(simulate::Args),
+    /// One-pass evaluation (Success/Precision) of a tracker on a KITTI-format data set.
+    Eval(eval::Args),
+    /// Throughput benchmarks that print figures.
+    Bench(bench::Args),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let config = crate::config::Config::load(cli.config.as_deref())?;
+    match cli.command {
+        Command::Simulate(args) => simulate::run(args, &config),
+        Command::Eval(args) => eval::run(args, &config),
+        Command::Bench(args) => bench::run(args, &config),
+    }
+}

@@ -1,0 +1,77 @@
+//! The project configuration: `configs/bevtrack.toml`, embedded at build time so the binary
+//! runs without the file, and overridable with `--config PATH`.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../configs/bevtrack.toml");
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub splits: SplitsConfig,
+}
+
+/// Scene ids of each split.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SplitsConfig {
+    pub train: Vec<u32>,
+    pub val: Vec<u32>,
+    pub test: Vec<u32>,
+}
+
+impl SplitsConfig {
+    /// Scenes of a named split. Any other name means every scene present in the data set, as
+    /// the published loaders do (sot-protocol §2.1); the caller supplies those.
+    pub fn scenes(&self, split: &str, all: &[u32]) -> Vec<u32> {
+        match split {
+            "train" => self.train.clone(),
+            "val" | "valid" => self.val.clone(),
+            "test" => self.test.clone(),
+            _ => all.to_vec(),
+        }
+    }
+}
+
+impl Config {
+    pub fn from_toml(text: &str, origin: &str) -> Result<Config> {
+        toml::from_str(text).map_err(|e| Error::Config {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    pub fn load(path: Option<&Path>) -> Result<Config> {
+        match path {
+            None => Config::from_toml(DEFAULT_CONFIG_TOML, "embedded configs/bevtrack.toml"),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+                Config::from_toml(&text, &p.display().to_string())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_config_parses_with_protocol_splits() {
+        let c = Config::load(None).expect("embedded config");
+        assert_eq!(c.splits.test, vec![19, 20]);
+        assert_eq!(c.splits.val, vec![17, 18]);
+        assert_eq!(c.splits.train, (0..=16).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_with_origin() {
+        let text = format!("{DEFAULT_CONFIG_TOML}\n[bogus]\nx = 1\n");
+        let err = Config::from_toml(&text, "t.toml").unwrap_err().to_string();
+        assert!(err.contains("t.toml"), "{err}");
+    }
+}

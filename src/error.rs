@@ -1,0 +1,54 @@
+//! The crate's one error type. Every variant names what was wrong and where (file, line, key)
+//! so a user can fix their input without reading code.
+
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    InvalidFile { path: PathBuf, message: String },
+    #[error("configuration {origin}: {message}")]
+    Config { origin: String, message: String },
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    #[error("tracker: {0}")]
+    Tracker(String),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    pub fn io(path: &Path, source: std::io::Error) -> Error {
+        Error::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    pub fn parse(path: &Path, line: usize, message: impl Into<String>) -> Error {
+        Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            message: message.into(),
+        }
+    }
+
+    pub fn invalid_file(path: &Path, message: impl Into<String>) -> Error {
+        Error::InvalidFile {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
+    }
+}

@@ -1,0 +1,19 @@
+//! bevtrack: 3D single-object tracking in LIDAR point clouds with Bird Eye View proposals
+//! (Zarzar, Giancola, Ghanem, BMVC 2019), with the data, evaluation and baselines around it.
+//!
+//! - [`geometry`]: boxes, transforms, IoU.
+//! - [`kitti`]: KITTI tracking files (velodyne, label_02, calib), tracklets and splits.
+//! - [`sim`]: the HDL-64E scene simulator that writes KITTI tracking data.
+//! - [`tracker`]: the per-frame tracking step with pluggable proposal generators and scorers.
+//! - [`eval`]: one-pass evaluation, Success/Precision, reports.
+
+pub mod cli;
+pub mod config;
+pub mod error;
+pub mod eval;
+pub mod geometry;
+pub mod kitti;
+pub mod sim;
+pub mod tracker;
+
+pub use error::{Error, Result};
