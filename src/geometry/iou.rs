@@ -53,7 +53,7 @@ fn footprint_intersection(a: &Box3, b: &Box3) -> f64 {
 }
 
 fn ratio(inter: f64, union: f64) -> f64 {
-    if !(union > 0.0) || !inter.is_finite() {
+    if union.is_nan() || union <= 0.0 || !inter.is_finite() {
         return 0.0;
     }
     (inter / union).clamp(0.0, 1.0)
