@@ -1,8 +1,195 @@
+//! `bevtrack eval`: one-pass Success/Precision evaluation of the tracker on a KITTI-format data
+//! set, written to an output folder (frames.jsonl, summary.json, summary.md, SVG curves).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::ValueEnum;
+
 use crate::config::Config;
+use crate::eval::standin::{
+    Aggregation, SearchKind, SingleObjectTracker, TrackerConfig, TrackerOptions,
+};
+use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
+use crate::kitti::{ClassFilter, Dataset};
+
+/// The classes `--class` takes: the four SOT benchmark classes and their union.
+const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Data set root (the folder that holds `training/`).
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Split: train, val (valid), test; any other name takes every scene (as the published
+    /// loaders do).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Car, Van, Pedestrian, Cyclist, or All (the four, each reported, plus their pool).
+    #[arg(long, default_value = "Car", value_parser = parse_class)]
+    pub class: ClassFilter,
+    /// Candidate search: SC3D's exhaustive grid, SC3D's "Kalman" sampler, or a particle filter.
+    #[arg(long, value_enum, default_value = "kalman")]
+    pub search: SearchKind,
+    /// Candidates per frame.
+    #[arg(long, default_value_t = 147)]
+    pub candidates: usize,
+    /// Output folder (created; existing files in it are replaced).
+    #[arg(long, value_name = "OUTDIR")]
+    pub out: PathBuf,
+    /// Also record, per frame, the candidate closest to the ground truth and score it.
+    #[arg(long)]
+    pub best_proposal: bool,
+    /// Centre the search on the current ground truth (SC3D's default, an idealised setting).
+    #[arg(long)]
+    pub oracle: bool,
+    /// Which previous shapes make the model.
+    #[arg(long, value_enum, default_value = "all")]
+    pub aggregation: Aggregation,
+    /// Base seed of candidate and point sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Apply R_rect when placing label boxes (geometrically correct). Without this flag R_rect is
+    /// dropped, as every published tracker does (sot-protocol §2.3), for comparable numbers.
+    #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
+    pub apply_rect: bool,
+    /// Evaluate only the first N tracklets (ordered by scene, track id).
+    #[arg(long, value_name = "N")]
+    pub max_tracklets: Option<usize>,
+    /// Tracklets tracked in parallel (1 keeps latency numbers clean; results do not depend on it).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+}
 
-pub fn run(_args: Args, _config: &Config) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+fn parse_class(s: &str) -> Result<ClassFilter, String> {
+    if !CLASS_CHOICES.contains(&s) {
+        return Err(format!(
+            "unknown class '{s}' (expected one of {})",
+            CLASS_CHOICES.join(", ")
+        ));
+    }
+    s.parse()
+}
+
+fn cli_name<T: ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
+/// The command line as typed, each argument quoted when it needs it.
+fn command_line() -> String {
+    std::env::args()
+        .map(|a| {
+            if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '\'' || c == '"') {
+                format!("'{}'", a.replace('\'', r"'\''"))
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
+    if args.threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    let dataset = Dataset::open(&args.data, args.apply_rect)
+        .with_context(|| format!("cannot open --data {}", args.data.display()))?;
+    let scenes = config.splits.scenes(&args.split, dataset.scenes());
+    let mut tracklets = dataset
+        .tracklets(&scenes, args.class)
+        .with_context(|| format!("cannot read the tracklets of {}", args.data.display()))?;
+    if let Some(n) = args.max_tracklets {
+        tracklets.truncate(n);
+    }
+    if tracklets.is_empty() {
+        anyhow::bail!(
+            "no {} tracklets in scenes {:?} (split '{}') of {}",
+            args.class,
+            scenes,
+            args.split,
+            args.data.display()
+        );
+    }
+    let data_fingerprint = dataset.fingerprint(&scenes)?;
+
+    let tracker_config = TrackerConfig::default();
+    let options = TrackerOptions {
+        search: args.search,
+        candidates: args.candidates,
+        aggregation: args.aggregation,
+    };
+    // Building one tracker up front turns a bad setting into one clear error before any work.
+    SingleObjectTracker::new(&tracker_config, &options).context("invalid tracker settings")?;
+    let frames: usize = tracklets.iter().map(|t| t.frames.len()).sum();
+    tracing::info!(
+        tracklets = tracklets.len(),
+        frames,
+        class = %args.class,
+        split = %args.split,
+        "evaluating"
+    );
+    let run_options = RunOptions {
+        seed: args.seed,
+        oracle: args.oracle,
+        best_proposal: args.best_proposal,
+        threads: args.threads,
+        progress: true,
+    };
+    let records = eval::run_tracklets(
+        &dataset,
+        &tracklets,
+        || SingleObjectTracker::new(&tracker_config, &options),
+        &run_options,
+    )?;
+
+    let info = RunInfo {
+        class: args.class,
+        command: command_line(),
+        data_fingerprint,
+        config: EvalConfig {
+            split: args.split.clone(),
+            class: args.class.to_string(),
+            search: cli_name(&args.search),
+            candidates: args.candidates,
+            aggregation: cli_name(&args.aggregation),
+            oracle: args.oracle,
+            seed: args.seed,
+            apply_rect: args.apply_rect,
+            best_proposal: args.best_proposal,
+        },
+    };
+    let summary = eval::summarise(&records, &info);
+    eval::report::write_all(&args.out, &records, &summary)
+        .with_context(|| format!("cannot write the results to {}", args.out.display()))?;
+
+    for (name, s) in &summary.classes.0 {
+        let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
+        println!(
+            "{name:<10} frames {:>6}  tracklets {:>4}  Success {:>6}  Precision {:>6}",
+            s.frames,
+            s.tracklets,
+            fmt(s.success),
+            fmt(s.precision)
+        );
+    }
+    println!("results in {}", args.out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kitti::ObjectClass;
+
+    #[test]
+    fn class_choices_parse_and_others_are_rejected_with_the_list() {
+        assert_eq!(parse_class("Van"), Ok(ClassFilter::Only(ObjectClass::Van)));
+        assert_eq!(parse_class("All"), Ok(ClassFilter::All));
+        let err = parse_class("Truck").unwrap_err();
+        assert!(err.contains("Truck") && err.contains("Pedestrian"), "{err}");
+        assert!(parse_class("car").is_err());
+    }
 }

@@ -1,0 +1,245 @@
+//! Tracklets → [`FrameRecord`]s: every tracklet tracked once from its ground-truth first frame
+//! to its last annotated frame (sot-protocol §1.3), tracklets in parallel, results independent of
+//! the thread count and the scheduling.
+
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use super::record::{BestProposal, FrameRecord, record_order};
+use super::standin::SingleObjectTracker;
+use crate::error::{Error, Result};
+use crate::geometry::{Box3, PointCloud, iou3d};
+use crate::kitti::{Dataset, Tracklet, TrackletFrame};
+
+/// Where the runner gets a frame's points from ([`Dataset`] on disk; a service may feed its own).
+pub trait PointSource: Sync {
+    fn load_points(&self, scene: u32, frame: u32) -> Result<PointCloud>;
+}
+
+impl PointSource for Dataset {
+    fn load_points(&self, scene: u32, frame: u32) -> Result<PointCloud> {
+        Dataset::load_points(self, scene, frame)
+    }
+}
+
+/// How the tracklets are run (the tracker's own settings are in the tracker).
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Base seed; each tracklet's seed is derived from it and the tracklet's identity.
+    pub seed: u64,
+    /// Centre each frame's search on the current ground truth (SC3D's idealised setting).
+    pub oracle: bool,
+    /// Record the candidate closest to the ground truth.
+    pub best_proposal: bool,
+    /// Worker threads (1 gives the cleanest latency numbers).
+    pub threads: usize,
+    /// Show a progress bar over frames (drawn only on a terminal).
+    pub progress: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            seed: 0,
+            oracle: false,
+            best_proposal: false,
+            threads: 1,
+            progress: false,
+        }
+    }
+}
+
+/// The seed of one tracklet: a hash of the base seed, scene and track id, so a tracklet draws the
+/// same random numbers whichever thread runs it and whatever ran before.
+pub fn tracklet_seed(seed: u64, scene: u32, track_id: i64) -> u64 {
+    let mut z = seed;
+    for v in [u64::from(scene), track_id as u64] {
+        z = splitmix64(z ^ splitmix64(v));
+    }
+    z
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Tracks every tracklet with a fresh tracker from `make_tracker` and returns all frame records
+/// sorted by (class, scene, track_id, frame). Data errors (unreadable scans) abort the run; a
+/// tracker failure on a frame is recorded on that frame and tracking goes on.
+pub fn run_tracklets<S, F>(
+    source: &S,
+    tracklets: &[Tracklet],
+    make_tracker: F,
+    options: &RunOptions,
+) -> Result<Vec<FrameRecord>>
+where
+    S: PointSource,
+    F: Fn() -> Result<SingleObjectTracker> + Sync,
+{
+    if options.threads == 0 {
+        return Err(Error::InvalidArgument(
+            "--threads must be at least 1".into(),
+        ));
+    }
+    let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
+    let progress = progress_bar(total as u64, options.progress);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(options.threads)
+        .build()
+        .map_err(|e| {
+            Error::InvalidArgument(format!("cannot start {} threads: {e}", options.threads))
+        })?;
+    let per_tracklet: Vec<Vec<FrameRecord>> = pool.install(|| {
+        tracklets
+            .par_iter()
+            .map(|t| {
+                let mut tracker = make_tracker()?;
+                run_tracklet(source, t, &mut tracker, options, &progress)
+            })
+            .collect::<Result<_>>()
+    })?;
+    progress.finish_and_clear();
+    let mut records: Vec<FrameRecord> = per_tracklet.into_iter().flatten().collect();
+    records.sort_by_key(record_order);
+    Ok(records)
+}
+
+fn progress_bar(total: u64, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{spinner} eval [{elapsed_precise}] {wide_bar} {pos}/{len} frames ({per_sec}, eta {eta})",
+    ) {
+        bar.set_style(style);
+    }
+    bar
+}
+
+/// One tracklet, first frame to last.
+pub fn run_tracklet<S: PointSource>(
+    source: &S,
+    tracklet: &Tracklet,
+    tracker: &mut SingleObjectTracker,
+    options: &RunOptions,
+    progress: &ProgressBar,
+) -> Result<Vec<FrameRecord>> {
+    let Some((first, rest)) = tracklet.frames.split_first() else {
+        return Ok(Vec::new());
+    };
+    let mut records = Vec::with_capacity(tracklet.frames.len());
+    let points = source.load_points(tracklet.scene, first.frame)?;
+    let seed = tracklet_seed(options.seed, tracklet.scene, tracklet.track_id);
+    let started = Instant::now();
+    tracker.start(&first.bbox, &points, seed);
+    let latency_ms = elapsed_ms(started);
+    let best = options
+        .best_proposal
+        .then(|| BestProposal::single(&first.bbox, &first.bbox));
+    records.push(record(
+        tracklet,
+        first,
+        &points,
+        &first.bbox,
+        latency_ms,
+        best,
+    ));
+    progress.inc(1);
+
+    let mut last_good = first.bbox;
+    for gt in rest {
+        let points = source.load_points(tracklet.scene, gt.frame)?;
+        let started = Instant::now();
+        let result = tracker.step(&points, options.oracle.then_some(&gt.bbox));
+        let latency_ms = elapsed_ms(started);
+        let mut rec = match result.and_then(checked) {
+            Ok(out) => {
+                last_good = out.pred;
+                let best = options.best_proposal.then(|| {
+                    BestProposal::among(&out.candidates, &gt.bbox)
+                        .unwrap_or_else(|| BestProposal::single(&out.pred, &gt.bbox))
+                });
+                let mut rec = record(tracklet, gt, &points, &out.pred, latency_ms, best);
+                rec.score = Some(f64::from(out.score));
+                rec.candidates = out.candidates.len();
+                rec
+            }
+            Err(e) => {
+                tracing::warn!(
+                    scene = tracklet.scene,
+                    track_id = tracklet.track_id,
+                    frame = gt.frame,
+                    error = %e,
+                    "tracker failed; keeping the last good box"
+                );
+                let best = options
+                    .best_proposal
+                    .then(|| BestProposal::single(&last_good, &gt.bbox));
+                let mut rec = record(tracklet, gt, &points, &last_good, latency_ms, best);
+                rec.error = Some(e.to_string());
+                rec
+            }
+        };
+        rec.latency_ms = latency_ms;
+        records.push(rec);
+        progress.inc(1);
+    }
+    Ok(records)
+}
+
+/// A step that "succeeded" with a non-finite box or score is a failure too: its numbers would
+/// poison every later frame and the JSON.
+fn checked(out: crate::tracker::StepOutput) -> Result<crate::tracker::StepOutput> {
+    if !out.pred.is_finite() {
+        return Err(Error::Tracker(format!(
+            "non-finite predicted box {:?}",
+            out.pred.to_array()
+        )));
+    }
+    if !out.score.is_finite() {
+        return Err(Error::Tracker(format!(
+            "non-finite score {} of the chosen candidate",
+            out.score
+        )));
+    }
+    Ok(out)
+}
+
+fn elapsed_ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1000.0
+}
+
+fn record(
+    tracklet: &Tracklet,
+    gt: &TrackletFrame,
+    points: &PointCloud,
+    pred: &Box3,
+    latency_ms: f64,
+    best_proposal: Option<BestProposal>,
+) -> FrameRecord {
+    let b = &gt.bbox;
+    FrameRecord {
+        scene: tracklet.scene,
+        track_id: tracklet.track_id,
+        class: tracklet.class,
+        frame: gt.frame,
+        gt: b.to_array(),
+        pred: pred.to_array(),
+        iou3d: iou3d(pred, b),
+        distance: pred.center_distance(b),
+        score: None,
+        candidates: 0,
+        latency_ms,
+        best_proposal,
+        num_points: points.count_in(b),
+        occluded: gt.occluded,
+        range: (b.x * b.x + b.y * b.y + b.z * b.z).sqrt(),
+        error: None,
+    }
+}
