@@ -49,8 +49,8 @@ pub struct Args {
     /// Base seed of candidate and point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Apply R_rect when placing label boxes (geometrically correct). Without this flag R_rect is
-    /// dropped, as every published tracker does (sot-protocol §2.3), for comparable numbers.
+    /// Drop R_rect when placing label boxes, as every published tracker does (sot-protocol
+    /// §2.3), for numbers comparable with theirs. By default it is applied (geometrically right).
     #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
     pub apply_rect: bool,
     /// Evaluate only the first N tracklets (ordered by scene, track id).
