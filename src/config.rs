@@ -13,6 +13,7 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../configs/bevtrack.toml");
 #[serde(deny_unknown_fields)]
 pub struct Config {
     pub splits: SplitsConfig,
+    pub tracker: crate::tracker::TrackerConfig,
 }
 
 /// Scene ids of each split.

@@ -2,9 +2,80 @@
 //! scores → new box + updated model", with pluggable proposal generators and candidate scorers.
 //!
 //! The interfaces here are what the evaluator (and later the service and the learned tracker)
-//! program against; their implementations live in the submodules.
+//! program against; their implementations live in the submodules:
+//!
+//! - [`SingleObjectTracker`] (`single`): the step itself, generic over the two traits below.
+//! - Proposal generators: [`ExhaustiveGrid`] (SC3D's 7 × 7 × 3 grid), [`KalmanSampler`] (SC3D's
+//!   "Kalman" search space), [`ParticleFilter`].
+//! - [`ChamferScorer`]: the non-learned candidate scorer.
+//! - [`ModelAggregator`]: the model point cloud under an [`Aggregation`] policy.
+//! - `shape`: crops in the canonical box frame and resampling ([`candidate_shape`]).
+//! - [`synthetic`]: synthetic moving-object scenes for tests and speed measurements.
+
+mod chamfer;
+mod config;
+mod grid;
+mod kalman;
+mod model;
+mod particle;
+mod sampling;
+mod shape;
+mod single;
+pub mod synthetic;
+
+pub use chamfer::{ChamferScorer, chamfer_distance};
+pub use config::TrackerConfig;
+pub use grid::ExhaustiveGrid;
+pub use kalman::KalmanSampler;
+pub use model::ModelAggregator;
+pub use particle::{ParticleFilter, systematic_resample};
+pub use sampling::{Offset, apply_offset, offset_of, score_weights};
+pub use shape::{
+    candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
+};
+pub use single::SingleObjectTracker;
+
+use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Box3, PointCloud};
+
+/// Which proposal generator a [`SingleObjectTracker`] searches with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SearchKind {
+    /// SC3D's exhaustive 7 × 7 × 3 grid around the reference box.
+    Exhaustive,
+    /// SC3D's "Kalman" sampler (a Gaussian refitted on all scored offsets of the tracklet).
+    Kalman,
+    /// A particle filter over the frame-to-frame offset.
+    Particle,
+}
+
+/// How the model point cloud is accumulated over a tracklet (see [`ModelAggregator`]).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, clap::ValueEnum, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Aggregation {
+    /// The latest result's points only.
+    Previous,
+    /// The first (ground-truth) frame's points only.
+    First,
+    /// First frame's and latest result's points (P2B/Open3DSOT).
+    FirstAndPrevious,
+    /// Every result's points, capped at `model_max_points` (SC3D's default).
+    #[default]
+    All,
+}
+
+/// The per-run choices of a tracker (the numbers live in [`TrackerConfig`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrackerOptions {
+    pub search: SearchKind,
+    /// Candidates per frame (C); the exhaustive grid returns about C (see [`ExhaustiveGrid`]).
+    pub candidates: usize,
+    pub aggregation: Aggregation,
+}
 
 /// What a proposal generator may look at when it proposes candidates for one frame.
 pub struct ProposalContext<'a> {
@@ -23,6 +94,9 @@ pub struct ProposalContext<'a> {
 /// Produces the candidate boxes of one frame.
 pub trait ProposalGenerator: Send {
     fn name(&self) -> &str;
+    /// Seeds the generator's random draws for the next tracklet; called by
+    /// [`SingleObjectTracker::start`] before `reset`. Deterministic generators ignore it.
+    fn reseed(&mut self, _seed: u64) {}
     /// Starts a new tracklet whose first (ground-truth) box is `first`.
     fn reset(&mut self, first: &Box3);
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>>;
@@ -34,9 +108,16 @@ pub trait ProposalGenerator: Send {
 /// Scores candidate shapes against the model shape; higher is more similar.
 pub trait CandidateScorer: Send {
     fn name(&self) -> &str;
+    /// Points per shape this scorer wants; `None` = `TrackerConfig::shape_points`.
+    fn shape_points(&self) -> Option<usize> {
+        None
+    }
     /// `candidates[i]` holds the points cropped around candidate i, in that candidate's canonical
-    /// frame and resampled to the configured point count; `model` is in the object's canonical
-    /// frame.
+    /// frame and resampled to the point count ([`CandidateScorer::shape_points`]); `model` is in
+    /// the object's canonical frame, resampled to the same count. A shape with no points at all
+    /// (nothing inside the crop, or an empty model) arrives **empty**, never padded; the scorer
+    /// must still give it a finite score. Must return one finite score per candidate: a
+    /// non-finite one fails the frame.
     fn score(&mut self, model: &PointCloud, candidates: &[PointCloud]) -> crate::Result<Vec<f32>>;
 }
 

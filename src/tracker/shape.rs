@@ -1,0 +1,213 @@
+//! Candidate shapes: the points of a box (enlarged by the crop scale) in the box's canonical frame,
+//! resampled to a fixed count, as SC3D feeds its Siamese network.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use super::TrackerConfig;
+use crate::geometry::{Box3, PointCloud};
+
+/// Points of `frame` inside `bbox` enlarged by `scale`, expressed in `bbox`'s canonical frame
+/// (centre at the origin, +x along the heading); reflectance kept, frame order kept.
+pub fn crop_canonical(frame: &PointCloud, bbox: &Box3, scale: f64) -> PointCloud {
+    let (s, c) = bbox.yaw.sin_cos();
+    let (hl, hw, hh) = (
+        0.5 * bbox.l * scale,
+        0.5 * bbox.w * scale,
+        0.5 * bbox.h * scale,
+    );
+    // Radius test first: it rejects most of a frame without the rotation.
+    let r2 = hl * hl + hw * hw + hh * hh;
+    let mut points = Vec::new();
+    for p in &frame.points {
+        let (dx, dy, dz) = (
+            p[0] as f64 - bbox.x,
+            p[1] as f64 - bbox.y,
+            p[2] as f64 - bbox.z,
+        );
+        if dx * dx + dy * dy + dz * dz > r2 || dz.abs() > hh {
+            continue;
+        }
+        let lx = c * dx + s * dy;
+        let ly = -s * dx + c * dy;
+        if lx.abs() <= hl && ly.abs() <= hw {
+            points.push([lx as f32, ly as f32, dz as f32, p[3]]);
+        }
+    }
+    PointCloud { points }
+}
+
+/// Resamples to exactly `n` points, SC3D's `regularizePC`: a random subset without replacement
+/// when there are more, all points plus random duplicates when there are fewer.
+///
+/// An empty input gives an **empty** output (not `n` zero points): no points means no shape, and
+/// each scorer decides what that is worth (the Chamfer scorer gives it a fixed low score; a
+/// network may feed zeros). `n == 0` also gives an empty output.
+pub fn resample_points(cloud: &PointCloud, n: usize, rng: &mut ChaCha8Rng) -> PointCloud {
+    let len = cloud.len();
+    if len == 0 || n == 0 {
+        return PointCloud::default();
+    }
+    if len >= n {
+        // Partial Fisher-Yates over indices: the first n slots become a uniform random subset.
+        let mut idx: Vec<usize> = (0..len).collect();
+        for i in 0..n {
+            let j = rng.random_range(i..len);
+            idx.swap(i, j);
+        }
+        PointCloud {
+            points: idx[..n].iter().map(|&i| cloud.points[i]).collect(),
+        }
+    } else {
+        let mut points = cloud.points.clone();
+        points.reserve(n - len);
+        for _ in len..n {
+            points.push(cloud.points[rng.random_range(0..len)]);
+        }
+        PointCloud { points }
+    }
+}
+
+/// One candidate's shape as scorers receive it: `bbox` cropped at `config.crop_scale`, in its
+/// canonical frame, resampled to `config.shape_points` (empty if the crop is empty).
+///
+/// `frame` may be the whole frame or a [`prefilter`]ed part of it that covers `bbox`.
+pub fn candidate_shape(
+    frame: &PointCloud,
+    bbox: &Box3,
+    config: &TrackerConfig,
+    rng: &mut ChaCha8Rng,
+) -> PointCloud {
+    candidate_shape_with(frame, bbox, config.crop_scale, config.shape_points, rng)
+}
+
+/// [`candidate_shape`] with an explicit crop scale and point count.
+pub fn candidate_shape_with(
+    frame: &PointCloud,
+    bbox: &Box3,
+    scale: f64,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> PointCloud {
+    resample_points(&crop_canonical(frame, bbox, scale), n, rng)
+}
+
+/// The points of `frame` inside the axis-aligned bounds of every box of `boxes` enlarged by
+/// `scale`: one pass over the full frame, after which each candidate crop scans only this part.
+pub fn prefilter(frame: &PointCloud, boxes: &[Box3], scale: f64) -> PointCloud {
+    if boxes.is_empty() {
+        return PointCloud::default();
+    }
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for b in boxes {
+        let enlarged = Box3 {
+            l: b.l * scale,
+            w: b.w * scale,
+            ..*b
+        };
+        for [x, y] in enlarged.bev_corners() {
+            lo[0] = lo[0].min(x);
+            hi[0] = hi[0].max(x);
+            lo[1] = lo[1].min(y);
+            hi[1] = hi[1].max(y);
+        }
+        lo[2] = lo[2].min(b.z - 0.5 * b.h * scale);
+        hi[2] = hi[2].max(b.z + 0.5 * b.h * scale);
+    }
+    // f32 bounds widened by a millimetre so the f64 per-candidate test never sees a point the
+    // pre-filter dropped through rounding.
+    let lo = lo.map(|v| v as f32 - 1e-3);
+    let hi = hi.map(|v| v as f32 + 1e-3);
+    let points = frame
+        .points
+        .iter()
+        .filter(|p| {
+            p[0] >= lo[0]
+                && p[0] <= hi[0]
+                && p[1] >= lo[1]
+                && p[1] <= hi[1]
+                && p[2] >= lo[2]
+                && p[2] <= hi[2]
+        })
+        .copied()
+        .collect();
+    PointCloud { points }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn cloud(n: usize) -> PointCloud {
+        PointCloud::new((0..n).map(|i| [i as f32, 0.0, 0.0, 0.0]).collect())
+    }
+
+    #[test]
+    fn crop_canonical_rotates_into_box_frame() {
+        let b = Box3::new(
+            [10.0, 5.0, 0.0],
+            [4.0, 2.0, 2.0],
+            std::f64::consts::FRAC_PI_2,
+        );
+        // 1.5 m ahead of the box along its heading (+y in the world).
+        let f = PointCloud::new(vec![[10.0, 6.5, 0.2, 0.7], [11.5, 5.0, 0.0, 0.0]]);
+        let c = crop_canonical(&f, &b, 1.0);
+        assert_eq!(c.len(), 1);
+        let p = c.points[0];
+        assert!((p[0] - 1.5).abs() < 1e-5 && p[1].abs() < 1e-5 && (p[2] - 0.2).abs() < 1e-6);
+        assert_eq!(p[3], 0.7);
+    }
+
+    #[test]
+    fn subsample_has_no_repeats_and_upsample_keeps_all() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let down = resample_points(&cloud(100), 30, &mut rng);
+        let mut xs: Vec<i64> = down.points.iter().map(|p| p[0] as i64).collect();
+        xs.sort_unstable();
+        xs.dedup();
+        assert_eq!(xs.len(), 30);
+        let up = resample_points(&cloud(5), 40, &mut rng);
+        assert_eq!(up.len(), 40);
+        for i in 0..5 {
+            assert!(up.points.iter().any(|p| p[0] == i as f32));
+        }
+    }
+
+    #[test]
+    fn prefilter_keeps_everything_a_candidate_crop_needs() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let frame = PointCloud::new(
+            (0..20000)
+                .map(|_| {
+                    [
+                        rng.random_range(-20.0..20.0f32),
+                        rng.random_range(-20.0..20.0f32),
+                        rng.random_range(-3.0..3.0f32),
+                        0.0,
+                    ]
+                })
+                .collect(),
+        );
+        let reference = Box3::new([2.0, -1.0, 0.0], [4.0, 1.8, 1.5], 0.6);
+        let boxes: Vec<Box3> = (0..20)
+            .map(|i| {
+                reference.offset(
+                    i as f64 * 0.3 - 3.0,
+                    1.0 - i as f64 * 0.1,
+                    0.0,
+                    0.05 * i as f64,
+                )
+            })
+            .collect();
+        let region = prefilter(&frame, &boxes, 1.25);
+        assert!(region.len() < frame.len() / 4);
+        for b in &boxes {
+            assert_eq!(
+                crop_canonical(&region, b, 1.25),
+                crop_canonical(&frame, b, 1.25)
+            );
+        }
+    }
+}

@@ -1,0 +1,208 @@
+//! The tracking step: previous box + model + frame → candidates → scores → new box + model.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{
+    CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
+    ProposalContext, ProposalGenerator, SearchKind, StepOutput, TrackerConfig, TrackerOptions,
+    candidate_shape_with, crop_canonical, prefilter, resample_points,
+};
+use crate::error::{Error, Result};
+use crate::geometry::{Box3, PointCloud};
+
+/// One tracklet at a time: `start` with the first ground-truth box, then `step` per frame.
+///
+/// Each step crops every candidate at `crop_scale` in its own frame, resamples it (and the model)
+/// to the scorer's point count, scores, and moves to the best candidate (the first on ties),
+/// keeping the reference box's size. z is never searched: it stays the reference's (SC3D).
+/// The model then takes the new box's crop by the aggregation policy, and the generator gets
+/// `observe`. A step that fails (no candidates, a non-finite box or score) changes nothing the
+/// tracker owns: the next step continues from the last good box, model and RNG state.
+pub struct SingleObjectTracker {
+    config: TrackerConfig,
+    options: TrackerOptions,
+    proposals: Box<dyn ProposalGenerator>,
+    scorer: Box<dyn CandidateScorer>,
+    model: ModelAggregator,
+    last_box: Box3,
+    rng: ChaCha8Rng,
+    started: bool,
+}
+
+/// Independent sub-seeds from one tracklet seed (SplitMix64 finaliser of seed + stream).
+fn derive_seed(seed: u64, stream: u64) -> u64 {
+    let mut z = seed.wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl SingleObjectTracker {
+    /// The tracker with the generator `options.search` picks and the Chamfer scorer.
+    pub fn new(config: &TrackerConfig, options: &TrackerOptions) -> Result<Self> {
+        config.validate()?;
+        if options.candidates == 0 {
+            return Err(Error::InvalidArgument(
+                "tracker candidates must be at least 1".to_string(),
+            ));
+        }
+        let proposals: Box<dyn ProposalGenerator> = match options.search {
+            SearchKind::Exhaustive => Box::new(ExhaustiveGrid::new(config)),
+            SearchKind::Kalman => Box::new(KalmanSampler::new(config)),
+            SearchKind::Particle => Box::new(ParticleFilter::new(config)),
+        };
+        Ok(Self::with_parts(
+            config,
+            options,
+            proposals,
+            Box::new(ChamferScorer::new(config)),
+        ))
+    }
+
+    /// The tracker with any generator and scorer (`options.search` is then informational).
+    pub fn with_parts(
+        config: &TrackerConfig,
+        options: &TrackerOptions,
+        proposals: Box<dyn ProposalGenerator>,
+        scorer: Box<dyn CandidateScorer>,
+    ) -> Self {
+        SingleObjectTracker {
+            config: config.clone(),
+            options: *options,
+            proposals,
+            scorer,
+            model: ModelAggregator::new(options.aggregation, config.model_max_points),
+            last_box: Box3::new([0.0; 3], [0.0; 3], 0.0),
+            rng: ChaCha8Rng::seed_from_u64(0),
+            started: false,
+        }
+    }
+
+    /// New tracklet: first box is ground truth; seed makes candidate sampling and point
+    /// resampling reproducible.
+    pub fn start(&mut self, first_box: &Box3, first_frame: &PointCloud, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1));
+        self.proposals.reseed(derive_seed(seed, 2));
+        self.proposals.reset(first_box);
+        let crop = crop_canonical(first_frame, first_box, self.config.crop_scale);
+        self.model.start(crop, &mut self.rng);
+        self.last_box = *first_box;
+        self.started = true;
+    }
+
+    /// One frame. `oracle_reference` = Some(current GT) centres the search on it (SC3D's
+    /// idealised setting); None = previous result (realistic).
+    pub fn step(
+        &mut self,
+        frame: &PointCloud,
+        oracle_reference: Option<&Box3>,
+    ) -> Result<StepOutput> {
+        if !self.started {
+            return Err(Error::Tracker("step called before start".to_string()));
+        }
+        let reference = *oracle_reference.unwrap_or(&self.last_box);
+        if !reference.is_finite() {
+            return Err(Error::Tracker(format!(
+                "reference box is not finite: {reference:?}"
+            )));
+        }
+        let candidates = self.proposals.propose(&ProposalContext {
+            reference: &reference,
+            frame,
+            model: self.model.model(),
+            count: self.options.candidates,
+        })?;
+        if candidates.is_empty() {
+            return Err(Error::Tracker(format!(
+                "generator {} proposed no candidates",
+                self.proposals.name()
+            )));
+        }
+        if let Some(i) = candidates.iter().position(|c| !c.is_finite()) {
+            return Err(Error::Tracker(format!(
+                "generator {} proposed a non-finite candidate {i}: {:?}",
+                self.proposals.name(),
+                candidates[i]
+            )));
+        }
+
+        // Work on a copy of the RNG, kept only if the frame succeeds.
+        let mut rng = self.rng.clone();
+        let scale = self.config.crop_scale;
+        let n = self
+            .scorer
+            .shape_points()
+            .unwrap_or(self.config.shape_points);
+        let region = prefilter(frame, &candidates, scale);
+        let shapes: Vec<PointCloud> = candidates
+            .iter()
+            .map(|c| candidate_shape_with(&region, c, scale, n, &mut rng))
+            .collect();
+        let model_shape = resample_points(self.model.model(), n, &mut rng);
+        let scores = self.scorer.score(&model_shape, &shapes)?;
+        if scores.len() != candidates.len() {
+            return Err(Error::Tracker(format!(
+                "scorer {} returned {} scores for {} candidates",
+                self.scorer.name(),
+                scores.len(),
+                candidates.len()
+            )));
+        }
+        if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
+            return Err(Error::Tracker(format!(
+                "scorer {} gave candidate {i} of {} the non-finite score {}",
+                self.scorer.name(),
+                candidates.len(),
+                scores[i]
+            )));
+        }
+
+        let mut best = 0;
+        for (i, &s) in scores.iter().enumerate() {
+            if s > scores[best] {
+                best = i;
+            }
+        }
+        let pred = Box3 {
+            l: reference.l,
+            w: reference.w,
+            h: reference.h,
+            ..candidates[best]
+        };
+        // The region covers every candidate as proposed; a generator that changed the size may
+        // have proposed a smaller box than the prediction, so fall back to the whole frame.
+        let same_size = pred == candidates[best];
+        let crop = crop_canonical(if same_size { &region } else { frame }, &pred, scale);
+        self.model.update(crop, &mut rng);
+        self.proposals.observe(&reference, &candidates, &scores);
+        self.rng = rng;
+        self.last_box = pred;
+        tracing::trace!(
+            best,
+            score = scores[best],
+            candidates = candidates.len(),
+            region_points = region.len(),
+            "tracker step"
+        );
+        Ok(StepOutput {
+            pred,
+            score: scores[best],
+            candidates,
+            scores,
+        })
+    }
+
+    pub fn last_box(&self) -> &Box3 {
+        &self.last_box
+    }
+
+    /// The accumulated model point cloud, in the object's canonical frame.
+    pub fn model(&self) -> &PointCloud {
+        self.model.model()
+    }
+
+    pub fn options(&self) -> &TrackerOptions {
+        &self.options
+    }
+}
