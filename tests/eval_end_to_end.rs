@@ -263,6 +263,9 @@ fn eval_tracks_the_synthetic_cars_and_writes_every_output() {
         car["precision"].as_f64().unwrap(),
     );
     let (base_s, base_p) = zero_motion_scores();
+    println!(
+        "Success {success:.2} Precision {precision:.2}; zero motion {base_s:.2} / {base_p:.2}"
+    );
     assert!(
         success > base_s + 10.0,
         "Success {success} vs zero-motion {base_s}"
@@ -293,6 +296,11 @@ fn eval_tracks_the_synthetic_cars_and_writes_every_output() {
         "{command}"
     );
     assert!(summary["fps"].as_f64().unwrap() > 0.0);
+    // For a look at the files: BEVTRACK_TEST_KEEP=/some/dir keeps the output folder.
+    if let Ok(keep) = std::env::var("BEVTRACK_TEST_KEEP") {
+        let _ = std::fs::remove_dir_all(&keep);
+        std::fs::rename(&out, &keep).unwrap();
+    }
 }
 
 /// The records without their wall-clock latency, which is the only field allowed to differ.

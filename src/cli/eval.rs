@@ -7,11 +7,9 @@ use anyhow::Context;
 use clap::ValueEnum;
 
 use crate::config::Config;
-use crate::eval::standin::{
-    Aggregation, SearchKind, SingleObjectTracker, TrackerConfig, TrackerOptions,
-};
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset};
+use crate::tracker::{Aggregation, SearchKind, SingleObjectTracker, TrackerOptions};
 
 /// The classes `--class` takes: the four SOT benchmark classes and their union.
 const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];
@@ -115,14 +113,14 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     }
     let data_fingerprint = dataset.fingerprint(&scenes)?;
 
-    let tracker_config = TrackerConfig::default();
+    let tracker_config = &config.tracker;
     let options = TrackerOptions {
         search: args.search,
         candidates: args.candidates,
         aggregation: args.aggregation,
     };
     // Building one tracker up front turns a bad setting into one clear error before any work.
-    SingleObjectTracker::new(&tracker_config, &options).context("invalid tracker settings")?;
+    SingleObjectTracker::new(tracker_config, &options).context("invalid tracker settings")?;
     let frames: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     tracing::info!(
         tracklets = tracklets.len(),
@@ -141,7 +139,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     let records = eval::run_tracklets(
         &dataset,
         &tracklets,
-        || SingleObjectTracker::new(&tracker_config, &options),
+        || SingleObjectTracker::new(tracker_config, &options),
         &run_options,
     )?;
 

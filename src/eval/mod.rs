@@ -12,7 +12,6 @@ pub mod plot;
 pub mod record;
 pub mod report;
 pub mod runner;
-pub(crate) mod standin;
 pub mod summary;
 
 pub use record::{BestProposal, FrameRecord};

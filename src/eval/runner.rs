@@ -8,10 +8,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use super::record::{BestProposal, FrameRecord, record_order};
-use super::standin::SingleObjectTracker;
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud, iou3d};
 use crate::kitti::{Dataset, Tracklet, TrackletFrame};
+use crate::tracker::SingleObjectTracker;
 
 /// Where the runner gets a frame's points from ([`Dataset`] on disk; a service may feed its own).
 pub trait PointSource: Sync {
