@@ -21,6 +21,7 @@ pub struct ChamferScorer {
     mx: Vec<f32>,
     my: Vec<f32>,
     mz: Vec<f32>,
+    model_len: usize,
     col_min: Vec<f32>,
 }
 
@@ -32,38 +33,83 @@ impl ChamferScorer {
             mx: Vec::new(),
             my: Vec::new(),
             mz: Vec::new(),
+            model_len: 0,
             col_min: Vec::new(),
         }
     }
 
     fn load_model(&mut self, model: &PointCloud) {
-        self.mx = model.points.iter().map(|p| p[0]).collect();
-        self.my = model.points.iter().map(|p| p[1]).collect();
-        self.mz = model.points.iter().map(|p| p[2]).collect();
+        // Padded to whole lanes with points far away (never anyone's nearest neighbour); the
+        // padding's column minima are never read.
+        let padded = model.len().div_ceil(LANES) * LANES;
+        let pad = |c: usize| {
+            let mut v: Vec<f32> = model.points.iter().map(|p| p[c]).collect();
+            v.resize(padded, FAR);
+            v
+        };
+        self.mx = pad(0);
+        self.my = pad(1);
+        self.mz = pad(2);
+        self.model_len = model.len();
     }
 
     /// Symmetric Chamfer distance of `candidate` to the loaded model (both non-empty).
     fn chamfer_to_model(&mut self, candidate: &PointCloud) -> f64 {
-        let m = self.mx.len();
+        let padded = self.mx.len();
         self.col_min.clear();
-        self.col_min.resize(m, f32::INFINITY);
-        let (mx, my, mz) = (&self.mx[..m], &self.my[..m], &self.mz[..m]);
-        let col = &mut self.col_min[..m];
+        self.col_min.resize(padded, f32::INFINITY);
         let mut row_sum = 0.0f64;
+        // Whole lanes by construction (load_model pads), so the remainders are empty.
+        let (xs, _) = self.mx.as_chunks::<LANES>();
+        let (ys, _) = self.my.as_chunks::<LANES>();
+        let (zs, _) = self.mz.as_chunks::<LANES>();
+        let (cols, _) = self.col_min.as_chunks_mut::<LANES>();
         for p in &candidate.points {
-            let mut best = f32::INFINITY;
-            for j in 0..m {
-                let (dx, dy, dz) = (p[0] - mx[j], p[1] - my[j], p[2] - mz[j]);
-                let d = dx * dx + dy * dy + dz * dz;
-                best = if d < best { d } else { best };
-                col[j] = if d < col[j] { d } else { col[j] };
+            // Coordinates in locals: the compiler cannot prove the column stores leave them alone.
+            let (px, py, pz) = (p[0], p[1], p[2]);
+            // Per-lane running minima: independent lanes let the compiler vectorise the sweep,
+            // which a single scalar minimum (a sequential reduction) would prevent.
+            let mut best = [f32::INFINITY; LANES];
+            for (((x, y), z), col) in xs.iter().zip(ys).zip(zs).zip(cols.iter_mut()) {
+                let d = lane_sq_distances(px, py, pz, x, y, z);
+                for k in 0..LANES {
+                    best[k] = if d[k] < best[k] { d[k] } else { best[k] };
+                    col[k] = if d[k] < col[k] { d[k] } else { col[k] };
+                }
             }
-            row_sum += (best as f64).sqrt();
+            let nearest = best.iter().fold(f32::INFINITY, |a, &b| a.min(b));
+            row_sum += (nearest as f64).sqrt();
         }
-        let col_sum: f64 = col.iter().map(|&d| (d as f64).sqrt()).sum();
-        row_sum / candidate.len() as f64 + col_sum / m as f64
+        let col_sum: f64 = self.col_min[..self.model_len]
+            .iter()
+            .map(|&d| (d as f64).sqrt())
+            .sum();
+        row_sum / candidate.len() as f64 + col_sum / self.model_len as f64
     }
 }
+
+/// Squared distances from one point to a lane of model points, one coordinate at a time (each
+/// line a single vector operation; written per coordinate because the compiler otherwise
+/// vectorises across x, y, z instead of across lanes).
+#[inline(always)]
+fn lane_sq_distances(
+    px: f32,
+    py: f32,
+    pz: f32,
+    x: &[f32; LANES],
+    y: &[f32; LANES],
+    z: &[f32; LANES],
+) -> [f32; LANES] {
+    let dx: [f32; LANES] = std::array::from_fn(|k| px - x[k]);
+    let dy: [f32; LANES] = std::array::from_fn(|k| py - y[k]);
+    let dz: [f32; LANES] = std::array::from_fn(|k| pz - z[k]);
+    std::array::from_fn(|k| dx[k] * dx[k] + dy[k] * dy[k] + dz[k] * dz[k])
+}
+
+/// Lanes of the brute-force sweep (two SSE or one AVX register of f32).
+const LANES: usize = 8;
+/// Padding coordinate: squared distances to it (~3e12) stay finite and lose every comparison.
+const FAR: f32 = 1e6;
 
 /// The Chamfer distance between two shapes, for tests and diagnostics.
 pub fn chamfer_distance(a: &PointCloud, b: &PointCloud) -> Option<f64> {
@@ -76,6 +122,7 @@ pub fn chamfer_distance(a: &PointCloud, b: &PointCloud) -> Option<f64> {
         mx: Vec::new(),
         my: Vec::new(),
         mz: Vec::new(),
+        model_len: 0,
         col_min: Vec::new(),
     };
     s.load_model(b);

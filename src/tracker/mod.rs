@@ -31,7 +31,7 @@ pub use model::ModelAggregator;
 pub use particle::{ParticleFilter, systematic_resample};
 pub use sampling::{Offset, apply_offset, offset_of, score_weights};
 pub use shape::{
-    candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
+    SearchRegion, candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
 };
 pub use single::SingleObjectTracker;
 

@@ -10,16 +10,21 @@ use crate::geometry::{Box3, PointCloud};
 /// Points of `frame` inside `bbox` enlarged by `scale`, expressed in `bbox`'s canonical frame
 /// (centre at the origin, +x along the heading); reflectance kept, frame order kept.
 pub fn crop_canonical(frame: &PointCloud, bbox: &Box3, scale: f64) -> PointCloud {
+    let mut points = Vec::new();
+    crop_into(&frame.points, bbox, scale, &mut points);
+    PointCloud { points }
+}
+
+fn crop_into(points: &[[f32; 4]], bbox: &Box3, scale: f64, out: &mut Vec<[f32; 4]>) {
     let (s, c) = bbox.yaw.sin_cos();
     let (hl, hw, hh) = (
         0.5 * bbox.l * scale,
         0.5 * bbox.w * scale,
         0.5 * bbox.h * scale,
     );
-    // Radius test first: it rejects most of a frame without the rotation.
+    // Radius test first: it rejects most points without the rotation.
     let r2 = hl * hl + hw * hw + hh * hh;
-    let mut points = Vec::new();
-    for p in &frame.points {
+    for p in points {
         let (dx, dy, dz) = (
             p[0] as f64 - bbox.x,
             p[1] as f64 - bbox.y,
@@ -31,10 +36,9 @@ pub fn crop_canonical(frame: &PointCloud, bbox: &Box3, scale: f64) -> PointCloud
         let lx = c * dx + s * dy;
         let ly = -s * dx + c * dy;
         if lx.abs() <= hl && ly.abs() <= hw {
-            points.push([lx as f32, ly as f32, dz as f32, p[3]]);
+            out.push([lx as f32, ly as f32, dz as f32, p[3]]);
         }
     }
-    PointCloud { points }
 }
 
 /// Resamples to exactly `n` points, SC3D's `regularizePC`: a random subset without replacement
@@ -133,6 +137,127 @@ pub fn prefilter(frame: &PointCloud, boxes: &[Box3], scale: f64) -> PointCloud {
         .copied()
         .collect();
     PointCloud { points }
+}
+
+/// The part of a frame around a frame's candidates, bucketed on a BEV grid so each candidate
+/// crop visits only the cells under its own footprint (about a tenth of the region for the
+/// 147-candidate grid) instead of every region point.
+#[derive(Debug, Clone)]
+pub struct SearchRegion {
+    /// Region points ordered by cell (row-major, y outer).
+    points: Vec<[f32; 4]>,
+    /// Cell c holds `points[cell_start[c]..cell_start[c + 1]]`.
+    cell_start: Vec<u32>,
+    origin: [f64; 2],
+    cells: [usize; 2],
+}
+
+/// BEV cell side (m): small enough to follow a candidate's footprint, large enough that the
+/// per-cell bookkeeping stays negligible next to the point tests.
+const REGION_CELL_M: f64 = 0.5;
+
+impl SearchRegion {
+    /// The [`prefilter`]ed part of `frame` for `boxes` at `scale`, bucketed.
+    pub fn new(frame: &PointCloud, boxes: &[Box3], scale: f64) -> SearchRegion {
+        let region = prefilter(frame, boxes, scale);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in &region.points {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k] as f64);
+                hi[k] = hi[k].max(p[k] as f64);
+            }
+        }
+        if region.is_empty() {
+            lo = [0.0; 2];
+            hi = [0.0; 2];
+        }
+        let cells = [0, 1].map(|k| ((hi[k] - lo[k]) / REGION_CELL_M).floor() as usize + 1);
+        let cell_of = |p: &[f32; 4]| {
+            let cx = (((p[0] as f64 - lo[0]) / REGION_CELL_M) as usize).min(cells[0] - 1);
+            let cy = (((p[1] as f64 - lo[1]) / REGION_CELL_M) as usize).min(cells[1] - 1);
+            cy * cells[0] + cx
+        };
+        // Counting sort by cell: stable, so points keep frame order within a cell.
+        let mut cell_start = vec![0u32; cells[0] * cells[1] + 1];
+        for p in &region.points {
+            cell_start[cell_of(p) + 1] += 1;
+        }
+        for c in 1..cell_start.len() {
+            cell_start[c] += cell_start[c - 1];
+        }
+        let mut next: Vec<u32> = cell_start[..cell_start.len() - 1].to_vec();
+        let mut points = vec![[0.0f32; 4]; region.len()];
+        for p in &region.points {
+            let c = cell_of(p);
+            points[next[c] as usize] = *p;
+            next[c] += 1;
+        }
+        SearchRegion {
+            points,
+            cell_start,
+            origin: lo,
+            cells,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// [`crop_canonical`] over the region: the same points, in cell order.
+    pub fn crop_canonical(&self, bbox: &Box3, scale: f64) -> PointCloud {
+        let mut out = PointCloud::default();
+        if self.points.is_empty() {
+            return out;
+        }
+        let enlarged = Box3 {
+            l: bbox.l * scale,
+            w: bbox.w * scale,
+            ..*bbox
+        };
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for c in enlarged.bev_corners() {
+            for k in 0..2 {
+                lo[k] = lo[k].min(c[k]);
+                hi[k] = hi[k].max(c[k]);
+            }
+        }
+        let range = |k: usize| -> Option<(usize, usize)> {
+            let a = ((lo[k] - self.origin[k]) / REGION_CELL_M).floor() - 1.0;
+            let b = ((hi[k] - self.origin[k]) / REGION_CELL_M).floor() + 1.0;
+            if b < 0.0 || a > (self.cells[k] - 1) as f64 {
+                return None;
+            }
+            Some((a.max(0.0) as usize, (b as usize).min(self.cells[k] - 1)))
+        };
+        let (Some((x0, x1)), Some((y0, y1))) = (range(0), range(1)) else {
+            return out;
+        };
+        for cy in y0..=y1 {
+            let row = cy * self.cells[0];
+            let (a, b) = (
+                self.cell_start[row + x0] as usize,
+                self.cell_start[row + x1 + 1] as usize,
+            );
+            crop_into(&self.points[a..b], bbox, scale, &mut out.points);
+        }
+        out
+    }
+
+    /// [`candidate_shape_with`] over the region.
+    pub fn candidate_shape(
+        &self,
+        bbox: &Box3,
+        scale: f64,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> PointCloud {
+        resample_points(&self.crop_canonical(bbox, scale), n, rng)
+    }
 }
 
 #[cfg(test)]

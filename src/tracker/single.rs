@@ -5,8 +5,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{
     CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
-    ProposalContext, ProposalGenerator, SearchKind, StepOutput, TrackerConfig, TrackerOptions,
-    candidate_shape_with, crop_canonical, prefilter, resample_points,
+    ProposalContext, ProposalGenerator, SearchKind, SearchRegion, StepOutput, TrackerConfig,
+    TrackerOptions, crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -134,10 +134,10 @@ impl SingleObjectTracker {
             .scorer
             .shape_points()
             .unwrap_or(self.config.shape_points);
-        let region = prefilter(frame, &candidates, scale);
+        let region = SearchRegion::new(frame, &candidates, scale);
         let shapes: Vec<PointCloud> = candidates
             .iter()
-            .map(|c| candidate_shape_with(&region, c, scale, n, &mut rng))
+            .map(|c| region.candidate_shape(c, scale, n, &mut rng))
             .collect();
         let model_shape = resample_points(self.model.model(), n, &mut rng);
         let scores = self.scorer.score(&model_shape, &shapes)?;
@@ -173,7 +173,11 @@ impl SingleObjectTracker {
         // The region covers every candidate as proposed; a generator that changed the size may
         // have proposed a smaller box than the prediction, so fall back to the whole frame.
         let same_size = pred == candidates[best];
-        let crop = crop_canonical(if same_size { &region } else { frame }, &pred, scale);
+        let crop = if same_size {
+            region.crop_canonical(&pred, scale)
+        } else {
+            crop_canonical(frame, &pred, scale)
+        };
         self.model.update(crop, &mut rng);
         self.proposals.observe(&reference, &candidates, &scores);
         self.rng = rng;

@@ -1,0 +1,176 @@
+//! End-to-end tracking of a synthetic moving car by each search space, and failure recovery.
+
+use bevtrack::config::Config;
+use bevtrack::geometry::{PointCloud, iou3d};
+use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
+use bevtrack::tracker::{
+    Aggregation, CandidateScorer, ChamferScorer, ExhaustiveGrid, SearchKind, SingleObjectTracker,
+    TrackerConfig, TrackerOptions,
+};
+
+fn config() -> TrackerConfig {
+    Config::load(None).expect("embedded config").tracker
+}
+
+/// Mean 3D IoU over the 19 tracked frames (the first, ground-truth frame excluded).
+fn mean_iou(search: SearchKind, aggregation: Aggregation, oracle: bool, seed: u64) -> f64 {
+    let cfg = config();
+    let seq = moving_object_sequence(&SceneSpec::default(), seed);
+    let options = TrackerOptions {
+        search,
+        candidates: cfg.grid_candidate_count(),
+        aggregation,
+    };
+    let mut tracker = SingleObjectTracker::new(&cfg, &options).unwrap();
+    tracker.start(&seq.boxes[0], &seq.frames[0], seed);
+    let mut total = 0.0;
+    for (gt, frame) in seq.boxes.iter().zip(&seq.frames).skip(1) {
+        let out = tracker.step(frame, oracle.then_some(gt)).unwrap();
+        assert_eq!(out.candidates.len(), out.scores.len());
+        total += iou3d(&out.pred, gt);
+    }
+    total / (seq.boxes.len() - 1) as f64
+}
+
+// Thresholds. The car (4 × 1.7 × 1.5 m) moves 0.5 m/frame and turns 1°/frame; a tracker that
+// stopped following it would lose all overlap after 8 frames (mean IoU over 19 frames < 0.25).
+// - Exhaustive (realistic): offsets come in 1 m steps, so the best reachable box is up to 0.5 m
+//   behind or ahead along the heading: IoU ≥ 3.5 / 4.5 ≈ 0.78 if the scorer always picks the
+//   nearest grid box; 0.6 leaves room for a wrong pick now and then and for yaw quantisation.
+// - Kalman / particle: 147 Gaussian samples of std ≈ 1 m leave the nearest sample a few
+//   decimetres off; same 0.6.
+// - Oracle exhaustive: the zero offset is the ground truth itself, so the scorer only has to
+//   recognise it: 0.9.
+const REALISTIC_MIN_IOU: f64 = 0.6;
+
+#[test]
+fn every_search_space_follows_the_moving_car() {
+    for search in [
+        SearchKind::Exhaustive,
+        SearchKind::Kalman,
+        SearchKind::Particle,
+    ] {
+        let iou = mean_iou(search, Aggregation::All, false, 7);
+        println!("{search:?}: mean IoU {iou:.3}");
+        assert!(iou > REALISTIC_MIN_IOU, "{search:?}: mean IoU {iou:.3}");
+    }
+}
+
+#[test]
+fn oracle_exhaustive_search_finds_the_ground_truth() {
+    let iou = mean_iou(
+        SearchKind::Exhaustive,
+        Aggregation::FirstAndPrevious,
+        true,
+        11,
+    );
+    assert!(iou > 0.9, "oracle mean IoU {iou:.3}");
+}
+
+#[test]
+fn same_seed_gives_the_same_track() {
+    let run = |seed| {
+        let cfg = config();
+        let seq = moving_object_sequence(&SceneSpec::default(), 3);
+        let options = TrackerOptions {
+            search: SearchKind::Kalman,
+            candidates: 64,
+            aggregation: Aggregation::All,
+        };
+        let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
+        t.start(&seq.boxes[0], &seq.frames[0], seed);
+        seq.frames[1..6]
+            .iter()
+            .map(|f| t.step(f, None).unwrap().pred)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}
+
+/// Chamfer scores, except NaN on the calls listed.
+struct FlakyScorer {
+    inner: ChamferScorer,
+    call: usize,
+    nan_on: Vec<usize>,
+}
+
+impl CandidateScorer for FlakyScorer {
+    fn name(&self) -> &str {
+        "flaky"
+    }
+    fn shape_points(&self) -> Option<usize> {
+        self.inner.shape_points()
+    }
+    fn score(
+        &mut self,
+        model: &PointCloud,
+        candidates: &[PointCloud],
+    ) -> bevtrack::Result<Vec<f32>> {
+        let mut s = self.inner.score(model, candidates)?;
+        if self.nan_on.contains(&self.call) {
+            s[candidates.len() / 2] = f32::NAN;
+        }
+        self.call += 1;
+        Ok(s)
+    }
+}
+
+#[test]
+fn nan_score_fails_the_frame_and_the_next_continues_from_the_last_good_state() {
+    let cfg = config();
+    let seq = moving_object_sequence(&SceneSpec::default(), 21);
+    let options = TrackerOptions {
+        search: SearchKind::Exhaustive,
+        candidates: cfg.grid_candidate_count(),
+        aggregation: Aggregation::All,
+    };
+    let make = |nan_on: Vec<usize>| {
+        SingleObjectTracker::with_parts(
+            &cfg,
+            &options,
+            Box::new(ExhaustiveGrid::new(&cfg)),
+            Box::new(FlakyScorer {
+                inner: ChamferScorer::new(&cfg),
+                call: 0,
+                nan_on,
+            }),
+        )
+    };
+    let mut flaky = make(vec![2]);
+    let mut clean = make(vec![]);
+    flaky.start(&seq.boxes[0], &seq.frames[0], 1);
+    clean.start(&seq.boxes[0], &seq.frames[0], 1);
+    for f in &seq.frames[1..3] {
+        flaky.step(f, None).unwrap();
+        clean.step(f, None).unwrap();
+    }
+    let (box_before, model_before) = (*flaky.last_box(), flaky.model().clone());
+    let err = flaky.step(&seq.frames[3], None).unwrap_err();
+    assert!(matches!(err, bevtrack::Error::Tracker(_)), "{err}");
+    assert!(err.to_string().contains("non-finite"), "{err}");
+    assert_eq!(*flaky.last_box(), box_before);
+    assert_eq!(*flaky.model(), model_before);
+    // The failed frame is skipped: both trackers now see frame 4 from the same state.
+    let a = flaky.step(&seq.frames[4], None).unwrap();
+    let b = clean.step(&seq.frames[4], None).unwrap();
+    assert_eq!(a.pred, b.pred);
+    assert!(a.score.is_finite());
+}
+
+#[test]
+fn step_before_start_is_an_error() {
+    let cfg = config();
+    let options = TrackerOptions {
+        search: SearchKind::Particle,
+        candidates: 10,
+        aggregation: Aggregation::First,
+    };
+    let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
+    assert!(t.step(&PointCloud::default(), None).is_err());
+    let zero = TrackerOptions {
+        candidates: 0,
+        ..options
+    };
+    assert!(SingleObjectTracker::new(&cfg, &zero).is_err());
+}
