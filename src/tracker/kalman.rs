@@ -64,6 +64,7 @@ impl KalmanSampler {
     }
 
     /// The current sampling covariance (m², m², deg²).
+    #[allow(clippy::needless_range_loop)] // matrix indices read clearer than iterator chains
     pub fn covariance(&self) -> [[f64; 3]; 3] {
         if self.samples == 0 || self.sum_w <= 0.0 {
             return diagonal(&self.initial_variance);

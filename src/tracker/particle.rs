@@ -58,7 +58,7 @@ impl ParticleFilter {
 /// ⌈count·wᵢ⌉ times. Empty or all-zero weights give no indices.
 pub fn systematic_resample(weights: &[f64], count: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
     let total: f64 = weights.iter().sum();
-    if weights.is_empty() || count == 0 || !(total > 0.0) {
+    if weights.is_empty() || count == 0 || total.is_nan() || total <= 0.0 {
         return Vec::new();
     }
     let step = total / count as f64;

@@ -64,6 +64,7 @@ pub fn cholesky3(cov: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
     l
 }
 
+#[allow(clippy::needless_range_loop)] // matrix indices read clearer than iterator chains
 fn try_cholesky3(a: &[[f64; 3]; 3], jitter: f64) -> Option<[[f64; 3]; 3]> {
     let mut l = [[0.0; 3]; 3];
     for i in 0..3 {
