@@ -14,6 +14,7 @@ pub mod eval;
 pub mod geometry;
 pub mod kitti;
 pub mod sim;
+pub mod stats;
 pub mod tracker;
 
 pub use error::{Error, Result};
