@@ -222,3 +222,9 @@ fn step_before_start_is_an_error() {
     };
     assert!(SingleObjectTracker::new(&cfg, &zero).is_err());
 }
+
+#[test]
+fn trackers_can_move_between_threads() {
+    fn assert_send<T: Send>() {}
+    assert_send::<SingleObjectTracker>();
+}

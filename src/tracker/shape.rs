@@ -16,27 +16,27 @@ pub fn crop_canonical(frame: &PointCloud, bbox: &Box3, scale: f64) -> PointCloud
 }
 
 fn crop_into(points: &[[f32; 4]], bbox: &Box3, scale: f64, out: &mut Vec<[f32; 4]>) {
+    // f32 arithmetic relative to the box centre: at KITTI ranges (< 100 m) its rounding is
+    // micrometres, and it halves the cost of the test that every region point goes through.
     let (s, c) = bbox.yaw.sin_cos();
+    let (s, c) = (s as f32, c as f32);
+    let (bx, by, bz) = (bbox.x as f32, bbox.y as f32, bbox.z as f32);
     let (hl, hw, hh) = (
-        0.5 * bbox.l * scale,
-        0.5 * bbox.w * scale,
-        0.5 * bbox.h * scale,
+        (0.5 * bbox.l * scale) as f32,
+        (0.5 * bbox.w * scale) as f32,
+        (0.5 * bbox.h * scale) as f32,
     );
-    // Radius test first: it rejects most points without the rotation.
-    let r2 = hl * hl + hw * hw + hh * hh;
     for p in points {
-        let (dx, dy, dz) = (
-            p[0] as f64 - bbox.x,
-            p[1] as f64 - bbox.y,
-            p[2] as f64 - bbox.z,
-        );
-        if dx * dx + dy * dy + dz * dz > r2 || dz.abs() > hh {
+        // Height first: it rejects the ground and everything above the box without a rotation.
+        let dz = p[2] - bz;
+        if dz.abs() > hh {
             continue;
         }
+        let (dx, dy) = (p[0] - bx, p[1] - by);
         let lx = c * dx + s * dy;
-        let ly = -s * dx + c * dy;
+        let ly = c * dy - s * dx;
         if lx.abs() <= hl && ly.abs() <= hw {
-            out.push([lx as f32, ly as f32, dz as f32, p[3]]);
+            out.push([lx, ly, dz, p[3]]);
         }
     }
 }
@@ -219,25 +219,28 @@ impl SearchRegion {
             w: bbox.w * scale,
             ..*bbox
         };
-        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-        for c in enlarged.bev_corners() {
-            for k in 0..2 {
-                lo[k] = lo[k].min(c[k]);
-                hi[k] = hi[k].max(c[k]);
-            }
-        }
-        let range = |k: usize| -> Option<(usize, usize)> {
-            let a = ((lo[k] - self.origin[k]) / REGION_CELL_M).floor() - 1.0;
-            let b = ((hi[k] - self.origin[k]) / REGION_CELL_M).floor() + 1.0;
-            if b < 0.0 || a > (self.cells[k] - 1) as f64 {
-                return None;
-            }
-            Some((a.max(0.0) as usize, (b as usize).min(self.cells[k] - 1)))
-        };
-        let (Some((x0, x1)), Some((y0, y1))) = (range(0), range(1)) else {
+        let corners = enlarged.bev_corners();
+        let (y_lo, y_hi) = corners
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+                (a.min(c[1]), b.max(c[1]))
+            });
+        // Cell rows the footprint touches, then per row only the cells between the footprint's
+        // x extent within that row's band: about the footprint's area instead of its bounding
+        // box's (half as many points for a box at 45°). A millimetre of slack absorbs rounding.
+        let slack = 1e-3;
+        let Some((r0, r1)) = self.cell_range(1, y_lo - slack, y_hi + slack) else {
             return out;
         };
-        for cy in y0..=y1 {
+        for cy in r0..=r1 {
+            let band_lo = self.origin[1] + cy as f64 * REGION_CELL_M - slack;
+            let band_hi = band_lo + REGION_CELL_M + 2.0 * slack;
+            let Some((x_lo, x_hi)) = polygon_x_extent_in_band(&corners, band_lo, band_hi) else {
+                continue;
+            };
+            let Some((x0, x1)) = self.cell_range(0, x_lo - slack, x_hi + slack) else {
+                continue;
+            };
             let row = cy * self.cells[0];
             let (a, b) = (
                 self.cell_start[row + x0] as usize,
@@ -246,6 +249,17 @@ impl SearchRegion {
             crop_into(&self.points[a..b], bbox, scale, &mut out.points);
         }
         out
+    }
+
+    /// The cells along `axis` that cover [lo, hi], clamped to the grid; None if outside it.
+    fn cell_range(&self, axis: usize, lo: f64, hi: f64) -> Option<(usize, usize)> {
+        let a = ((lo - self.origin[axis]) / REGION_CELL_M).floor();
+        let b = ((hi - self.origin[axis]) / REGION_CELL_M).floor();
+        let last = (self.cells[axis] - 1) as f64;
+        if b < 0.0 || a > last {
+            return None;
+        }
+        Some((a.max(0.0) as usize, b.min(last) as usize))
     }
 
     /// [`candidate_shape_with`] over the region.
@@ -258,6 +272,28 @@ impl SearchRegion {
     ) -> PointCloud {
         resample_points(&self.crop_canonical(bbox, scale), n, rng)
     }
+}
+
+/// The x extent of a convex polygon within the band y ∈ [y_lo, y_hi]: its vertices inside the
+/// band and its edges' crossings of the band's two lines. None if the polygon misses the band.
+fn polygon_x_extent_in_band(poly: &[[f64; 2]; 4], y_lo: f64, y_hi: f64) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut take = |x: f64| {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    };
+    for (i, a) in poly.iter().enumerate() {
+        if a[1] >= y_lo && a[1] <= y_hi {
+            take(a[0]);
+        }
+        let b = poly[(i + 1) % poly.len()];
+        for y in [y_lo, y_hi] {
+            if (a[1] - y) * (b[1] - y) < 0.0 {
+                take(a[0] + (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]));
+            }
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
 }
 
 #[cfg(test)]
@@ -316,13 +352,13 @@ mod tests {
                 .collect(),
         );
         let reference = Box3::new([2.0, -1.0, 0.0], [4.0, 1.8, 1.5], 0.6);
-        let boxes: Vec<Box3> = (0..20)
+        let boxes: Vec<Box3> = (0..80)
             .map(|i| {
                 reference.offset(
-                    i as f64 * 0.3 - 3.0,
-                    1.0 - i as f64 * 0.1,
+                    (i % 13) as f64 * 0.5 - 3.0,
+                    (i % 7) as f64 * 0.8 - 2.4,
                     0.0,
-                    0.05 * i as f64,
+                    0.08 * i as f64,
                 )
             })
             .collect();
