@@ -228,3 +228,46 @@ fn trackers_can_move_between_threads() {
     fn assert_send<T: Send>() {}
     assert_send::<SingleObjectTracker>();
 }
+
+fn sorted_bits(c: &PointCloud) -> Vec<[u32; 4]> {
+    let mut v: Vec<[u32; 4]> = c.points.iter().map(|p| p.map(f32::to_bits)).collect();
+    v.sort_unstable();
+    v
+}
+
+#[test]
+fn the_tracker_feeds_its_model_by_the_aggregation_policy() {
+    use bevtrack::tracker::crop_canonical;
+    let cfg = config();
+    let seq = moving_object_sequence(&straight(), 2);
+    let run = |aggregation| {
+        let options = TrackerOptions {
+            search: SearchKind::Kalman,
+            candidates: 40,
+            aggregation,
+        };
+        let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
+        t.start(&seq.boxes[0], &seq.frames[0], 4);
+        let preds: Vec<_> = seq.frames[1..4]
+            .iter()
+            .map(|f| t.step(f, None).unwrap().pred)
+            .collect();
+        (t.model().clone(), preds)
+    };
+    let first_crop = crop_canonical(&seq.frames[0], &seq.boxes[0], cfg.crop_scale);
+    assert!(first_crop.len() > 100);
+    let (model, _) = run(Aggregation::First);
+    assert_eq!(model, first_crop);
+    let (model, preds) = run(Aggregation::Previous);
+    let last_crop = crop_canonical(&seq.frames[3], &preds[2], cfg.crop_scale);
+    assert_eq!(sorted_bits(&model), sorted_bits(&last_crop));
+    let (model, preds) = run(Aggregation::FirstAndPrevious);
+    let last_crop = crop_canonical(&seq.frames[3], &preds[2], cfg.crop_scale);
+    assert_eq!(model.len(), first_crop.len() + last_crop.len());
+    let (model, preds) = run(Aggregation::All);
+    let total: usize = first_crop.len()
+        + (1..4)
+            .map(|i| crop_canonical(&seq.frames[i], &preds[i - 1], cfg.crop_scale).len())
+            .sum::<usize>();
+    assert_eq!(model.len(), total.min(cfg.model_max_points));
+}
