@@ -10,31 +10,35 @@ use crate::geometry::{Box3, PointCloud};
 /// Points of `frame` inside `bbox` enlarged by `scale`, expressed in `bbox`'s canonical frame
 /// (centre at the origin, +x along the heading); reflectance kept, frame order kept.
 pub fn crop_canonical(frame: &PointCloud, bbox: &Box3, scale: f64) -> PointCloud {
-    let (s, c) = bbox.yaw.sin_cos();
-    let (hl, hw, hh) = (
-        0.5 * bbox.l * scale,
-        0.5 * bbox.w * scale,
-        0.5 * bbox.h * scale,
-    );
-    // Radius test first: it rejects most of a frame without the rotation.
-    let r2 = hl * hl + hw * hw + hh * hh;
     let mut points = Vec::new();
-    for p in &frame.points {
-        let (dx, dy, dz) = (
-            p[0] as f64 - bbox.x,
-            p[1] as f64 - bbox.y,
-            p[2] as f64 - bbox.z,
-        );
-        if dx * dx + dy * dy + dz * dz > r2 || dz.abs() > hh {
+    crop_into(&frame.points, bbox, scale, &mut points);
+    PointCloud { points }
+}
+
+fn crop_into(points: &[[f32; 4]], bbox: &Box3, scale: f64, out: &mut Vec<[f32; 4]>) {
+    // f32 arithmetic relative to the box centre: at KITTI ranges (< 100 m) its rounding is
+    // micrometres, and it halves the cost of the test that every region point goes through.
+    let (s, c) = bbox.yaw.sin_cos();
+    let (s, c) = (s as f32, c as f32);
+    let (bx, by, bz) = (bbox.x as f32, bbox.y as f32, bbox.z as f32);
+    let (hl, hw, hh) = (
+        (0.5 * bbox.l * scale) as f32,
+        (0.5 * bbox.w * scale) as f32,
+        (0.5 * bbox.h * scale) as f32,
+    );
+    for p in points {
+        // Height first: it rejects the ground and everything above the box without a rotation.
+        let dz = p[2] - bz;
+        if dz.abs() > hh {
             continue;
         }
+        let (dx, dy) = (p[0] - bx, p[1] - by);
         let lx = c * dx + s * dy;
-        let ly = -s * dx + c * dy;
+        let ly = c * dy - s * dx;
         if lx.abs() <= hl && ly.abs() <= hw {
-            points.push([lx as f32, ly as f32, dz as f32, p[3]]);
+            out.push([lx, ly, dz, p[3]]);
         }
     }
-    PointCloud { points }
 }
 
 /// Resamples to exactly `n` points, SC3D's `regularizePC`: a random subset without replacement
@@ -135,6 +139,163 @@ pub fn prefilter(frame: &PointCloud, boxes: &[Box3], scale: f64) -> PointCloud {
     PointCloud { points }
 }
 
+/// The part of a frame around a frame's candidates, bucketed on a BEV grid so each candidate
+/// crop visits only the cells under its own footprint (about a tenth of the region for the
+/// 147-candidate grid) instead of every region point.
+#[derive(Debug, Clone)]
+pub struct SearchRegion {
+    /// Region points ordered by cell (row-major, y outer).
+    points: Vec<[f32; 4]>,
+    /// Cell c holds `points[cell_start[c]..cell_start[c + 1]]`.
+    cell_start: Vec<u32>,
+    origin: [f64; 2],
+    cells: [usize; 2],
+}
+
+/// BEV cell side (m): small enough to follow a candidate's footprint, large enough that the
+/// per-cell bookkeeping stays negligible next to the point tests.
+const REGION_CELL_M: f64 = 0.5;
+
+impl SearchRegion {
+    /// The [`prefilter`]ed part of `frame` for `boxes` at `scale`, bucketed.
+    pub fn new(frame: &PointCloud, boxes: &[Box3], scale: f64) -> SearchRegion {
+        let region = prefilter(frame, boxes, scale);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in &region.points {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k] as f64);
+                hi[k] = hi[k].max(p[k] as f64);
+            }
+        }
+        if region.is_empty() {
+            lo = [0.0; 2];
+            hi = [0.0; 2];
+        }
+        let cells = [0, 1].map(|k| ((hi[k] - lo[k]) / REGION_CELL_M).floor() as usize + 1);
+        let cell_of = |p: &[f32; 4]| {
+            let cx = (((p[0] as f64 - lo[0]) / REGION_CELL_M) as usize).min(cells[0] - 1);
+            let cy = (((p[1] as f64 - lo[1]) / REGION_CELL_M) as usize).min(cells[1] - 1);
+            cy * cells[0] + cx
+        };
+        // Counting sort by cell: stable, so points keep frame order within a cell.
+        let mut cell_start = vec![0u32; cells[0] * cells[1] + 1];
+        for p in &region.points {
+            cell_start[cell_of(p) + 1] += 1;
+        }
+        for c in 1..cell_start.len() {
+            cell_start[c] += cell_start[c - 1];
+        }
+        let mut next: Vec<u32> = cell_start[..cell_start.len() - 1].to_vec();
+        let mut points = vec![[0.0f32; 4]; region.len()];
+        for p in &region.points {
+            let c = cell_of(p);
+            points[next[c] as usize] = *p;
+            next[c] += 1;
+        }
+        SearchRegion {
+            points,
+            cell_start,
+            origin: lo,
+            cells,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// [`crop_canonical`] over the region: the same points, in cell order.
+    pub fn crop_canonical(&self, bbox: &Box3, scale: f64) -> PointCloud {
+        let mut out = PointCloud::default();
+        if self.points.is_empty() {
+            return out;
+        }
+        let enlarged = Box3 {
+            l: bbox.l * scale,
+            w: bbox.w * scale,
+            ..*bbox
+        };
+        let corners = enlarged.bev_corners();
+        let (y_lo, y_hi) = corners
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+                (a.min(c[1]), b.max(c[1]))
+            });
+        // Cell rows the footprint touches, then per row only the cells between the footprint's
+        // x extent within that row's band: about the footprint's area instead of its bounding
+        // box's (half as many points for a box at 45°). A millimetre of slack absorbs rounding.
+        let slack = 1e-3;
+        let Some((r0, r1)) = self.cell_range(1, y_lo - slack, y_hi + slack) else {
+            return out;
+        };
+        for cy in r0..=r1 {
+            let band_lo = self.origin[1] + cy as f64 * REGION_CELL_M - slack;
+            let band_hi = band_lo + REGION_CELL_M + 2.0 * slack;
+            let Some((x_lo, x_hi)) = polygon_x_extent_in_band(&corners, band_lo, band_hi) else {
+                continue;
+            };
+            let Some((x0, x1)) = self.cell_range(0, x_lo - slack, x_hi + slack) else {
+                continue;
+            };
+            let row = cy * self.cells[0];
+            let (a, b) = (
+                self.cell_start[row + x0] as usize,
+                self.cell_start[row + x1 + 1] as usize,
+            );
+            crop_into(&self.points[a..b], bbox, scale, &mut out.points);
+        }
+        out
+    }
+
+    /// The cells along `axis` that cover [lo, hi], clamped to the grid; None if outside it.
+    fn cell_range(&self, axis: usize, lo: f64, hi: f64) -> Option<(usize, usize)> {
+        let a = ((lo - self.origin[axis]) / REGION_CELL_M).floor();
+        let b = ((hi - self.origin[axis]) / REGION_CELL_M).floor();
+        let last = (self.cells[axis] - 1) as f64;
+        if b < 0.0 || a > last {
+            return None;
+        }
+        Some((a.max(0.0) as usize, b.min(last) as usize))
+    }
+
+    /// [`candidate_shape_with`] over the region.
+    pub fn candidate_shape(
+        &self,
+        bbox: &Box3,
+        scale: f64,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> PointCloud {
+        resample_points(&self.crop_canonical(bbox, scale), n, rng)
+    }
+}
+
+/// The x extent of a convex polygon within the band y ∈ [y_lo, y_hi]: its vertices inside the
+/// band and its edges' crossings of the band's two lines. None if the polygon misses the band.
+fn polygon_x_extent_in_band(poly: &[[f64; 2]; 4], y_lo: f64, y_hi: f64) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut take = |x: f64| {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    };
+    for (i, a) in poly.iter().enumerate() {
+        if a[1] >= y_lo && a[1] <= y_hi {
+            take(a[0]);
+        }
+        let b = poly[(i + 1) % poly.len()];
+        for y in [y_lo, y_hi] {
+            if (a[1] - y) * (b[1] - y) < 0.0 {
+                take(a[0] + (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]));
+            }
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -191,13 +352,13 @@ mod tests {
                 .collect(),
         );
         let reference = Box3::new([2.0, -1.0, 0.0], [4.0, 1.8, 1.5], 0.6);
-        let boxes: Vec<Box3> = (0..20)
+        let boxes: Vec<Box3> = (0..80)
             .map(|i| {
                 reference.offset(
-                    i as f64 * 0.3 - 3.0,
-                    1.0 - i as f64 * 0.1,
+                    (i % 13) as f64 * 0.5 - 3.0,
+                    (i % 7) as f64 * 0.8 - 2.4,
                     0.0,
-                    0.05 * i as f64,
+                    0.08 * i as f64,
                 )
             })
             .collect();
