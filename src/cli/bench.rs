@@ -6,8 +6,15 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use std::path::PathBuf;
+
+use anyhow::Context;
+
 use crate::config::Config;
+use crate::eval::{RunOptions, run_tracklets};
 use crate::geometry::{Box3, iou3d};
+use crate::kitti::{ClassFilter, Dataset};
+use crate::tracker::{Aggregation, SearchKind, SingleObjectTracker, TrackerOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -22,11 +29,32 @@ pub enum Bench {
         #[arg(long, default_value_t = 1_000_000)]
         pairs: usize,
     },
+    /// Tracker frames per second of each search space on a KITTI-format data set (one thread).
+    Eval {
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        #[arg(long, default_value = "test")]
+        split: String,
+        #[arg(long, default_value = "Car")]
+        class: ClassFilter,
+        #[arg(long, default_value_t = 147)]
+        candidates: usize,
+        /// Stop adding tracklets once this many frames are queued.
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+    },
 }
 
-pub fn run(args: Args, _config: &Config) -> anyhow::Result<()> {
+pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     match args.what {
         Bench::Iou { pairs } => bench_iou(pairs),
+        Bench::Eval {
+            data,
+            split,
+            class,
+            candidates,
+            frames,
+        } => bench_eval(config, &data, &split, class, candidates, frames),
     }
 }
 
@@ -64,5 +92,65 @@ fn bench_iou(pairs: usize) -> anyhow::Result<()> {
         pairs as f64 / secs / 1e6,
         sum / pairs as f64
     );
+    Ok(())
+}
+
+fn bench_eval(
+    config: &Config,
+    data: &std::path::Path,
+    split: &str,
+    class: ClassFilter,
+    candidates: usize,
+    max_frames: usize,
+) -> anyhow::Result<()> {
+    let dataset =
+        Dataset::open(data, true).with_context(|| format!("cannot open {}", data.display()))?;
+    let scenes = config.splits.scenes(split, dataset.scenes());
+    let mut tracklets = Vec::new();
+    let mut frames = 0;
+    for t in dataset.tracklets(&scenes, class)? {
+        if frames >= max_frames {
+            break;
+        }
+        frames += t.frames.len();
+        tracklets.push(t);
+    }
+    anyhow::ensure!(
+        !tracklets.is_empty(),
+        "no {class} tracklets in split {split} of {}",
+        data.display()
+    );
+    println!(
+        "tracker throughput, {class}, split {split}: {} tracklets, {frames} frames, C = {candidates}, 1 thread",
+        tracklets.len()
+    );
+    for search in [
+        SearchKind::Exhaustive,
+        SearchKind::Kalman,
+        SearchKind::Particle,
+    ] {
+        let options = TrackerOptions {
+            search,
+            candidates,
+            aggregation: Aggregation::All,
+        };
+        let start = Instant::now();
+        let records = run_tracklets(
+            &dataset,
+            &tracklets,
+            || SingleObjectTracker::new(&config.tracker, &options),
+            &RunOptions::default(),
+        )?;
+        let wall = start.elapsed().as_secs_f64();
+        let mut latencies: Vec<f64> = records.iter().map(|r| r.latency_ms).collect();
+        latencies.sort_by(f64::total_cmp);
+        let p = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+        println!(
+            "{search:?}: {:.1} frames/s including loading ({wall:.1} s wall); step latency p50 {:.2} ms, p99 {:.2} ms",
+            records.len() as f64 / wall,
+            p(0.5),
+            p(0.99)
+        );
+    }
     Ok(())
 }
