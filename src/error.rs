@@ -25,6 +25,14 @@ pub enum Error {
     InvalidArgument(String),
     #[error("tracker: {0}")]
     Tracker(String),
+    #[error("model {path}: {message}; expected signature {expected}")]
+    Model {
+        path: PathBuf,
+        message: String,
+        expected: String,
+    },
+    #[error("inference: {0}")]
+    Inference(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

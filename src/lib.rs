@@ -12,6 +12,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod geometry;
+pub mod infer;
 pub mod kitti;
 pub mod sim;
 pub mod stats;

@@ -1,0 +1,197 @@
+use std::borrow::Cow;
+use std::path::{Path, PathBuf};
+
+use ort::session::{Session, SessionInputValue};
+use ort::value::ValueType;
+
+use super::runtime::environment;
+use crate::error::{Error, Result};
+
+/// One named float tensor of a model's signature; `-1` marks a dynamic dimension.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TensorSpec {
+    pub name: String,
+    pub shape: Vec<i64>,
+}
+
+impl TensorSpec {
+    pub fn new(name: &str, shape: &[i64]) -> Self {
+        TensorSpec {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+        }
+    }
+}
+
+/// The inputs and outputs a model file must have, in order.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Signature {
+    pub inputs: Vec<TensorSpec>,
+    pub outputs: Vec<TensorSpec>,
+}
+
+impl std::fmt::Display for Signature {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let side = |specs: &[TensorSpec]| {
+            specs
+                .iter()
+                .map(|s| format!("{}{:?}", s.name, s.shape))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        write!(f, "({}) -> ({})", side(&self.inputs), side(&self.outputs))
+    }
+}
+
+/// A dense float32 tensor (row-major).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    pub shape: Vec<i64>,
+    pub data: Vec<f32>,
+}
+
+impl Tensor {
+    pub fn new(shape: Vec<i64>, data: Vec<f32>) -> Result<Tensor> {
+        let expected: i64 = shape.iter().product();
+        if shape.iter().any(|d| *d < 0) || expected as usize != data.len() {
+            return Err(Error::InvalidArgument(format!(
+                "tensor of shape {shape:?} needs {expected} values, got {}",
+                data.len()
+            )));
+        }
+        Ok(Tensor { shape, data })
+    }
+}
+
+/// A loaded ONNX model with a verified signature. `run` takes `&mut self` (ONNX Runtime's
+/// sessions are not safe to run concurrently): give each worker its own model.
+pub struct OnnxModel {
+    path: PathBuf,
+    signature: Signature,
+    session: Session,
+}
+
+/// Whether a concrete input shape fits a signature shape (`-1` takes any size).
+fn shape_fits(spec: &[i64], given: &[i64]) -> bool {
+    spec.len() == given.len() && spec.iter().zip(given).all(|(s, g)| *s == -1 || s == g)
+}
+
+fn outlet_specs(outlets: &[ort::value::Outlet]) -> std::result::Result<Vec<TensorSpec>, String> {
+    outlets
+        .iter()
+        .map(|o| match o.dtype() {
+            ValueType::Tensor { ty, shape, .. } => {
+                if *ty != ort::value::TensorElementType::Float32 {
+                    return Err(format!("{} is {ty}, expected float32", o.name()));
+                }
+                Ok(TensorSpec {
+                    name: o.name().to_string(),
+                    shape: shape.iter().copied().collect(),
+                })
+            }
+            other => Err(format!(
+                "{} is {other}, expected a float32 tensor",
+                o.name()
+            )),
+        })
+        .collect()
+}
+
+impl OnnxModel {
+    /// Loads `path` and checks it against `expected`; `intra_threads` sizes ONNX Runtime's
+    /// intra-op pool for this session.
+    pub fn load(path: &Path, expected: &Signature, intra_threads: usize) -> Result<OnnxModel> {
+        let env = environment(None)?;
+        let fail = |message: String| Error::Model {
+            path: path.to_path_buf(),
+            message,
+            expected: expected.to_string(),
+        };
+        if !path.is_file() {
+            return Err(fail("model file not found".into()));
+        }
+        let session = Session::builder(env)
+            .and_then(|b| {
+                b.with_intra_threads(intra_threads.max(1))
+                    .map_err(ort::Error::from)
+            })
+            .and_then(|mut b| b.commit_from_file(path))
+            .map_err(|e| fail(format!("ONNX Runtime cannot load it: {e}")))?;
+        let actual = Signature {
+            inputs: outlet_specs(session.inputs()).map_err(fail)?,
+            outputs: outlet_specs(session.outputs()).map_err(fail)?,
+        };
+        // Exact equality, dynamic dimensions included: a model exported with a fixed batch where
+        // a dynamic one is expected would fail later, under load, so it fails here.
+        if expected != &actual {
+            return Err(fail(format!("its signature is {actual}")));
+        }
+        Ok(OnnxModel {
+            path: path.to_path_buf(),
+            signature: actual,
+            session,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn signature(&self) -> &Signature {
+        &self.signature
+    }
+
+    /// Runs the model on `inputs` (in signature order) and returns every output in signature
+    /// order. A non-finite output value is an error: it must never become a box.
+    pub fn run(&mut self, inputs: &[Tensor]) -> Result<Vec<Tensor>> {
+        if inputs.len() != self.signature.inputs.len() {
+            return Err(Error::Inference(format!(
+                "{}: {} inputs given, the model takes {}",
+                self.path.display(),
+                inputs.len(),
+                self.signature.inputs.len()
+            )));
+        }
+        let mut feed: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = Vec::with_capacity(inputs.len());
+        for (spec, t) in self.signature.inputs.iter().zip(inputs) {
+            if !shape_fits(&spec.shape, &t.shape) {
+                return Err(Error::Inference(format!(
+                    "{}: input {} has shape {:?}, the model takes {:?}",
+                    self.path.display(),
+                    spec.name,
+                    t.shape,
+                    spec.shape
+                )));
+            }
+            let value = ort::value::Tensor::from_array((t.shape.clone(), t.data.clone()))
+                .map_err(|e| Error::Inference(format!("input {}: {e}", spec.name)))?;
+            feed.push((Cow::Owned(spec.name.clone()), value.into()));
+        }
+        let path = self.path.clone();
+        let outputs = self
+            .session
+            .run(feed)
+            .map_err(|e| Error::Inference(format!("{}: {e}", path.display())))?;
+        let mut result = Vec::with_capacity(self.signature.outputs.len());
+        for spec in &self.signature.outputs {
+            let value = outputs.get(&spec.name).ok_or_else(|| {
+                Error::Inference(format!("{}: output {} missing", path.display(), spec.name))
+            })?;
+            let (shape, data) = value.try_extract_tensor::<f32>().map_err(|e| {
+                Error::Inference(format!("{}: output {}: {e}", path.display(), spec.name))
+            })?;
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(Error::Inference(format!(
+                    "{}: output {} has a non-finite value at index {i}",
+                    path.display(),
+                    spec.name
+                )));
+            }
+            result.push(Tensor {
+                shape: shape.iter().copied().collect(),
+                data: data.to_vec(),
+            });
+        }
+        Ok(result)
+    }
+}
