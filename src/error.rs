@@ -25,6 +25,8 @@ pub enum Error {
     InvalidArgument(String),
     #[error("tracker: {0}")]
     Tracker(String),
+    #[error("server: {0}")]
+    Server(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

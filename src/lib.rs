@@ -6,6 +6,7 @@
 //! - [`sim`]: the HDL-64E scene simulator that writes KITTI tracking data.
 //! - [`tracker`]: the per-frame tracking step with pluggable proposal generators and scorers.
 //! - [`eval`]: one-pass evaluation, Success/Precision, reports.
+//! - [`server`]: the tracking service (gRPC streaming sessions + HTTP).
 
 pub mod cli;
 pub mod config;
@@ -13,6 +14,7 @@ pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod kitti;
+pub mod server;
 pub mod sim;
 pub mod stats;
 pub mod tracker;

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod serve;
 pub mod simulate;
 
 use std::path::PathBuf;
@@ -44,6 +45,8 @@ pub enum Command {
     Eval(eval::Args),
     /// Throughput benchmarks that print figures.
     Bench(bench::Args),
+    /// The tracking service: gRPC streaming sessions and HTTP (REST, health, metrics).
+    Serve(serve::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -52,5 +55,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => simulate::run(args, &config),
         Command::Eval(args) => eval::run(args, &config),
         Command::Bench(args) => bench::run(args, &config),
+        Command::Serve(args) => serve::run(args, &config),
     }
 }

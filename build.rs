@@ -1,0 +1,22 @@
+//! Generates the gRPC code of `proto/bevtrack/v1/tracker.proto` with a pure-Rust protobuf
+//! compiler (protox), so building needs no system `protoc`, and writes the descriptor set that
+//! the reflection service serves.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let proto = "proto/bevtrack/v1/tracker.proto";
+    println!("cargo:rerun-if-changed={proto}");
+    println!("cargo:rerun-if-changed=build.rs");
+    let fds = protox::compile([proto], ["proto"])?;
+    let out_dir = PathBuf::from(std::env::var("OUT_DIR")?);
+    std::fs::write(
+        out_dir.join("bevtrack_v1_descriptor.bin"),
+        prost::Message::encode_to_vec(&fds),
+    )?;
+    tonic_prost_build::configure()
+        .build_client(true)
+        .build_server(true)
+        .compile_fds(fds)?;
+    Ok(())
+}

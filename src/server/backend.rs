@@ -1,0 +1,127 @@
+//! What the service runs frames through. The serving machinery (sessions, queue, batcher,
+//! workers) only knows these traits, so an ONNX Runtime pool can replace the baseline tracker
+//! without touching it: each worker owns its own [`BackendWorker`] (an ORT session's `run`
+//! takes `&mut self`), and a batch never holds two frames of one session.
+
+use std::any::Any;
+
+use crate::geometry::{Box3, PointCloud};
+
+use super::error::ServiceError;
+use super::pending_tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
+
+/// A session's tracker state, owned by the session and lent to one worker at a time. Its
+/// concrete type belongs to the backend that created it.
+pub type SessionState = Box<dyn Any + Send>;
+
+/// The first frame of a session.
+#[derive(Debug, Clone)]
+pub struct SessionStart {
+    pub init_box: Box3,
+    pub points: PointCloud,
+    pub seed: u64,
+}
+
+/// The result of stepping one frame.
+#[derive(Debug, Clone)]
+pub struct StepResult {
+    pub pred: Box3,
+    pub score: f32,
+    /// Every candidate and its score, in proposal order.
+    pub candidates: Vec<(Box3, f32)>,
+}
+
+/// One frame of a batch, with exclusive access to its session's state.
+pub struct BatchItem<'a> {
+    pub session_id: &'a str,
+    pub state: &'a mut SessionState,
+    pub frame: &'a PointCloud,
+}
+
+/// What `/v1/models` and `bevtrack_build_info` report.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub version: String,
+    pub backend: String,
+    /// The model file's sha256; "baseline" for backends without a model file.
+    pub sha256: String,
+}
+
+pub trait TrackerBackend: Send + Sync + 'static {
+    fn model_info(&self) -> ModelInfo;
+    /// Builds a session's state from its first frame. CPU work: called on a blocking thread.
+    fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError>;
+    /// A worker for pool slot `index`; called once per worker thread at startup.
+    fn new_worker(&self, index: usize) -> Result<Box<dyn BackendWorker>, ServiceError>;
+}
+
+pub trait BackendWorker: Send {
+    /// Steps every frame of a batch and returns one result per item, in order. Items belong to
+    /// distinct sessions. Runs on a dedicated worker thread, never on the async runtime.
+    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>>;
+}
+
+/// The classical baseline: one [`SingleObjectTracker`] per session, stepped frame by frame (on
+/// a CPU a batch costs the sum of its frames anyway).
+pub struct BaselineBackend {
+    config: TrackerConfig,
+    options: TrackerOptions,
+}
+
+impl BaselineBackend {
+    pub fn new(config: TrackerConfig, options: TrackerOptions) -> Result<Self, ServiceError> {
+        // Build one tracker now so a bad configuration fails at startup, not at the first session.
+        SingleObjectTracker::new(&config, &options)?;
+        Ok(BaselineBackend { config, options })
+    }
+}
+
+impl TrackerBackend for BaselineBackend {
+    fn model_info(&self) -> ModelInfo {
+        let o = &self.options;
+        ModelInfo {
+            name: "baseline".to_string(),
+            version: format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation).to_lowercase(),
+            backend: "baseline".to_string(),
+            sha256: "baseline".to_string(),
+        }
+    }
+
+    fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
+        let mut tracker = SingleObjectTracker::new(&self.config, &self.options)?;
+        tracker.start(&start.init_box, &start.points, start.seed);
+        Ok(Box::new(tracker))
+    }
+
+    fn new_worker(&self, _index: usize) -> Result<Box<dyn BackendWorker>, ServiceError> {
+        Ok(Box::new(BaselineWorker))
+    }
+}
+
+struct BaselineWorker;
+
+impl BackendWorker for BaselineWorker {
+    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>> {
+        batch
+            .iter_mut()
+            .map(|item| {
+                let tracker = item
+                    .state
+                    .downcast_mut::<SingleObjectTracker>()
+                    .ok_or_else(|| {
+                        ServiceError::Internal(format!(
+                            "session {} holds state of another backend",
+                            item.session_id
+                        ))
+                    })?;
+                let out = tracker.step(item.frame, None)?;
+                Ok(StepResult {
+                    pred: out.pred,
+                    score: out.score,
+                    candidates: out.candidates.into_iter().zip(out.scores).collect(),
+                })
+            })
+            .collect()
+    }
+}

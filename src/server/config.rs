@@ -1,0 +1,174 @@
+//! The service's settings: every knob is a `bevtrack serve` flag with a `BEVTRACK_*` variable.
+
+use std::time::Duration;
+
+use super::pending_tracker::{Aggregation, SearchKind, TrackerOptions};
+
+pub const DEFAULT_CANDIDATES: usize = 147;
+pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;
+pub const DEFAULT_MAX_QUEUE_SIZE: usize = 256;
+pub const DEFAULT_FRAME_TIMEOUT_MS: u64 = 5_000;
+pub const DEFAULT_MAX_SESSIONS: usize = 1024;
+pub const DEFAULT_SESSION_IDLE_TIMEOUT_MS: u64 = 30_000;
+/// A full HDL-64E frame has about 120–130k points.
+pub const DEFAULT_MAX_POINTS: usize = 200_000;
+/// Above tonic's 4 MiB default: 200k points × 4 × 4 bytes is 3.2 MB, with room for JSON
+/// arrays and base64 over HTTP.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
+
+#[derive(Clone, clap::Args)]
+pub struct ServiceSettings {
+    /// Proposal generator of the baseline tracker.
+    #[arg(long, value_enum, default_value = "kalman", env = "BEVTRACK_SEARCH")]
+    pub search: SearchKind,
+    /// Candidates per frame.
+    #[arg(long, default_value_t = DEFAULT_CANDIDATES, env = "BEVTRACK_CANDIDATES")]
+    pub candidates: usize,
+    /// Model point cloud aggregation.
+    #[arg(long, value_enum, default_value = "all", env = "BEVTRACK_AGGREGATION")]
+    pub aggregation: Aggregation,
+    /// Worker threads stepping batches (default: one per CPU core).
+    #[arg(long, env = "BEVTRACK_WORKERS")]
+    pub workers: Option<usize>,
+    /// Most frames (of distinct sessions) stepped together.
+    #[arg(long, default_value_t = DEFAULT_MAX_BATCH_SIZE, env = "BEVTRACK_MAX_BATCH_SIZE")]
+    pub max_batch_size: usize,
+    /// How long the batcher waits for more frames once it has one (0: take what is queued).
+    /// On a CPU a batch costs the sum of its frames, so waiting only adds latency.
+    #[arg(long, default_value_t = 0, env = "BEVTRACK_MAX_QUEUE_DELAY_US")]
+    pub max_queue_delay_us: u64,
+    /// Frames waiting for a worker beyond which new frames are refused (RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = DEFAULT_MAX_QUEUE_SIZE, env = "BEVTRACK_MAX_QUEUE_SIZE")]
+    pub max_queue_size: usize,
+    /// A frame not stepped this long after it arrived is dropped (DEADLINE_EXCEEDED); a
+    /// shorter gRPC deadline wins.
+    #[arg(long, default_value_t = DEFAULT_FRAME_TIMEOUT_MS, env = "BEVTRACK_FRAME_TIMEOUT_MS")]
+    pub frame_timeout_ms: u64,
+    /// Sessions held at once; more are refused (RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = DEFAULT_MAX_SESSIONS, env = "BEVTRACK_MAX_SESSIONS")]
+    pub max_sessions: usize,
+    /// A session without frames for this long is evicted.
+    #[arg(long, default_value_t = DEFAULT_SESSION_IDLE_TIMEOUT_MS, env = "BEVTRACK_SESSION_IDLE_TIMEOUT_MS")]
+    pub session_idle_timeout_ms: u64,
+    /// Most points in one frame.
+    #[arg(long, default_value_t = DEFAULT_MAX_POINTS, env = "BEVTRACK_MAX_POINTS_PER_FRAME")]
+    pub max_points_per_frame: usize,
+    /// Largest gRPC message and HTTP body accepted.
+    #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES, env = "BEVTRACK_MAX_MESSAGE_BYTES")]
+    pub max_message_bytes: usize,
+    /// When set, data-plane calls need `authorization: Bearer <key>` (health and metrics
+    /// stay open).
+    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
+    /// On SIGTERM / Ctrl-C: time between readiness going off and the listeners closing, so load
+    /// balancers stop routing here first.
+    #[arg(long, default_value_t = 0, env = "BEVTRACK_DRAIN_DELAY_MS")]
+    pub drain_delay_ms: u64,
+    /// The most a shutdown may take, from the signal to exit.
+    #[arg(long, default_value_t = DEFAULT_SHUTDOWN_GRACE_MS, env = "BEVTRACK_SHUTDOWN_GRACE_MS")]
+    pub shutdown_grace_ms: u64,
+}
+
+impl std::fmt::Debug for ServiceSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServiceSettings")
+            .field("search", &self.search)
+            .field("candidates", &self.candidates)
+            .field("aggregation", &self.aggregation)
+            .field("workers", &self.workers)
+            .field("max_batch_size", &self.max_batch_size)
+            .field("max_queue_delay_us", &self.max_queue_delay_us)
+            .field("max_queue_size", &self.max_queue_size)
+            .field("frame_timeout_ms", &self.frame_timeout_ms)
+            .field("max_sessions", &self.max_sessions)
+            .field("session_idle_timeout_ms", &self.session_idle_timeout_ms)
+            .field("max_points_per_frame", &self.max_points_per_frame)
+            .field("max_message_bytes", &self.max_message_bytes)
+            .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
+            .field("drain_delay_ms", &self.drain_delay_ms)
+            .field("shutdown_grace_ms", &self.shutdown_grace_ms)
+            .finish()
+    }
+}
+
+impl Default for ServiceSettings {
+    fn default() -> Self {
+        ServiceSettings {
+            search: SearchKind::Kalman,
+            candidates: DEFAULT_CANDIDATES,
+            aggregation: Aggregation::All,
+            workers: None,
+            max_batch_size: DEFAULT_MAX_BATCH_SIZE,
+            max_queue_delay_us: 0,
+            max_queue_size: DEFAULT_MAX_QUEUE_SIZE,
+            frame_timeout_ms: DEFAULT_FRAME_TIMEOUT_MS,
+            max_sessions: DEFAULT_MAX_SESSIONS,
+            session_idle_timeout_ms: DEFAULT_SESSION_IDLE_TIMEOUT_MS,
+            max_points_per_frame: DEFAULT_MAX_POINTS,
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            api_key: None,
+            drain_delay_ms: 0,
+            shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
+        }
+    }
+}
+
+impl ServiceSettings {
+    pub fn tracker_options(&self) -> TrackerOptions {
+        TrackerOptions {
+            search: self.search,
+            candidates: self.candidates,
+            aggregation: self.aggregation,
+        }
+    }
+
+    pub fn workers(&self) -> usize {
+        self.workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1)
+    }
+
+    pub fn frame_timeout(&self) -> Duration {
+        Duration::from_millis(self.frame_timeout_ms)
+    }
+
+    pub fn session_idle_timeout(&self) -> Duration {
+        Duration::from_millis(self.session_idle_timeout_ms)
+    }
+
+    /// Rejects settings the server cannot run with, naming the flag.
+    pub fn validate(&self) -> crate::Result<()> {
+        let positive = [
+            ("--candidates", self.candidates),
+            ("--max-batch-size", self.max_batch_size),
+            ("--max-queue-size", self.max_queue_size),
+            ("--max-sessions", self.max_sessions),
+            ("--max-points-per-frame", self.max_points_per_frame),
+            ("--max-message-bytes", self.max_message_bytes),
+        ];
+        for (flag, v) in positive {
+            if v == 0 {
+                return Err(crate::Error::InvalidArgument(format!(
+                    "{flag} must be positive"
+                )));
+            }
+        }
+        if self.workers == Some(0) {
+            return Err(crate::Error::InvalidArgument(
+                "--workers must be positive".into(),
+            ));
+        }
+        if self.session_idle_timeout_ms == 0 || self.frame_timeout_ms == 0 {
+            return Err(crate::Error::InvalidArgument(
+                "--session-idle-timeout-ms and --frame-timeout-ms must be positive".into(),
+            ));
+        }
+        if self.api_key.as_deref() == Some("") {
+            return Err(crate::Error::InvalidArgument(
+                "--api-key / BEVTRACK_API_KEY is set but empty".into(),
+            ));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,465 @@
+//! The gRPC transport: the `bevtrack.v1.Tracker` service over [`Service`], and the Bearer
+//! API-key interceptor.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::geometry::Box3;
+use crate::kitti::ObjectClass;
+
+use super::error::ServiceError;
+use super::input::{PointLimits, decode_packed, validate_box, validate_session_id};
+use super::proto::{self, track_request};
+use super::service::{FrameInput, Service, StartInput};
+use super::session::{Session, TrackReply};
+
+pub struct TrackerService {
+    svc: Arc<Service>,
+}
+
+impl TrackerService {
+    pub fn new(svc: Arc<Service>) -> TrackerService {
+        TrackerService { svc }
+    }
+}
+
+pub fn box_to_proto(b: &Box3) -> proto::Box3D {
+    proto::Box3D {
+        x: b.x,
+        y: b.y,
+        z: b.z,
+        l: b.l,
+        w: b.w,
+        h: b.h,
+        yaw: b.yaw,
+    }
+}
+
+fn box_from_proto(field: &str, b: Option<proto::Box3D>) -> Result<Box3, ServiceError> {
+    let b = b.ok_or_else(|| ServiceError::InvalidArgument(format!("{field} is missing")))?;
+    validate_box(field, Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw))
+}
+
+fn points_from_proto(
+    field: &str,
+    p: Option<proto::PointCloud>,
+    limits: PointLimits,
+) -> Result<crate::geometry::PointCloud, ServiceError> {
+    let p = p.ok_or_else(|| ServiceError::InvalidArgument(format!("{field} is missing")))?;
+    decode_packed(field, &p.data, p.num_points, p.point_dim, limits)
+}
+
+pub fn parse_class(field: &str, text: &str) -> Result<Option<ObjectClass>, ServiceError> {
+    if text.is_empty() {
+        return Ok(None);
+    }
+    text.parse::<ObjectClass>().map(Some).map_err(|_| {
+        ServiceError::InvalidArgument(format!(
+            "{field} {text:?} is not a KITTI class (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, Misc)"
+        ))
+    })
+}
+
+fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, ServiceError> {
+    let session_id = if s.session_id.is_empty() {
+        None
+    } else {
+        validate_session_id(&s.session_id)?;
+        Some(s.session_id)
+    };
+    Ok(StartInput {
+        session_id,
+        class: parse_class("start.object_class", &s.object_class)?,
+        init_box: box_from_proto("start.init_box", s.init_box)?,
+        points: points_from_proto("start.init_points", s.init_points, limits)?,
+        seed: s.seed,
+        top_k: s.top_k,
+    })
+}
+
+fn frame_from_proto(
+    f: proto::Frame,
+    top_k: Option<u32>,
+    limits: PointLimits,
+) -> Result<FrameInput, ServiceError> {
+    Ok(FrameInput {
+        seq: f.seq,
+        timestamp_us: f.timestamp_us,
+        points: points_from_proto("frame.points", f.points, limits)?,
+        top_k,
+    })
+}
+
+fn duration_us(d: Duration) -> u64 {
+    u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
+}
+
+pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
+    proto::TrackResponse {
+        session_id: r.session_id.to_string(),
+        seq: r.seq,
+        timestamp_us: r.timestamp_us,
+        r#box: Some(box_to_proto(&r.pred)),
+        score: r.score,
+        candidates: r
+            .candidates
+            .iter()
+            .map(|(b, s)| proto::Candidate {
+                r#box: Some(box_to_proto(b)),
+                score: *s,
+            })
+            .collect(),
+        timing: Some(proto::Timing {
+            queue_us: duration_us(r.timing.queue),
+            inference_us: duration_us(r.timing.inference),
+            total_us: duration_us(r.timing.total),
+        }),
+        batch_size: r.batch_size,
+        error: None,
+    }
+}
+
+fn error_response(session_id: &str, seq: u64, e: &ServiceError) -> proto::TrackResponse {
+    proto::TrackResponse {
+        session_id: session_id.to_string(),
+        seq,
+        error: Some(proto::FrameError {
+            code: e.grpc_code() as i32,
+            message: e.to_string(),
+        }),
+        ..Default::default()
+    }
+}
+
+pub fn session_info(s: &Session) -> proto::SessionInfo {
+    let summary = s.summary();
+    proto::SessionInfo {
+        session_id: s.id.to_string(),
+        object_class: s.class.map(|c| c.as_str().to_string()).unwrap_or_default(),
+        last_seq: summary.last_seq,
+        last_box: Some(box_to_proto(&summary.last_box)),
+        last_score: summary.last_score,
+        frames: summary.frames,
+        idle_seconds: summary.last_active.elapsed().as_secs_f64(),
+        seed: s.seed,
+        top_k: s.top_k,
+    }
+}
+
+/// The client's deadline from the `grpc-timeout` header ("<digits><H|M|S|m|u|n>").
+fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> Option<Instant> {
+    let text = metadata.get("grpc-timeout")?.to_str().ok()?;
+    let (digits, unit) = text.split_at(text.len().checked_sub(1)?);
+    let n: u64 = digits.parse().ok()?;
+    let d = match unit {
+        "H" => Duration::from_secs(n.saturating_mul(3600)),
+        "M" => Duration::from_secs(n.saturating_mul(60)),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    };
+    received.checked_add(d)
+}
+
+type ResponseStream =
+    Pin<Box<dyn tokio_stream::Stream<Item = Result<proto::TrackResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl proto::tracker_server::Tracker for TrackerService {
+    type TrackStream = ResponseStream;
+
+    async fn track(
+        &self,
+        request: Request<Streaming<proto::TrackRequest>>,
+    ) -> Result<Response<Self::TrackStream>, Status> {
+        let inbound = request.into_inner();
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(run_stream(self.svc.clone(), inbound, tx));
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn create_session(
+        &self,
+        request: Request<proto::CreateSessionRequest>,
+    ) -> Result<Response<proto::SessionInfo>, Status> {
+        let start = request
+            .into_inner()
+            .start
+            .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
+        let input = start_from_proto(start, self.svc.limits())?;
+        let session = self.svc.create_session(input).await?;
+        Ok(Response::new(session_info(&session)))
+    }
+
+    async fn track_frame(
+        &self,
+        request: Request<proto::TrackFrameRequest>,
+    ) -> Result<Response<proto::TrackResponse>, Status> {
+        let received = Instant::now();
+        let deadline = grpc_deadline(request.metadata(), received);
+        let req = request.into_inner();
+        let session = self.svc.session(&req.session_id);
+        let input = req
+            .frame
+            .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))
+            .and_then(|f| frame_from_proto(f, req.top_k, self.svc.limits()));
+        let reply = self.svc.track(session, input, received, deadline).await?;
+        Ok(Response::new(reply_to_proto(&reply)))
+    }
+
+    async fn get_session(
+        &self,
+        request: Request<proto::GetSessionRequest>,
+    ) -> Result<Response<proto::SessionInfo>, Status> {
+        let session = self.svc.session(&request.into_inner().session_id)?;
+        Ok(Response::new(session_info(&session)))
+    }
+
+    async fn list_sessions(
+        &self,
+        _request: Request<proto::ListSessionsRequest>,
+    ) -> Result<Response<proto::ListSessionsResponse>, Status> {
+        let sessions = self
+            .svc
+            .sessions()
+            .iter()
+            .map(|s| session_info(s))
+            .collect();
+        Ok(Response::new(proto::ListSessionsResponse { sessions }))
+    }
+
+    async fn close_session(
+        &self,
+        request: Request<proto::CloseSessionRequest>,
+    ) -> Result<Response<proto::SessionInfo>, Status> {
+        let session = self.svc.close_session(&request.into_inner().session_id)?;
+        Ok(Response::new(session_info(&session)))
+    }
+}
+
+fn draining_status() -> Status {
+    ServiceError::Unavailable(
+        "the server is draining; resume the session on another server (start with resume = true)"
+            .to_string(),
+    )
+    .into()
+}
+
+/// Waits until the drain starts (forever if the sender is gone).
+async fn drained(rx: &mut tokio::sync::watch::Receiver<bool>) {
+    if rx.wait_for(|d| *d).await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
+/// Opens (or resumes) the stream's session from its first message.
+async fn open_stream_session(
+    svc: &Service,
+    first: Result<Option<proto::TrackRequest>, Status>,
+) -> Result<Option<(Arc<Session>, TrackReply)>, Status> {
+    let start = match first? {
+        None => return Ok(None),
+        Some(proto::TrackRequest {
+            kind: Some(track_request::Kind::Start(start)),
+        }) => start,
+        Some(_) => {
+            return Err(ServiceError::InvalidArgument(
+                "the first message of a Track stream must be `start`".to_string(),
+            )
+            .into());
+        }
+    };
+    if start.resume {
+        if svc.is_draining() {
+            return Err(draining_status());
+        }
+        let session = svc.session(&start.session_id)?;
+        session.touch();
+        let reply = session.last_reply().await;
+        return Ok(Some((session, reply)));
+    }
+    let input = start_from_proto(start, svc.limits())?;
+    let session = svc.create_session(input).await?;
+    let reply = session.last_reply().await;
+    Ok(Some((session, reply)))
+}
+
+type Outbound = mpsc::Sender<Result<proto::TrackResponse, Status>>;
+
+async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackRequest>, tx: Outbound) {
+    let mut drain = svc.drain_signal();
+    let first = tokio::select! {
+        _ = drained(&mut drain) => {
+            let _ = tx.send(Err(draining_status())).await;
+            return;
+        }
+        m = inbound.message() => m,
+    };
+    let (session, start_reply) = match open_stream_session(&svc, first).await {
+        Ok(Some(opened)) => opened,
+        Ok(None) => return,
+        Err(status) => {
+            let _ = tx.send(Err(status)).await;
+            return;
+        }
+    };
+    let id = session.id.clone();
+    drop(session);
+    if tx.send(Ok(reply_to_proto(&start_reply))).await.is_err() {
+        return;
+    }
+    loop {
+        // A frame already being tracked finishes before the drain ends the stream.
+        let message = tokio::select! {
+            biased;
+            _ = drained(&mut drain) => {
+                let _ = tx.send(Err(draining_status())).await;
+                return;
+            }
+            m = inbound.message() => m,
+        };
+        let received = Instant::now();
+        let frame = match message {
+            Ok(Some(proto::TrackRequest {
+                kind: Some(track_request::Kind::Frame(frame)),
+            })) => frame,
+            Ok(Some(proto::TrackRequest {
+                kind: Some(track_request::Kind::End(_)),
+            }))
+            | Ok(None) => {
+                // End message or half-close: the client is done with the session.
+                let _ = svc.close_session(&id);
+                return;
+            }
+            Ok(Some(other)) => {
+                let what = if other.kind.is_some() {
+                    "a second `start`"
+                } else {
+                    "an empty message"
+                };
+                let e = ServiceError::InvalidArgument(format!(
+                    "unexpected {what} on the stream of session {id:?}; send `frame` or `end`"
+                ));
+                if tx.send(Ok(error_response(&id, 0, &e))).await.is_err() {
+                    return;
+                }
+                continue;
+            }
+            Err(status) => {
+                // The client went away; the session stays until it is resumed or idles out.
+                tracing::debug!(session = %id, %status, "track stream broke");
+                return;
+            }
+        };
+        let seq = frame.seq;
+        let input = frame_from_proto(frame, None, svc.limits());
+        let response = match svc.track(svc.session(&id), input, received, None).await {
+            Ok(reply) => Ok(reply_to_proto(&reply)),
+            Err(e) if e.is_recoverable_in_stream() => Ok(error_response(&id, seq, &e)),
+            Err(e) => Err(Status::from(e)),
+        };
+        let fatal = response.is_err();
+        if tx.send(response).await.is_err() || fatal {
+            return;
+        }
+    }
+}
+
+/// Checks `authorization: Bearer <key>` when an API key is configured.
+#[derive(Clone)]
+pub struct ApiKeyCheck {
+    key: Option<Arc<str>>,
+}
+
+impl ApiKeyCheck {
+    pub fn new(key: Option<&str>) -> ApiKeyCheck {
+        ApiKeyCheck {
+            key: key.map(Arc::from),
+        }
+    }
+
+    /// Whether an `authorization` header value grants access.
+    pub fn allows(&self, header: Option<&str>) -> bool {
+        let Some(key) = &self.key else { return true };
+        let Some(token) = header.and_then(|h| h.strip_prefix("Bearer ")) else {
+            return false;
+        };
+        constant_time_eq(token.as_bytes(), key.as_bytes())
+    }
+}
+
+/// Equality whose time does not depend on where the inputs first differ.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+impl tonic::service::Interceptor for ApiKeyCheck {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        let header = request
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok());
+        if self.allows(header) {
+            Ok(request)
+        } else {
+            Err(ServiceError::Unauthenticated(
+                "missing or wrong API key: send `authorization: Bearer <key>`".to_string(),
+            )
+            .into())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grpc_timeout_header_parses_every_unit() {
+        let now = Instant::now();
+        let mut md = tonic::metadata::MetadataMap::new();
+        for (text, expect) in [
+            ("5S", Duration::from_secs(5)),
+            ("250m", Duration::from_millis(250)),
+            ("2M", Duration::from_secs(120)),
+            ("1H", Duration::from_secs(3600)),
+            ("700u", Duration::from_micros(700)),
+            ("9n", Duration::from_nanos(9)),
+        ] {
+            md.insert("grpc-timeout", text.parse().unwrap());
+            assert_eq!(grpc_deadline(&md, now), Some(now + expect), "{text}");
+        }
+        md.insert("grpc-timeout", "5x".parse().unwrap());
+        assert_eq!(grpc_deadline(&md, now), None);
+    }
+
+    #[test]
+    fn api_key_check() {
+        let open = ApiKeyCheck::new(None);
+        assert!(open.allows(None));
+        let locked = ApiKeyCheck::new(Some("s3cret"));
+        assert!(locked.allows(Some("Bearer s3cret")));
+        assert!(!locked.allows(Some("Bearer s3cret2")));
+        assert!(!locked.allows(Some("s3cret")));
+        assert!(!locked.allows(None));
+    }
+
+    #[test]
+    fn service_name_matches_the_proto() {
+        use tonic::server::NamedService;
+        assert_eq!(
+            <proto::tracker_server::TrackerServer<TrackerService> as NamedService>::NAME,
+            super::super::service::TRACKER_SERVICE
+        );
+    }
+}

@@ -1,0 +1,230 @@
+//! Decoding and validating what clients send: packed little-endian f32 points, JSON point rows,
+//! boxes. Every rejection names the field and what was wrong with it.
+
+use crate::geometry::{Box3, PointCloud};
+
+use super::error::ServiceError;
+
+/// Bounds on one frame's points.
+#[derive(Debug, Clone, Copy)]
+pub struct PointLimits {
+    pub max_points: usize,
+}
+
+fn check_count_and_dim(
+    field: &str,
+    num_points: u64,
+    point_dim: u64,
+    limits: PointLimits,
+) -> Result<(usize, usize), ServiceError> {
+    if point_dim != 3 && point_dim != 4 {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field}.point_dim must be 3 (x, y, z) or 4 (x, y, z, intensity), got {point_dim}"
+        )));
+    }
+    if num_points == 0 {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field} is empty (num_points = 0); send at least one point"
+        )));
+    }
+    if num_points > limits.max_points as u64 {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field} has {num_points} points, more than the server's limit of {}",
+            limits.max_points
+        )));
+    }
+    Ok((num_points as usize, point_dim as usize))
+}
+
+fn check_finite(field: &str, index: usize, p: &[f32]) -> Result<(), ServiceError> {
+    const AXES: [&str; 4] = ["x", "y", "z", "intensity"];
+    for (axis, v) in AXES.iter().zip(p) {
+        if !v.is_finite() {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}: point {index} has a non-finite {axis} ({v})"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Points from `num_points` rows of `point_dim` little-endian f32 (x, y, z[, intensity]);
+/// intensity is 0 when `point_dim` is 3.
+pub fn decode_packed(
+    field: &str,
+    data: &[u8],
+    num_points: u32,
+    point_dim: u32,
+    limits: PointLimits,
+) -> Result<PointCloud, ServiceError> {
+    let (n, dim) = check_count_and_dim(field, num_points.into(), point_dim.into(), limits)?;
+    let expected = n * dim * 4;
+    if data.len() != expected {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field}.data has {} bytes but num_points × point_dim × 4 = {n} × {dim} × 4 = {expected}",
+            data.len()
+        )));
+    }
+    let mut points = Vec::with_capacity(n);
+    for (i, row) in data.chunks_exact(dim * 4).enumerate() {
+        let mut p = [0f32; 4];
+        for (v, bytes) in p.iter_mut().zip(row.chunks_exact(4)) {
+            *v = f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+        }
+        check_finite(field, i, &p[..dim])?;
+        points.push(p);
+    }
+    Ok(PointCloud { points })
+}
+
+/// Points from JSON rows `[[x, y, z(, intensity)], ...]`; every row must have the same length.
+pub fn decode_rows(
+    field: &str,
+    rows: &[Vec<f64>],
+    limits: PointLimits,
+) -> Result<PointCloud, ServiceError> {
+    let dim = rows.first().map_or(3, Vec::len);
+    let (_, dim) = check_count_and_dim(field, rows.len() as u64, dim as u64, limits)?;
+    let mut points = Vec::with_capacity(rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        if row.len() != dim {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}: point {i} has {} values but point 0 has {dim}",
+                row.len()
+            )));
+        }
+        let mut p = [0f32; 4];
+        for (v, x) in p.iter_mut().zip(row) {
+            *v = *x as f32;
+        }
+        check_finite(field, i, &p[..dim])?;
+        points.push(p);
+    }
+    Ok(PointCloud { points })
+}
+
+/// Packs points as little-endian f32 rows of `dim` values (the wire format clients send).
+pub fn encode_packed(points: &[[f32; 4]], dim: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(points.len() * dim * 4);
+    for p in points {
+        for v in &p[..dim] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// A box whose coordinates are finite and whose size is positive.
+pub fn validate_box(field: &str, b: Box3) -> Result<Box3, ServiceError> {
+    let values = [
+        ("x", b.x),
+        ("y", b.y),
+        ("z", b.z),
+        ("l", b.l),
+        ("w", b.w),
+        ("h", b.h),
+        ("yaw", b.yaw),
+    ];
+    for (name, v) in values {
+        if !v.is_finite() {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}.{name} is not finite ({v})"
+            )));
+        }
+    }
+    for (name, v) in [("l", b.l), ("w", b.w), ("h", b.h)] {
+        if v <= 0.0 {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}.{name} must be positive, got {v}"
+            )));
+        }
+    }
+    Ok(b)
+}
+
+/// A client-chosen session id: non-empty printable ASCII without spaces, at most 128 bytes (it
+/// travels in URLs and `x-session-id` headers).
+pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
+    let ok_char = |c: char| c.is_ascii_graphic() && c != '/';
+    if id.is_empty() || id.len() > 128 || !id.chars().all(ok_char) {
+        return Err(ServiceError::InvalidArgument(format!(
+            "session_id {id:?} must be 1 to 128 printable ASCII characters without spaces or '/'"
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: PointLimits = PointLimits { max_points: 10 };
+
+    fn err(r: Result<PointCloud, ServiceError>) -> String {
+        match r {
+            Err(ServiceError::InvalidArgument(m)) => m,
+            other => panic!("expected InvalidArgument, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn packed_roundtrip_dim3_and_dim4() {
+        let pts = vec![[1.0, 2.0, 3.0, 0.5], [-4.0, 5.5, 6.0, 0.25]];
+        let four = decode_packed("p", &encode_packed(&pts, 4), 2, 4, LIMITS).unwrap();
+        assert_eq!(four.points, pts);
+        let three = decode_packed("p", &encode_packed(&pts, 3), 2, 3, LIMITS).unwrap();
+        assert_eq!(three.points[1], [-4.0, 5.5, 6.0, 0.0]);
+    }
+
+    #[test]
+    fn packed_rejections_name_the_problem() {
+        let pts = vec![[1.0, 2.0, 3.0, 0.5]];
+        let bytes = encode_packed(&pts, 4);
+        assert!(err(decode_packed("frame.points", &bytes, 2, 4, LIMITS)).contains("16 bytes"));
+        assert!(err(decode_packed("frame.points", &bytes, 1, 5, LIMITS)).contains("point_dim"));
+        assert!(err(decode_packed("frame.points", &[], 0, 4, LIMITS)).contains("empty"));
+        let many = encode_packed(&vec![[0.0; 4]; 11], 3);
+        assert!(err(decode_packed("frame.points", &many, 11, 3, LIMITS)).contains("limit of 10"));
+        let nan = encode_packed(&[[1.0, f32::NAN, 0.0, 0.0]], 4);
+        let m = err(decode_packed("frame.points", &nan, 1, 4, LIMITS));
+        assert!(m.contains("point 0") && m.contains("non-finite y"), "{m}");
+        let inf = encode_packed(&[[0.0, 0.0, 0.0, f32::INFINITY]], 4);
+        assert!(err(decode_packed("f", &inf, 1, 4, LIMITS)).contains("intensity"));
+    }
+
+    #[test]
+    fn rows_need_a_consistent_dim() {
+        let ok = decode_rows("p", &[vec![1.0, 2.0, 3.0], vec![4.0, 5.0, 6.0]], LIMITS).unwrap();
+        assert_eq!(ok.points.len(), 2);
+        let m = err(decode_rows(
+            "p",
+            &[vec![1.0, 2.0, 3.0], vec![4.0, 5.0]],
+            LIMITS,
+        ));
+        assert!(m.contains("point 1 has 2 values"), "{m}");
+        assert!(err(decode_rows("p", &[vec![1.0, 2.0]], LIMITS)).contains("point_dim"));
+        assert!(err(decode_rows("p", &[], LIMITS)).contains("empty"));
+    }
+
+    #[test]
+    fn boxes_need_positive_size() {
+        let good = Box3::new([1.0, 2.0, 3.0], [4.0, 1.7, 1.5], 0.1);
+        assert!(validate_box("b", good).is_ok());
+        let flat = Box3::new([1.0, 2.0, 3.0], [4.0, 0.0, 1.5], 0.1);
+        match validate_box("start.init_box", flat) {
+            Err(ServiceError::InvalidArgument(m)) => assert!(m.contains("init_box.w"), "{m}"),
+            other => panic!("{other:?}"),
+        }
+        let nan = Box3::new([f64::NAN, 2.0, 3.0], [4.0, 1.0, 1.5], 0.1);
+        assert!(validate_box("b", nan).is_err());
+    }
+
+    #[test]
+    fn session_ids_are_url_safe() {
+        assert!(validate_session_id("car-0007_a").is_ok());
+        assert!(validate_session_id("").is_err());
+        assert!(validate_session_id("a b").is_err());
+        assert!(validate_session_id("a/b").is_err());
+        assert!(validate_session_id(&"x".repeat(129)).is_err());
+    }
+}

@@ -1,0 +1,394 @@
+//! The service's Prometheus metrics, rendered as text exposition format at `/metrics`.
+//!
+//! A small per-server registry instead of the `metrics` crate's process-global recorder: several
+//! servers in one process (the integration tests) must not share counters. Names follow
+//! serving-notes §5.6 with the `bevtrack_` prefix; no label ever carries a session id.
+
+use std::fmt::Write as _;
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+use std::time::Duration;
+
+#[derive(Debug, Default)]
+pub struct Counter(AtomicU64);
+
+impl Counter {
+    pub fn inc(&self) {
+        self.add(1);
+    }
+    pub fn add(&self, n: u64) {
+        self.0.fetch_add(n, Ordering::Relaxed);
+    }
+    pub fn get(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct Gauge(AtomicI64);
+
+impl Gauge {
+    pub fn inc(&self) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+    }
+    pub fn dec(&self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+    pub fn sub(&self, n: i64) {
+        self.0.fetch_sub(n, Ordering::Relaxed);
+    }
+    pub fn set(&self, v: i64) {
+        self.0.store(v, Ordering::Relaxed);
+    }
+    pub fn get(&self) -> i64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// A cumulative histogram with fixed upper bounds (plus +Inf).
+#[derive(Debug)]
+pub struct Histogram {
+    bounds: Vec<f64>,
+    /// Per-bucket (non-cumulative) counts; the last one is +Inf.
+    counts: Vec<AtomicU64>,
+    sum_bits: AtomicU64,
+    count: AtomicU64,
+}
+
+impl Histogram {
+    pub fn new(bounds: &[f64]) -> Histogram {
+        Histogram {
+            bounds: bounds.to_vec(),
+            counts: (0..=bounds.len()).map(|_| AtomicU64::new(0)).collect(),
+            sum_bits: AtomicU64::new(0f64.to_bits()),
+            count: AtomicU64::new(0),
+        }
+    }
+
+    pub fn observe(&self, v: f64) {
+        let i = self
+            .bounds
+            .iter()
+            .position(|b| v <= *b)
+            .unwrap_or(self.bounds.len());
+        self.counts[i].fetch_add(1, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+        // No atomic f64 add: retry a compare-exchange on the bit pattern.
+        let mut old = self.sum_bits.load(Ordering::Relaxed);
+        loop {
+            let new = (f64::from_bits(old) + v).to_bits();
+            match self.sum_bits.compare_exchange_weak(
+                old,
+                new,
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => break,
+                Err(current) => old = current,
+            }
+        }
+    }
+
+    pub fn observe_duration(&self, d: Duration) {
+        self.observe(d.as_secs_f64());
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    fn render(&self, out: &mut String, name: &str, help: &str) {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} histogram");
+        let mut cumulative = 0;
+        for (bound, c) in self.bounds.iter().zip(&self.counts) {
+            cumulative += c.load(Ordering::Relaxed);
+            let _ = writeln!(out, "{name}_bucket{{le=\"{bound}\"}} {cumulative}");
+        }
+        cumulative += self.counts[self.bounds.len()].load(Ordering::Relaxed);
+        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {cumulative}");
+        let sum = f64::from_bits(self.sum_bits.load(Ordering::Relaxed));
+        let _ = writeln!(out, "{name}_sum {sum}\n{name}_count {cumulative}");
+    }
+}
+
+/// What happened to one frame request (the `outcome` label of `bevtrack_frames_total`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Ok,
+    /// A duplicate seq answered from the last response.
+    Replayed,
+    Invalid,
+    NotFound,
+    OutOfOrder,
+    Overloaded,
+    Deadline,
+    Unavailable,
+    Error,
+}
+
+impl Outcome {
+    pub const ALL: [Outcome; 9] = [
+        Outcome::Ok,
+        Outcome::Replayed,
+        Outcome::Invalid,
+        Outcome::NotFound,
+        Outcome::OutOfOrder,
+        Outcome::Overloaded,
+        Outcome::Deadline,
+        Outcome::Unavailable,
+        Outcome::Error,
+    ];
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Outcome::Ok => "ok",
+            Outcome::Replayed => "replayed",
+            Outcome::Invalid => "invalid",
+            Outcome::NotFound => "not_found",
+            Outcome::OutOfOrder => "out_of_order",
+            Outcome::Overloaded => "overloaded",
+            Outcome::Deadline => "deadline",
+            Outcome::Unavailable => "unavailable",
+            Outcome::Error => "error",
+        }
+    }
+
+    pub fn of_error(e: &super::error::ServiceError) -> Outcome {
+        use super::error::ServiceError as E;
+        match e {
+            E::InvalidArgument(_) => Outcome::Invalid,
+            E::NotFound(_) => Outcome::NotFound,
+            E::FailedPrecondition(_) | E::AlreadyExists(_) => Outcome::OutOfOrder,
+            E::Overloaded { .. } => Outcome::Overloaded,
+            E::DeadlineExceeded(_) => Outcome::Deadline,
+            E::Unavailable(_) => Outcome::Unavailable,
+            E::Unauthenticated(_) | E::Internal(_) => Outcome::Error,
+        }
+    }
+}
+
+/// Latency buckets (seconds): 0.5 ms to 10 s, roughly ×2–2.5 apart.
+const LATENCY_BUCKETS: [f64; 14] = [
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0,
+];
+const BATCH_BUCKETS: [f64; 8] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0];
+
+/// Every metric of one server.
+#[derive(Debug)]
+pub struct Metrics {
+    frames: [Counter; Outcome::ALL.len()],
+    /// From a frame's arrival to its response.
+    pub frame_seconds: Histogram,
+    /// Decoding and validating a frame's points.
+    pub decode_seconds: Histogram,
+    /// Waiting in the queue and the batcher.
+    pub queue_seconds: Histogram,
+    /// One batch's tracker step.
+    pub inference_seconds: Histogram,
+    pub batch_size: Histogram,
+    /// Frames stepped (Triton's inference count) and batches executed (execution count):
+    /// their ratio is the mean batch size.
+    pub inference_count: Counter,
+    pub execution_count: Counter,
+    pub queue_depth: Gauge,
+    pub workers_busy: Gauge,
+    pub sessions_active: Gauge,
+    pub sessions_started: Counter,
+    pub sessions_closed: Counter,
+    pub sessions_evicted_idle: Counter,
+    pub sessions_evicted_drain: Counter,
+    /// New sessions refused because the server holds `max_sessions`.
+    pub sessions_rejected: Counter,
+    build_info: Vec<(&'static str, String)>,
+}
+
+impl Metrics {
+    pub fn new(backend: &str, model_version: &str) -> Metrics {
+        Metrics {
+            frames: Default::default(),
+            frame_seconds: Histogram::new(&LATENCY_BUCKETS),
+            decode_seconds: Histogram::new(&LATENCY_BUCKETS),
+            queue_seconds: Histogram::new(&LATENCY_BUCKETS),
+            inference_seconds: Histogram::new(&LATENCY_BUCKETS),
+            batch_size: Histogram::new(&BATCH_BUCKETS),
+            inference_count: Counter::default(),
+            execution_count: Counter::default(),
+            queue_depth: Gauge::default(),
+            workers_busy: Gauge::default(),
+            sessions_active: Gauge::default(),
+            sessions_started: Counter::default(),
+            sessions_closed: Counter::default(),
+            sessions_evicted_idle: Counter::default(),
+            sessions_evicted_drain: Counter::default(),
+            sessions_rejected: Counter::default(),
+            build_info: vec![
+                ("version", env!("CARGO_PKG_VERSION").to_string()),
+                ("backend", backend.to_string()),
+                ("model_version", model_version.to_string()),
+            ],
+        }
+    }
+
+    pub fn frame(&self, outcome: Outcome) -> &Counter {
+        let i = Outcome::ALL
+            .iter()
+            .position(|o| *o == outcome)
+            .unwrap_or(Outcome::ALL.len() - 1);
+        &self.frames[i]
+    }
+
+    /// The Prometheus text exposition (format 0.0.4).
+    pub fn render(&self) -> String {
+        let mut out = String::with_capacity(8 * 1024);
+        let counter = |out: &mut String, name: &str, help: &str, v: u64| {
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
+            );
+        };
+        let gauge = |out: &mut String, name: &str, help: &str, v: i64| {
+            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
+        };
+
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_frames_total Frame requests by outcome.\n# TYPE bevtrack_frames_total counter"
+        );
+        for (o, c) in Outcome::ALL.iter().zip(&self.frames) {
+            let _ = writeln!(
+                out,
+                "bevtrack_frames_total{{outcome=\"{}\"}} {}",
+                o.label(),
+                c.get()
+            );
+        }
+        self.frame_seconds.render(
+            &mut out,
+            "bevtrack_frame_duration_seconds",
+            "From a frame's arrival to its response.",
+        );
+        self.decode_seconds.render(
+            &mut out,
+            "bevtrack_decode_duration_seconds",
+            "Decoding and validating a frame's points.",
+        );
+        self.queue_seconds.render(
+            &mut out,
+            "bevtrack_queue_duration_seconds",
+            "Time a frame waited in the queue and the batcher.",
+        );
+        self.inference_seconds.render(
+            &mut out,
+            "bevtrack_inference_duration_seconds",
+            "Time one batch spent in the tracker step.",
+        );
+        self.batch_size.render(
+            &mut out,
+            "bevtrack_batch_size",
+            "Frames per executed batch.",
+        );
+        counter(
+            &mut out,
+            "bevtrack_inference_count_total",
+            "Frames stepped by the tracker.",
+            self.inference_count.get(),
+        );
+        counter(
+            &mut out,
+            "bevtrack_execution_count_total",
+            "Batches executed (inference count / execution count = mean batch size).",
+            self.execution_count.get(),
+        );
+        gauge(
+            &mut out,
+            "bevtrack_queue_depth",
+            "Frames waiting for a worker.",
+            self.queue_depth.get(),
+        );
+        gauge(
+            &mut out,
+            "bevtrack_workers_busy",
+            "Workers stepping a batch now.",
+            self.workers_busy.get(),
+        );
+        gauge(
+            &mut out,
+            "bevtrack_sessions_active",
+            "Open tracking sessions.",
+            self.sessions_active.get(),
+        );
+        counter(
+            &mut out,
+            "bevtrack_sessions_started_total",
+            "Sessions created.",
+            self.sessions_started.get(),
+        );
+        counter(
+            &mut out,
+            "bevtrack_sessions_closed_total",
+            "Sessions closed by their client.",
+            self.sessions_closed.get(),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_sessions_evicted_total Sessions removed by the server.\n# TYPE bevtrack_sessions_evicted_total counter\nbevtrack_sessions_evicted_total{{reason=\"idle\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"drain\"}} {}",
+            self.sessions_evicted_idle.get(),
+            self.sessions_evicted_drain.get()
+        );
+        counter(
+            &mut out,
+            "bevtrack_sessions_rejected_total",
+            "New sessions refused at max_sessions.",
+            self.sessions_rejected.get(),
+        );
+        let labels = self
+            .build_info
+            .iter()
+            .map(|(k, v)| format!("{k}=\"{}\"", escape_label(v)))
+            .collect::<Vec<_>>()
+            .join(",");
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_build_info Build and model metadata.\n# TYPE bevtrack_build_info gauge\nbevtrack_build_info{{{labels}}} 1"
+        );
+        out
+    }
+}
+
+fn escape_label(v: &str) -> String {
+    v.replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_buckets_are_cumulative() {
+        let h = Histogram::new(&[1.0, 2.0]);
+        for v in [0.5, 1.0, 1.5, 3.0] {
+            h.observe(v);
+        }
+        let mut out = String::new();
+        h.render(&mut out, "x", "help");
+        assert!(out.contains("x_bucket{le=\"1\"} 2\n"), "{out}");
+        assert!(out.contains("x_bucket{le=\"2\"} 3\n"), "{out}");
+        assert!(out.contains("x_bucket{le=\"+Inf\"} 4\n"), "{out}");
+        assert!(out.contains("x_sum 6\n"), "{out}");
+        assert!(out.contains("x_count 4\n"), "{out}");
+    }
+
+    #[test]
+    fn render_has_every_family_once() {
+        let m = Metrics::new("baseline", "v\"1");
+        m.frame(Outcome::Overloaded).inc();
+        let text = m.render();
+        assert!(text.contains("bevtrack_frames_total{outcome=\"overloaded\"} 1"));
+        assert!(text.contains("model_version=\"v\\\"1\""));
+        let types = text.lines().filter(|l| l.starts_with("# TYPE")).count();
+        let helps = text.lines().filter(|l| l.starts_with("# HELP")).count();
+        assert_eq!(types, helps);
+        assert!(!text.contains("session_id"));
+    }
+}

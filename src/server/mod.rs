@@ -1,0 +1,202 @@
+//! The tracking service: gRPC (tonic) and HTTP (axum) on two listeners in one tokio process,
+//! serving the baseline tracker to many concurrent sessions.
+//!
+//! - [`service`]: the transport-independent core ([`service::Service`]).
+//! - [`grpc`], [`http`]: the two transports; [`proto`]: the generated gRPC code.
+//! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
+//! - [`backend`]: what frames are stepped with (the baseline tracker now, an ONNX pool later).
+//! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
+//! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
+//!
+//! [`run`] takes listeners that are already bound, so tests can bind port 0 and read the port
+//! back (mini-redis's pattern).
+
+pub mod backend;
+pub mod batcher;
+pub mod config;
+pub mod error;
+pub mod grpc;
+pub mod http;
+pub mod input;
+pub mod metrics;
+mod pending_tracker;
+pub mod proto;
+pub mod service;
+pub mod session;
+pub mod synthetic;
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::TcpIncoming;
+use tonic_health::ServingStatus;
+
+pub use backend::{BaselineBackend, TrackerBackend};
+pub use config::ServiceSettings;
+pub use error::ServiceError;
+pub use pending_tracker::{Aggregation, SearchKind};
+
+use pending_tracker::TrackerConfig;
+
+/// Everything `run` needs: the service settings and the project configuration (the
+/// `[tracker]` numbers of the baseline tracker).
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    pub settings: ServiceSettings,
+    pub app: crate::config::Config,
+}
+
+impl From<ServiceError> for crate::Error {
+    fn from(e: ServiceError) -> crate::Error {
+        crate::Error::Server(e.to_string())
+    }
+}
+
+/// Serves the baseline tracker until `shutdown` resolves, then drains (see
+/// [`run_with_backend`]).
+pub async fn run(
+    config: ServerConfig,
+    grpc_listener: TcpListener,
+    http_listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> crate::Result<()> {
+    config.settings.validate()?;
+    let backend = BaselineBackend::new(
+        TrackerConfig::from_app(&config.app),
+        config.settings.tracker_options(),
+    )?;
+    run_with_backend(
+        config.settings,
+        Arc::new(backend),
+        grpc_listener,
+        http_listener,
+        shutdown,
+    )
+    .await
+}
+
+/// Resolves once the watch holds true (never if its sender is gone).
+async fn until_true(mut rx: watch::Receiver<bool>) {
+    if rx.wait_for(|v| *v).await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
+async fn reap_idle_sessions(svc: Arc<service::Service>) {
+    let every = (svc.settings.session_idle_timeout() / 4)
+        .clamp(Duration::from_millis(10), Duration::from_secs(1));
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        svc.evict_idle();
+    }
+}
+
+/// Serves `backend` on the two listeners until `shutdown` resolves, then drains: readiness
+/// off (HTTP 503, grpc.health NOT_SERVING), no new sessions or frames, open streams end with
+/// UNAVAILABLE once their in-flight frame is answered, listeners close after
+/// `drain_delay_ms`, queued frames finish, workers stop — all within `shutdown_grace_ms` of
+/// the signal, after which remaining connections are dropped.
+pub async fn run_with_backend(
+    settings: ServiceSettings,
+    backend: Arc<dyn TrackerBackend>,
+    grpc_listener: TcpListener,
+    http_listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> crate::Result<()> {
+    settings.validate()?;
+    let grpc_addr = grpc_listener
+        .local_addr()
+        .map_err(|e| crate::Error::Server(e.to_string()))?;
+    let http_addr = http_listener
+        .local_addr()
+        .map_err(|e| crate::Error::Server(e.to_string()))?;
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    let svc = Arc::new(service::Service::new(
+        settings.clone(),
+        backend,
+        health_reporter,
+    )?);
+    svc.set_health(ServingStatus::NotServing).await;
+    tracing::info!(%grpc_addr, %http_addr, settings = ?settings, model = ?svc.model, "serving");
+
+    let warm_up = {
+        let svc = svc.clone();
+        tokio::spawn(async move {
+            if let Err(e) = svc.warm_up().await {
+                tracing::error!(error = %e, "warm-up failed; the server stays not ready");
+            }
+        })
+    };
+    let reaper = tokio::spawn(reap_idle_sessions(svc.clone()));
+
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| crate::Error::Server(format!("reflection: {e}")))?;
+    let tracker = proto::tracker_server::TrackerServer::new(grpc::TrackerService::new(svc.clone()))
+        .max_decoding_message_size(settings.max_message_bytes)
+        .max_encoding_message_size(settings.max_message_bytes);
+    let tracker =
+        InterceptedService::new(tracker, grpc::ApiKeyCheck::new(settings.api_key.as_deref()));
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let grpc_server = tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(tracker)
+        .serve_with_incoming_shutdown(
+            TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
+            until_true(stop_rx.clone()),
+        );
+    let http_server = axum::serve(http_listener, http::router(svc.clone()))
+        .with_graceful_shutdown(until_true(stop_rx));
+    let mut grpc_task = tokio::spawn(grpc_server);
+    let mut http_task = tokio::spawn(async move { http_server.await });
+
+    let failure = tokio::select! {
+        _ = shutdown => None,
+        r = &mut grpc_task => Some(format!("gRPC server stopped: {r:?}")),
+        r = &mut http_task => Some(format!("HTTP server stopped: {r:?}")),
+    };
+    let grace_end = Instant::now() + Duration::from_millis(settings.shutdown_grace_ms);
+    svc.begin_drain().await;
+    if failure.is_none() {
+        tokio::time::sleep(Duration::from_millis(settings.drain_delay_ms)).await;
+    }
+    let _ = stop_tx.send(true);
+    let servers = async {
+        let _ = (&mut grpc_task).await;
+        let _ = (&mut http_task).await;
+    };
+    if tokio::time::timeout_at(grace_end.into(), servers)
+        .await
+        .is_err()
+    {
+        tracing::warn!("shutdown grace period over; dropping open connections");
+        grpc_task.abort();
+        http_task.abort();
+    }
+    reaper.abort();
+    warm_up.abort();
+    let remaining = grace_end.saturating_duration_since(Instant::now());
+    let stopped = {
+        let svc = svc.clone();
+        tokio::task::spawn_blocking(move || svc.finish_drain(remaining))
+            .await
+            .unwrap_or(false)
+    };
+    if !stopped {
+        tracing::warn!("workers still busy at the end of the grace period");
+    }
+    tracing::info!("server stopped");
+    match failure {
+        Some(message) => Err(crate::Error::Server(message)),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,388 @@
+//! Sessions: per-session tracker state and the registry that holds them (mini-redis's `Db`
+//! pattern: a map behind a short-held lock, with a background task evicting idle entries).
+//!
+//! A session's state sits behind an async mutex. A frame takes the lock before it is queued and
+//! the queued job owns the guard until the worker has applied the frame, so at most one frame
+//! per session is in flight, frames apply in arrival order, and a client that goes away mid-frame
+//! cannot leave the state half-updated.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{OwnedMutexGuard, oneshot};
+
+use crate::geometry::{Box3, PointCloud};
+use crate::kitti::ObjectClass;
+
+use super::backend::{SessionState, StepResult};
+use super::error::ServiceError;
+
+/// Where one frame's time went.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timing {
+    pub queue: Duration,
+    pub inference: Duration,
+    pub total: Duration,
+}
+
+/// The answer to one frame (or, with seq 0, to the start).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackReply {
+    pub session_id: Arc<str>,
+    pub seq: u64,
+    pub timestamp_us: i64,
+    pub pred: Box3,
+    pub score: f32,
+    /// The best candidates, best first (at most the frame's top_k).
+    pub candidates: Vec<(Box3, f32)>,
+    pub timing: Timing,
+    pub batch_size: u32,
+}
+
+/// The part of a session only the frame holding the lock touches.
+pub struct SessionSlot {
+    pub state: SessionState,
+    pub last_seq: u64,
+    /// Replayed when a client resends `last_seq`.
+    pub last_reply: TrackReply,
+}
+
+/// What `GetSession` reports; readable while a frame is in flight.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    pub last_seq: u64,
+    pub last_box: Box3,
+    pub last_score: f32,
+    pub frames: u64,
+    pub last_active: Instant,
+}
+
+pub struct Session {
+    pub id: Arc<str>,
+    pub class: Option<ObjectClass>,
+    pub seed: u64,
+    pub top_k: u32,
+    slot: Arc<tokio::sync::Mutex<SessionSlot>>,
+    summary: Mutex<Summary>,
+    closed: AtomicBool,
+}
+
+/// A summary's fields are written together under the lock, so a poisoned lock still holds a
+/// consistent value.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Session {
+    pub fn new(
+        id: Arc<str>,
+        class: Option<ObjectClass>,
+        seed: u64,
+        top_k: u32,
+        state: SessionState,
+        start_reply: TrackReply,
+    ) -> Session {
+        let summary = Summary {
+            last_seq: 0,
+            last_box: start_reply.pred,
+            last_score: start_reply.score,
+            frames: 0,
+            last_active: Instant::now(),
+        };
+        Session {
+            id,
+            class,
+            seed,
+            top_k,
+            slot: Arc::new(tokio::sync::Mutex::new(SessionSlot {
+                state,
+                last_seq: 0,
+                last_reply: start_reply,
+            })),
+            summary: Mutex::new(summary),
+            closed: AtomicBool::new(false),
+        }
+    }
+
+    pub fn summary(&self) -> Summary {
+        lock(&self.summary).clone()
+    }
+
+    pub fn touch(&self) {
+        lock(&self.summary).last_active = Instant::now();
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::Acquire)
+    }
+
+    fn mark_closed(&self) {
+        self.closed.store(true, Ordering::Release);
+    }
+
+    /// Waits for the session's previous frame to finish and takes its state.
+    pub async fn lock_slot(&self) -> OwnedMutexGuard<SessionSlot> {
+        self.slot.clone().lock_owned().await
+    }
+
+    fn is_busy(&self) -> bool {
+        self.slot.try_lock().is_err()
+    }
+
+    /// The reply of the last applied frame, for a resumed stream.
+    pub async fn last_reply(&self) -> TrackReply {
+        self.slot.lock().await.last_reply.clone()
+    }
+}
+
+/// One frame on its way through the queue, the batcher and a worker.
+pub struct Job {
+    pub session: Arc<Session>,
+    pub slot: OwnedMutexGuard<SessionSlot>,
+    pub frame: PointCloud,
+    pub seq: u64,
+    pub timestamp_us: i64,
+    pub top_k: u32,
+    pub received: Instant,
+    pub enqueued: Instant,
+    pub deadline: Instant,
+    pub reply: oneshot::Sender<Result<TrackReply, ServiceError>>,
+}
+
+/// The best `k` candidates, best first.
+pub fn top_candidates(mut all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32)> {
+    if k == 0 {
+        return Vec::new();
+    }
+    all.sort_by(|a, b| b.1.total_cmp(&a.1));
+    all.truncate(k);
+    all
+}
+
+impl Job {
+    /// Applies a worker's result to the session and answers the waiting request. The state
+    /// is updated even if the client has gone: the lock guard is released only here.
+    pub fn complete(
+        mut self,
+        result: Result<StepResult, ServiceError>,
+        queue: Duration,
+        inference: Duration,
+        batch_size: usize,
+    ) {
+        let answer = result.map(|step| {
+            let reply = TrackReply {
+                session_id: self.session.id.clone(),
+                seq: self.seq,
+                timestamp_us: self.timestamp_us,
+                pred: step.pred,
+                score: step.score,
+                candidates: top_candidates(step.candidates, self.top_k as usize),
+                timing: Timing {
+                    queue,
+                    inference,
+                    total: self.received.elapsed(),
+                },
+                batch_size: batch_size as u32,
+            };
+            self.slot.last_seq = self.seq;
+            self.slot.last_reply = reply.clone();
+            let mut s = lock(&self.session.summary);
+            s.last_seq = self.seq;
+            s.last_box = reply.pred;
+            s.last_score = reply.score;
+            s.frames += 1;
+            s.last_active = Instant::now();
+            reply
+        });
+        let _ = self.reply.send(answer);
+    }
+
+    /// Answers without stepping (stale frame, shutdown); the state is unchanged.
+    pub fn reject(self, error: ServiceError) {
+        let _ = self.reply.send(Err(error));
+    }
+}
+
+pub struct Registry {
+    sessions: Mutex<HashMap<Arc<str>, Arc<Session>>>,
+    max_sessions: usize,
+}
+
+impl Registry {
+    pub fn new(max_sessions: usize) -> Registry {
+        Registry {
+            sessions: Mutex::new(HashMap::new()),
+            max_sessions,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        lock(&self.sessions).len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn contains(&self, id: &str) -> bool {
+        lock(&self.sessions).contains_key(id)
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.len() >= self.max_sessions
+    }
+
+    pub fn max_sessions(&self) -> usize {
+        self.max_sessions
+    }
+
+    pub fn insert(&self, session: Arc<Session>) -> Result<(), ServiceError> {
+        let mut map = lock(&self.sessions);
+        if map.contains_key(&session.id) {
+            return Err(already_exists(&session.id));
+        }
+        if map.len() >= self.max_sessions {
+            return Err(capacity_error(self.max_sessions));
+        }
+        map.insert(session.id.clone(), session);
+        Ok(())
+    }
+
+    pub fn get(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
+        lock(&self.sessions)
+            .get(id)
+            .cloned()
+            .ok_or_else(|| not_found(id))
+    }
+
+    pub fn remove(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
+        let session = lock(&self.sessions)
+            .remove(id)
+            .ok_or_else(|| not_found(id))?;
+        session.mark_closed();
+        Ok(session)
+    }
+
+    /// Sessions sorted by id.
+    pub fn list(&self) -> Vec<Arc<Session>> {
+        let mut all: Vec<_> = lock(&self.sessions).values().cloned().collect();
+        all.sort_by(|a, b| a.id.cmp(&b.id));
+        all
+    }
+
+    /// Removes sessions idle for longer than `timeout`. A session with a frame in flight is
+    /// busy, not idle (Triton counts idleness from the moment no request is queued).
+    pub fn evict_idle(&self, timeout: Duration, now: Instant) -> Vec<Arc<Session>> {
+        let mut map = lock(&self.sessions);
+        let idle: Vec<Arc<str>> = map
+            .values()
+            .filter(|s| now.saturating_duration_since(s.summary().last_active) > timeout)
+            .filter(|s| !s.is_busy())
+            .map(|s| s.id.clone())
+            .collect();
+        idle.iter()
+            .filter_map(|id| map.remove(id))
+            .inspect(|s| s.mark_closed())
+            .collect()
+    }
+
+    pub fn remove_all(&self) -> Vec<Arc<Session>> {
+        let mut map = lock(&self.sessions);
+        map.drain()
+            .map(|(_, s)| {
+                s.mark_closed();
+                s
+            })
+            .collect()
+    }
+}
+
+pub fn not_found(id: &str) -> ServiceError {
+    ServiceError::NotFound(format!(
+        "no session {id:?} on this server (never created, closed, or evicted after idling)"
+    ))
+}
+
+fn already_exists(id: &str) -> ServiceError {
+    ServiceError::AlreadyExists(format!(
+        "session {id:?} already exists; pick another id or resume it"
+    ))
+}
+
+pub fn capacity_error(max: usize) -> ServiceError {
+    ServiceError::overloaded(format!(
+        "the server holds its maximum of {max} sessions; close one or retry later"
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reply(id: &str) -> TrackReply {
+        TrackReply {
+            session_id: id.into(),
+            seq: 0,
+            timestamp_us: 0,
+            pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
+            score: 1.0,
+            candidates: Vec::new(),
+            timing: Timing::default(),
+            batch_size: 0,
+        }
+    }
+
+    fn session(id: &str) -> Arc<Session> {
+        Arc::new(Session::new(id.into(), None, 1, 0, Box::new(()), reply(id)))
+    }
+
+    #[test]
+    fn registry_enforces_capacity_and_unique_ids() {
+        let r = Registry::new(2);
+        r.insert(session("a")).unwrap();
+        assert!(matches!(
+            r.insert(session("a")),
+            Err(ServiceError::AlreadyExists(_))
+        ));
+        r.insert(session("b")).unwrap();
+        assert!(matches!(
+            r.insert(session("c")),
+            Err(ServiceError::Overloaded { .. })
+        ));
+        let a = r.remove("a").unwrap();
+        assert!(a.is_closed());
+        assert!(matches!(r.get("a"), Err(ServiceError::NotFound(_))));
+        r.insert(session("c")).unwrap();
+        let ids: Vec<_> = r.list().iter().map(|s| s.id.to_string()).collect();
+        assert_eq!(ids, ["b", "c"]);
+    }
+
+    #[tokio::test]
+    async fn idle_eviction_skips_busy_sessions() {
+        let r = Registry::new(4);
+        r.insert(session("idle")).unwrap();
+        r.insert(session("busy")).unwrap();
+        let busy = r.get("busy").unwrap();
+        let _guard = busy.lock_slot().await;
+        let later = Instant::now() + Duration::from_secs(10);
+        let evicted = r.evict_idle(Duration::from_secs(1), later);
+        assert_eq!(evicted.len(), 1);
+        assert_eq!(&*evicted[0].id, "idle");
+        assert!(r.contains("busy"));
+        assert!(
+            r.evict_idle(Duration::from_secs(1), Instant::now())
+                .is_empty()
+        );
+    }
+
+    #[test]
+    fn top_candidates_are_best_first() {
+        let b = Box3::new([0.0; 3], [1.0; 3], 0.0);
+        let all = vec![(b, 0.1), (b, 0.9), (b, f32::NAN), (b, 0.5)];
+        let top: Vec<f32> = top_candidates(all, 2).iter().map(|c| c.1).collect();
+        assert_eq!(top[1], 0.9);
+        assert!(top_candidates(vec![(b, 1.0)], 0).is_empty());
+    }
+}
