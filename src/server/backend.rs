@@ -8,7 +8,7 @@ use std::any::Any;
 use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
-use super::pending_tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
+use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
 
 /// A session's tracker state, owned by the session and lent to one worker at a time. Its
 /// concrete type belongs to the backend that created it.

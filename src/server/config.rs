@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use super::pending_tracker::{Aggregation, SearchKind, TrackerOptions};
+use crate::tracker::{Aggregation, SearchKind, TrackerOptions};
 
 pub const DEFAULT_CANDIDATES: usize = 147;
 pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;

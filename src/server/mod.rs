@@ -19,7 +19,6 @@ pub mod grpc;
 pub mod http;
 pub mod input;
 pub mod metrics;
-mod pending_tracker;
 pub mod proto;
 pub mod service;
 pub mod session;
@@ -38,9 +37,6 @@ use tonic_health::ServingStatus;
 pub use backend::{BaselineBackend, TrackerBackend};
 pub use config::ServiceSettings;
 pub use error::ServiceError;
-pub use pending_tracker::{Aggregation, SearchKind};
-
-use pending_tracker::TrackerConfig;
 
 /// Everything `run` needs: the service settings and the project configuration (the
 /// `[tracker]` numbers of the baseline tracker).
@@ -66,7 +62,7 @@ pub async fn run(
 ) -> crate::Result<()> {
     config.settings.validate()?;
     let backend = BaselineBackend::new(
-        TrackerConfig::from_app(&config.app),
+        config.app.tracker.clone(),
         config.settings.tracker_options(),
     )?;
     run_with_backend(
