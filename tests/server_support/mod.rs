@@ -1,0 +1,379 @@
+//! Shared by the `server_*` integration tests: a real server on 127.0.0.1:0 (gRPC + HTTP),
+//! clients, a synthetic moving car, and a slow fake backend for timing-dependent tests.
+
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use bevtrack::geometry::{Box3, PointCloud};
+use bevtrack::server::backend::{
+    BackendWorker, BatchItem, ModelInfo, SessionStart, SessionState, StepResult, TrackerBackend,
+};
+use bevtrack::server::input::encode_packed;
+use bevtrack::server::proto::{self, track_request, tracker_client::TrackerClient};
+use bevtrack::server::{ServerConfig, ServiceError, ServiceSettings};
+use bevtrack::tracker::synthetic::{SceneSpec, Sequence, moving_object_sequence};
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+use tonic::transport::Channel;
+
+pub const MAX_MESSAGE: usize = 64 * 1024 * 1024;
+
+/// Small, fast defaults: two workers, short grace.
+pub fn test_settings() -> ServiceSettings {
+    ServiceSettings {
+        workers: Some(2),
+        shutdown_grace_ms: 5_000,
+        ..ServiceSettings::default()
+    }
+}
+
+pub struct TestServer {
+    pub grpc: SocketAddr,
+    pub http: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<JoinHandle<bevtrack::Result<()>>>,
+}
+
+async fn listeners() -> (TcpListener, TcpListener) {
+    let grpc = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    (grpc, http)
+}
+
+impl TestServer {
+    /// The real baseline tracker, configured like `bevtrack serve` with `settings`.
+    pub async fn start(settings: ServiceSettings) -> TestServer {
+        let (grpc, http) = listeners().await;
+        let config = ServerConfig {
+            settings,
+            app: bevtrack::config::Config::load(None).unwrap(),
+        };
+        let (tx, rx) = oneshot::channel::<()>();
+        let addrs = (grpc.local_addr().unwrap(), http.local_addr().unwrap());
+        let task = tokio::spawn(bevtrack::server::run(config, grpc, http, async {
+            let _ = rx.await;
+        }));
+        TestServer::new(addrs, tx, task)
+    }
+
+    pub async fn start_with(
+        settings: ServiceSettings,
+        backend: Arc<dyn TrackerBackend>,
+    ) -> TestServer {
+        let (grpc, http) = listeners().await;
+        let (tx, rx) = oneshot::channel::<()>();
+        let addrs = (grpc.local_addr().unwrap(), http.local_addr().unwrap());
+        let task = tokio::spawn(bevtrack::server::run_with_backend(
+            settings,
+            backend,
+            grpc,
+            http,
+            async {
+                let _ = rx.await;
+            },
+        ));
+        TestServer::new(addrs, tx, task)
+    }
+
+    fn new(
+        (grpc, http): (SocketAddr, SocketAddr),
+        stop: oneshot::Sender<()>,
+        task: JoinHandle<bevtrack::Result<()>>,
+    ) -> TestServer {
+        TestServer {
+            grpc,
+            http,
+            stop: Some(stop),
+            task: Some(task),
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.http)
+    }
+
+    pub async fn channel(&self) -> Channel {
+        Channel::from_shared(format!("http://{}", self.grpc))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap()
+    }
+
+    pub async fn health_status(&self, service: &str) -> i32 {
+        let mut health = tonic_health::pb::health_client::HealthClient::new(self.channel().await);
+        health
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: service.to_string(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .status
+    }
+
+    pub async fn client(&self) -> TrackerClient<Channel> {
+        TrackerClient::new(self.channel().await)
+            .max_decoding_message_size(MAX_MESSAGE)
+            .max_encoding_message_size(MAX_MESSAGE)
+    }
+
+    /// Polls /readyz until 200 (at most 20 s).
+    pub async fn wait_ready(&self) {
+        let http = reqwest::Client::new();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Ok(r) = http.get(self.url("/readyz")).send().await
+                && r.status() == 200
+            {
+                return;
+            }
+            assert!(Instant::now() < deadline, "server never became ready");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Sends the shutdown signal (the SIGTERM equivalent).
+    pub fn signal_shutdown(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+    }
+
+    /// Waits for `run` to return.
+    pub async fn join(&mut self) -> bevtrack::Result<()> {
+        match self.task.take() {
+            Some(t) => t.await.expect("server task panicked"),
+            None => Ok(()),
+        }
+    }
+
+    pub async fn shutdown(mut self) {
+        self.signal_shutdown();
+        self.join().await.expect("server run failed");
+    }
+}
+
+/// A straight-driving car (the tracker tests' scene), lighter: 12 frames, less ground.
+pub fn car_sequence(seed: u64) -> Sequence {
+    let spec = SceneSpec {
+        frames: 12,
+        yaw_rate_deg: 0.0,
+        ground_points: 1500,
+        clutter_boxes: 6,
+        ..SceneSpec::default()
+    };
+    moving_object_sequence(&spec, seed)
+}
+
+pub fn packed(cloud: &PointCloud, dim: u32) -> proto::PointCloud {
+    proto::PointCloud {
+        data: encode_packed(&cloud.points, dim as usize),
+        num_points: cloud.points.len() as u32,
+        point_dim: dim,
+    }
+}
+
+pub fn proto_box(b: &Box3) -> proto::Box3D {
+    bevtrack::server::grpc::box_to_proto(b)
+}
+
+pub fn from_proto_box(b: &proto::Box3D) -> Box3 {
+    Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw)
+}
+
+pub fn start_message(id: &str, b: &Box3, cloud: &PointCloud, seed: u64) -> proto::Start {
+    proto::Start {
+        session_id: id.to_string(),
+        object_class: "Car".to_string(),
+        init_box: Some(proto_box(b)),
+        init_points: Some(packed(cloud, 4)),
+        seed: Some(seed),
+        top_k: 0,
+        resume: false,
+    }
+}
+
+pub fn start_request(start: proto::Start) -> proto::TrackRequest {
+    proto::TrackRequest {
+        kind: Some(track_request::Kind::Start(start)),
+    }
+}
+
+pub fn frame_request(seq: u64, cloud: &PointCloud) -> proto::TrackRequest {
+    proto::TrackRequest {
+        kind: Some(track_request::Kind::Frame(proto::Frame {
+            seq,
+            timestamp_us: seq as i64 * 100_000,
+            points: Some(packed(cloud, 4)),
+        })),
+    }
+}
+
+pub fn frame_unary(id: &str, seq: u64, cloud: &PointCloud) -> proto::TrackFrameRequest {
+    proto::TrackFrameRequest {
+        session_id: id.to_string(),
+        frame: Some(proto::Frame {
+            seq,
+            timestamp_us: seq as i64,
+            points: Some(packed(cloud, 4)),
+        }),
+        top_k: None,
+    }
+}
+
+pub fn tiny_cloud() -> PointCloud {
+    PointCloud {
+        points: vec![[10.0, 0.0, -0.9, 0.5], [10.5, 0.3, -0.5, 0.5]],
+    }
+}
+
+pub fn tiny_box() -> Box3 {
+    Box3::new([10.0, 0.0, -0.9], [4.0, 1.7, 1.5], 0.0)
+}
+
+/// A scriptable stand-in backend: each step sleeps `step_delay` and moves the box +0.5 m along
+/// x; while the gate is closed, steps block (so warm-up, and readiness, wait for the test).
+/// It records any batch that holds two frames of one session.
+pub struct SlowBackend {
+    pub step_delay: Duration,
+    gate: Arc<(Mutex<bool>, Condvar)>,
+    pub max_batch_seen: Arc<AtomicUsize>,
+    pub duplicate_batches: Arc<AtomicUsize>,
+}
+
+impl SlowBackend {
+    pub fn new(step_delay: Duration, open: bool) -> SlowBackend {
+        SlowBackend {
+            step_delay,
+            gate: Arc::new((Mutex::new(open), Condvar::new())),
+            max_batch_seen: Arc::new(AtomicUsize::new(0)),
+            duplicate_batches: Arc::new(AtomicUsize::new(0)),
+        }
+    }
+
+    pub fn gate(&self) -> Arc<(Mutex<bool>, Condvar)> {
+        self.gate.clone()
+    }
+}
+
+pub fn open_gate(gate: &(Mutex<bool>, Condvar)) {
+    *gate.0.lock().unwrap() = true;
+    gate.1.notify_all();
+}
+
+impl TrackerBackend for SlowBackend {
+    fn model_info(&self) -> ModelInfo {
+        ModelInfo {
+            name: "slow-fake".into(),
+            version: "test".into(),
+            backend: "fake".into(),
+            sha256: String::new(),
+        }
+    }
+
+    fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
+        Ok(Box::new(start.init_box))
+    }
+
+    fn new_worker(&self, _index: usize) -> Result<Box<dyn BackendWorker>, ServiceError> {
+        Ok(Box::new(SlowWorker {
+            delay: self.step_delay,
+            gate: self.gate.clone(),
+            max_batch_seen: self.max_batch_seen.clone(),
+            duplicate_batches: self.duplicate_batches.clone(),
+        }))
+    }
+}
+
+struct SlowWorker {
+    delay: Duration,
+    gate: Arc<(Mutex<bool>, Condvar)>,
+    max_batch_seen: Arc<AtomicUsize>,
+    duplicate_batches: Arc<AtomicUsize>,
+}
+
+impl BackendWorker for SlowWorker {
+    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>> {
+        {
+            let (open, cv) = &*self.gate;
+            let mut guard = open.lock().unwrap();
+            while !*guard {
+                guard = cv.wait(guard).unwrap();
+            }
+        }
+        self.max_batch_seen.fetch_max(batch.len(), Ordering::SeqCst);
+        let mut ids: Vec<&str> = batch.iter().map(|i| i.session_id).collect();
+        ids.sort_unstable();
+        if ids.windows(2).any(|w| w[0] == w[1]) {
+            self.duplicate_batches.fetch_add(1, Ordering::SeqCst);
+        }
+        std::thread::sleep(self.delay);
+        batch
+            .iter_mut()
+            .map(|item| {
+                let b = item.state.downcast_mut::<Box3>().unwrap();
+                *b = b.offset(0.5, 0.0, 0.0, 0.0);
+                Ok(StepResult {
+                    pred: *b,
+                    score: item.frame.points.len() as f32,
+                    candidates: vec![(*b, 1.0), (b.offset(1.0, 0.0, 0.0, 0.0), 0.5)],
+                })
+            })
+            .collect()
+    }
+}
+
+/// A bidi `Track` stream: the request sender and the response stream.
+pub struct TrackStream {
+    pub tx: tokio::sync::mpsc::Sender<proto::TrackRequest>,
+    pub rx: tonic::Streaming<proto::TrackResponse>,
+}
+
+impl TrackStream {
+    pub async fn open(client: &mut TrackerClient<Channel>) -> TrackStream {
+        let (tx, rx) = tokio::sync::mpsc::channel(16);
+        let response = client
+            .track(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+            .expect("track call");
+        TrackStream {
+            tx,
+            rx: response.into_inner(),
+        }
+    }
+
+    /// Sends one message and waits for its response (or the stream's end status).
+    pub async fn call(
+        &mut self,
+        request: proto::TrackRequest,
+    ) -> Result<Option<proto::TrackResponse>, tonic::Status> {
+        self.tx.send(request).await.expect("stream open");
+        self.rx.message().await
+    }
+
+    pub async fn ok(&mut self, request: proto::TrackRequest) -> proto::TrackResponse {
+        let r = self
+            .call(request)
+            .await
+            .expect("status")
+            .expect("a response");
+        assert!(r.error.is_none(), "unexpected in-band error {:?}", r.error);
+        r
+    }
+}
+
+/// The value of one Prometheus sample `name{labels}` (labels as written, or "" for none).
+pub fn metric(text: &str, name_and_labels: &str) -> f64 {
+    text.lines()
+        .find_map(|l| {
+            let (k, v) = l.rsplit_once(' ')?;
+            (k == name_and_labels).then(|| v.parse::<f64>().unwrap())
+        })
+        .unwrap_or_else(|| panic!("no sample {name_and_labels} in\n{text}"))
+}
