@@ -24,7 +24,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         .thread_name("bevtrack-rt")
         .build()
         .context("cannot start the tokio runtime")?;
-    runtime.block_on(async {
+    let result = runtime.block_on(async {
         let grpc = tokio::net::TcpListener::bind(&args.grpc_addr)
             .await
             .with_context(|| format!("cannot listen on --grpc-addr {}", args.grpc_addr))?;
@@ -36,8 +36,11 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             app: config.clone(),
         };
         crate::server::run(server_config, grpc, http, shutdown_signal()).await?;
-        Ok(())
-    })
+        anyhow::Ok(())
+    });
+    // `run` has kept to the grace period; do not wait on whatever it left behind.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(100));
+    result
 }
 
 /// Resolves on Ctrl-C or SIGTERM (Kubernetes' stop signal).

@@ -151,7 +151,13 @@ pub fn session_info(s: &Session) -> proto::SessionInfo {
     }
 }
 
-/// The client's deadline from the `grpc-timeout` header ("<digits><H|M|S|m|u|n>").
+/// How much before the client's deadline the service gives up on a unary frame: tonic's own
+/// `GrpcTimeout` layer fires at the deadline itself and answers CANCELLED ("Timeout expired"),
+/// while the gRPC spec (and clients) expect DEADLINE_EXCEEDED, so the service answers first.
+const DEADLINE_MARGIN: Duration = Duration::from_millis(5);
+
+/// The client's deadline from the `grpc-timeout` header ("<digits><H|M|S|m|u|n>"), less
+/// [`DEADLINE_MARGIN`].
 fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> Option<Instant> {
     let text = metadata.get("grpc-timeout")?.to_str().ok()?;
     let (digits, unit) = text.split_at(text.len().checked_sub(1)?);
@@ -165,7 +171,7 @@ fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> 
         "n" => Duration::from_nanos(n),
         _ => return None,
     };
-    received.checked_add(d)
+    received.checked_add(d.saturating_sub(DEADLINE_MARGIN))
 }
 
 type ResponseStream =
@@ -210,7 +216,18 @@ impl proto::tracker_server::Tracker for TrackerService {
             .frame
             .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))
             .and_then(|f| frame_from_proto(f, req.top_k, self.svc.limits()));
-        let reply = self.svc.track(session, input, received, deadline).await?;
+        let track = self.svc.track(session, input, received, deadline);
+        let reply = match deadline {
+            None => track.await?,
+            Some(d) => tokio::time::timeout_at(d.into(), track)
+                .await
+                .map_err(|_| {
+                    ServiceError::DeadlineExceeded(
+                        "the client's deadline (grpc-timeout) passed before the frame was tracked"
+                            .to_string(),
+                    )
+                })??,
+        };
         Ok(Response::new(reply_to_proto(&reply)))
     }
 
@@ -437,7 +454,8 @@ mod tests {
             ("9n", Duration::from_nanos(9)),
         ] {
             md.insert("grpc-timeout", text.parse().unwrap());
-            assert_eq!(grpc_deadline(&md, now), Some(now + expect), "{text}");
+            let want = now + expect.saturating_sub(DEADLINE_MARGIN);
+            assert_eq!(grpc_deadline(&md, now), Some(want), "{text}");
         }
         md.insert("grpc-timeout", "5x".parse().unwrap());
         assert_eq!(grpc_deadline(&md, now), None);

@@ -313,7 +313,10 @@ impl BackendWorker for SlowWorker {
         if ids.windows(2).any(|w| w[0] == w[1]) {
             self.duplicate_batches.fetch_add(1, Ordering::SeqCst);
         }
-        std::thread::sleep(self.delay);
+        // The server's own warm-up frames are not what the timing tests measure.
+        if !batch.iter().all(|i| i.session_id.starts_with("warm-up-")) {
+            std::thread::sleep(self.delay);
+        }
         batch
             .iter_mut()
             .map(|item| {
