@@ -11,7 +11,7 @@
 
 use std::collections::{HashSet, VecDeque};
 use std::panic::AssertUnwindSafe;
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender, TrySendError};
+use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -75,38 +75,33 @@ impl Engine {
         })
     }
 
-    /// Queues a frame, or hands it back with the reason it was refused.
-    pub fn submit(&self, job: Job) -> Result<(), (ServiceError, Job)> {
+    /// Queues a frame, or says why it was refused (the job is dropped, releasing its session).
+    pub fn submit(&self, job: Job) -> Result<(), ServiceError> {
         let sender = self
             .queue
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .clone();
         let Some(sender) = sender else {
-            return Err((
-                ServiceError::Unavailable("the server is shutting down".to_string()),
-                job,
+            return Err(ServiceError::Unavailable(
+                "the server is shutting down".to_string(),
             ));
         };
         // Count before sending: the batcher may take the job (and decrement) at once.
         self.metrics.queue_depth.inc();
         match sender.try_send(job) {
             Ok(()) => Ok(()),
-            Err(TrySendError::Full(job)) => {
+            Err(TrySendError::Full(_)) => {
                 self.metrics.queue_depth.dec();
-                Err((
-                    ServiceError::overloaded(format!(
-                        "the frame queue is full ({} frames); retry later",
-                        self.max_queue_size
-                    )),
-                    job,
-                ))
+                Err(ServiceError::overloaded(format!(
+                    "the frame queue is full ({} frames); retry later",
+                    self.max_queue_size
+                )))
             }
-            Err(TrySendError::Disconnected(job)) => {
+            Err(TrySendError::Disconnected(_)) => {
                 self.metrics.queue_depth.dec();
-                Err((
-                    ServiceError::Unavailable("the server is shutting down".to_string()),
-                    job,
+                Err(ServiceError::Unavailable(
+                    "the server is shutting down".to_string(),
                 ))
             }
         }
@@ -179,10 +174,7 @@ fn batcher_loop(
                     if wait.is_zero() {
                         queue.try_recv().ok()
                     } else {
-                        match queue.recv_timeout(wait) {
-                            Ok(job) => Some(job),
-                            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => None,
-                        }
+                        queue.recv_timeout(wait).ok()
                     }
                 }
             };

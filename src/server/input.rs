@@ -183,7 +183,7 @@ mod tests {
         assert!(err(decode_packed("frame.points", &bytes, 2, 4, LIMITS)).contains("16 bytes"));
         assert!(err(decode_packed("frame.points", &bytes, 1, 5, LIMITS)).contains("point_dim"));
         assert!(err(decode_packed("frame.points", &[], 0, 4, LIMITS)).contains("empty"));
-        let many = encode_packed(&vec![[0.0; 4]; 11], 3);
+        let many = encode_packed(&[[0.0; 4]; 11], 3);
         assert!(err(decode_packed("frame.points", &many, 11, 3, LIMITS)).contains("limit of 10"));
         let nan = encode_packed(&[[1.0, f32::NAN, 0.0, 0.0]], 4);
         let m = err(decode_packed("frame.points", &nan, 1, 4, LIMITS));

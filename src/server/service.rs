@@ -379,7 +379,7 @@ impl Service {
             deadline,
             reply: reply_tx,
         };
-        self.engine.submit(job).map_err(|(e, _job)| e)?;
+        self.engine.submit(job)?;
         let reply = reply_rx
             .await
             .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
