@@ -506,3 +506,47 @@ async fn api_key_guards_the_data_plane_only() {
     }
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_resumes_an_existing_session_where_it_stopped() {
+    let server = TestServer::start(test_settings()).await;
+    server.wait_ready().await;
+    let mut client = server.client().await;
+    let seq = car_sequence(4);
+    let expected = in_process_track(&seq.boxes[..4], &seq.frames[..4], 4);
+    client
+        .create_session(proto::CreateSessionRequest {
+            start: Some(start_message("resumable", &seq.boxes[0], &seq.frames[0], 4)),
+        })
+        .await
+        .unwrap();
+    let first = client
+        .track_frame(frame_unary("resumable", 1, &seq.frames[1]))
+        .await
+        .unwrap()
+        .into_inner();
+
+    let resume = |id: &str| proto::Start {
+        session_id: id.to_string(),
+        resume: true,
+        ..Default::default()
+    };
+    let mut stream = TrackStream::open(&mut client).await;
+    let resumed = stream.ok(start_request(resume("resumable"))).await;
+    assert_eq!(
+        resumed, first,
+        "a resumed stream starts from the last applied frame"
+    );
+    for i in 2..4 {
+        let r = stream.ok(frame_request(i as u64, &seq.frames[i])).await;
+        assert_eq!(from_proto_box(r.r#box.as_ref().unwrap()), expected[i - 1]);
+    }
+
+    let mut other = TrackStream::open(&mut client).await;
+    let e = other
+        .call(start_request(resume("never-created")))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    server.shutdown().await;
+}

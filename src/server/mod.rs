@@ -135,6 +135,11 @@ pub async fn run_with_backend(
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .build_v1()
         .map_err(|e| crate::Error::Server(format!("reflection: {e}")))?;
+    // v1alpha too, for grpcurl and other clients that only speak the older protocol.
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()
+        .map_err(|e| crate::Error::Server(format!("reflection: {e}")))?;
     let tracker = proto::tracker_server::TrackerServer::new(grpc::TrackerService::new(svc.clone()))
         .max_decoding_message_size(settings.max_message_bytes)
         .max_encoding_message_size(settings.max_message_bytes);
@@ -145,6 +150,7 @@ pub async fn run_with_backend(
     let grpc_server = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(tracker)
         .serve_with_incoming_shutdown(
             TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
