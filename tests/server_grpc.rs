@@ -550,3 +550,49 @@ async fn a_stream_resumes_an_existing_session_where_it_stopped() {
     assert_eq!(e.code(), Code::NotFound);
     server.shutdown().await;
 }
+
+/// Prints the 1-session serving overhead (gRPC stream vs in-process step on the same frames).
+/// A measurement, not a check: run with `cargo test --release --test server_grpc -- --ignored
+/// --nocapture`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore]
+async fn measure_one_session_overhead() {
+    let server = TestServer::start(test_settings()).await;
+    server.wait_ready().await;
+    let spec = bevtrack::tracker::synthetic::SceneSpec {
+        frames: 40,
+        yaw_rate_deg: 0.0,
+        ..Default::default()
+    };
+    let seq = bevtrack::tracker::synthetic::moving_object_sequence(&spec, 1);
+    let started = std::time::Instant::now();
+    let expected = in_process_track(&seq.boxes, &seq.frames, 1);
+    let in_process = started.elapsed();
+    let mut client = server.client().await;
+    let mut stream = TrackStream::open(&mut client).await;
+    stream
+        .ok(start_request(start_message(
+            "",
+            &seq.boxes[0],
+            &seq.frames[0],
+            1,
+        )))
+        .await;
+    let requests: Vec<_> = (1..seq.frames.len())
+        .map(|i| frame_request(i as u64, &seq.frames[i]))
+        .collect();
+    let started = std::time::Instant::now();
+    for (i, r) in requests.into_iter().enumerate() {
+        let r = stream.ok(r).await;
+        assert_eq!(from_proto_box(r.r#box.as_ref().unwrap()), expected[i]);
+    }
+    let served = started.elapsed();
+    let n = (seq.frames.len() - 1) as f64;
+    println!(
+        "per frame: in-process {:.2} ms, served {:.2} ms, overhead {:.1} %",
+        in_process.as_secs_f64() * 1e3 / n,
+        served.as_secs_f64() * 1e3 / n,
+        100.0 * (served.as_secs_f64() / in_process.as_secs_f64() - 1.0)
+    );
+    server.shutdown().await;
+}
