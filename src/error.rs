@@ -27,6 +27,14 @@ pub enum Error {
     Tracker(String),
     #[error("server: {0}")]
     Server(String),
+    #[error("model {path}: {message}; expected signature {expected}")]
+    Model {
+        path: PathBuf,
+        message: String,
+        expected: String,
+    },
+    #[error("inference: {0}")]
+    Inference(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -13,6 +13,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod geometry;
+pub mod infer;
 pub mod kitti;
 pub mod server;
 pub mod sim;
