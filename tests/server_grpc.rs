@@ -596,3 +596,35 @@ async fn measure_one_session_overhead() {
     );
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_half_close_ends_the_stream_and_closes_the_session() {
+    let server = TestServer::start(test_settings()).await;
+    server.wait_ready().await;
+    let mut client = server.client().await;
+    let mut stream = TrackStream::open(&mut client).await;
+    stream
+        .ok(start_request(start_message(
+            "finished",
+            &tiny_box(),
+            &tiny_cloud(),
+            1,
+        )))
+        .await;
+    stream.ok(frame_request(1, &tiny_cloud())).await;
+    // The request side ends: the client says it is done.
+    let TrackStream { tx, mut rx } = stream;
+    drop(tx);
+    assert!(
+        rx.message().await.unwrap().is_none(),
+        "the stream ends cleanly"
+    );
+    let e = client
+        .get_session(proto::GetSessionRequest {
+            session_id: "finished".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    server.shutdown().await;
+}
