@@ -334,9 +334,14 @@ impl Prim {
                 half_len,
                 radius,
             } => {
-                let a = add(*center, scale(*axis, *half_len));
-                let b = sub(*center, scale(*axis, *half_len));
-                Aabb::from_points(&[a, b]).expanded(*radius)
+                // Disc extent across each world axis is r·sqrt(1 − a_k²).
+                let ext = [0, 1, 2].map(|k| {
+                    half_len * axis[k].abs() + radius * (1.0 - axis[k] * axis[k]).max(0.0).sqrt()
+                });
+                Aabb {
+                    min: sub(*center, ext),
+                    max: add(*center, ext),
+                }
             }
             Shape::Ellipsoid { center, radii } => Aabb {
                 min: sub(*center, *radii),
@@ -669,7 +674,9 @@ mod tests {
         assert!((cyl.intersect([0.0; 3], [1.0, 0.0, 0.0], 99.0, 0).unwrap().t - 9.5).abs() < 1e-9);
         let cap = Prim::capsule([10.0, 0.0, -1.0], [10.0, 0.0, 1.0], 0.25, M);
         assert!(
-            (cap.intersect([0.0, 0.0, 1.1], [1.0, 0.0, 0.0], 99.0, 0).unwrap().t
+            (cap.intersect([0.0, 0.0, 1.1], [1.0, 0.0, 0.0], 99.0, 0)
+                .unwrap()
+                .t
                 - (10.0 - (0.25f64.powi(2) - 0.01).sqrt()))
             .abs()
                 < 1e-9
@@ -681,9 +688,17 @@ mod tests {
 
     #[test]
     fn porous_volume_hits_about_its_probability() {
-        let crown = Prim::ellipsoid([10.0, 0.0, 0.0], [2.0, 2.0, 2.0], Material::porous(0.4, 0.5));
+        let crown = Prim::ellipsoid(
+            [10.0, 0.0, 0.0],
+            [2.0, 2.0, 2.0],
+            Material::porous(0.4, 0.5),
+        );
         let hits = (0..4000u64)
-            .filter(|k| crown.intersect([0.0; 3], [1.0, 0.0, 0.0], 99.0, *k).is_some())
+            .filter(|k| {
+                crown
+                    .intersect([0.0; 3], [1.0, 0.0, 0.0], 99.0, *k)
+                    .is_some()
+            })
             .count();
         assert!((1700..2300).contains(&hits), "{hits}");
     }

@@ -1,1 +1,318 @@
-//! (in progress)
+//! The KITTI-grade HDL-64E scene simulator (docs: lidar-sim-spec.md). It plans procedural street
+//! sequences, ray-casts every firing of the KITTI beam table against them and writes KITTI
+//! tracking files through [`crate::kitti`], so simulated and real data share one loader.
+//!
+//! - [`sensor`]: beam table, firing pattern, drop/noise/reflectance models.
+//! - [`geom`], [`bvh`], [`world`], [`scan`]: analytic primitives, acceleration, the sweep.
+//! - [`actors`], [`scene`]: bodies and dimensions; streets, traffic and the ego.
+//! - [`render`]: one frame's points and label observations.
+
+pub mod actors;
+pub mod bvh;
+pub mod geom;
+pub mod render;
+pub mod scan;
+pub mod scene;
+pub mod sensor;
+pub mod world;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::geometry::wrap_angle;
+use crate::kitti::{Calib, LabelRow, ObjectClass, layout, write_label_file, write_velodyne};
+use geom::mix64;
+use render::{Observation, render_frame};
+use scene::{RoadKind, SequenceParams};
+pub use sensor::{AzimuthPattern, SensorConfig, SensorUnit};
+
+/// Named data-set sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// 21 sequences of a few frames: seconds to generate, for tests and smoke runs.
+    Tiny,
+    /// The standard synthetic benchmark: 21 sequences, ~7,800 frames, fixed seeds.
+    Bench,
+}
+
+impl Preset {
+    pub fn seed(&self) -> u64 {
+        match self {
+            Preset::Tiny => 7,
+            Preset::Bench => 2019,
+        }
+    }
+}
+
+/// Bench sequence lengths (KITTI's, with the test scenes 19–20 sized so that train holds more
+/// than 3× the test split's target frames) and the road type / hard flag of each sequence
+/// (8 of 21 hard, ≈40 %).
+const BENCH_TABLE: [(usize, RoadKind, bool); 21] = [
+    (154, RoadKind::Residential, false),
+    (447, RoadKind::City, true),
+    (233, RoadKind::Residential, false),
+    (144, RoadKind::City, false),
+    (314, RoadKind::Highway, false),
+    (297, RoadKind::City, true),
+    (270, RoadKind::Residential, false),
+    (800, RoadKind::City, false),
+    (390, RoadKind::Residential, false),
+    (803, RoadKind::City, true),
+    (294, RoadKind::Highway, true),
+    (373, RoadKind::City, false),
+    (78, RoadKind::Residential, true),
+    (340, RoadKind::City, false),
+    (106, RoadKind::Residential, false),
+    (376, RoadKind::City, false),
+    (209, RoadKind::City, true),
+    (145, RoadKind::City, false),
+    (339, RoadKind::Residential, true),
+    (880, RoadKind::City, false),
+    (800, RoadKind::City, true),
+];
+
+const TINY_FRAMES: usize = 6;
+
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    pub preset: Preset,
+    /// Overrides the preset's seed.
+    pub seed: Option<u64>,
+    /// Number of sequences (ids 0..n); default 21.
+    pub sequences: Option<u32>,
+    /// Frames per sequence, overriding the preset's lengths.
+    pub frames: Option<usize>,
+    /// Sequence ids to write (None = all); each is generated exactly as in a full run.
+    pub scenes: Option<Vec<u32>>,
+    pub sensor: SensorConfig,
+    /// Writes `R_rect = I` instead of KITTI's ≈0.5° rectifying rotation.
+    pub identity_rect: bool,
+}
+
+impl SimOptions {
+    pub fn new(preset: Preset) -> SimOptions {
+        SimOptions {
+            preset,
+            seed: None,
+            sequences: None,
+            frames: None,
+            scenes: None,
+            sensor: SensorConfig::default(),
+            identity_rect: false,
+        }
+    }
+
+    /// Parameters of every sequence of the data set, before the scene selection.
+    pub fn all_sequences(&self) -> Vec<SequenceParams> {
+        let seed = self.seed.unwrap_or(self.preset.seed());
+        let n = self.sequences.unwrap_or(21);
+        (0..n)
+            .map(|id| {
+                let (len, road, hard) = BENCH_TABLE[id as usize % BENCH_TABLE.len()];
+                let frames = self.frames.unwrap_or(match self.preset {
+                    Preset::Tiny => TINY_FRAMES,
+                    Preset::Bench => len,
+                });
+                SequenceParams {
+                    id,
+                    frames: frames.max(1),
+                    road,
+                    hard,
+                    seed: mix64(seed, id as u64 + 1),
+                }
+            })
+            .collect()
+    }
+
+    pub fn selected_sequences(&self) -> Vec<SequenceParams> {
+        self.all_sequences()
+            .into_iter()
+            .filter(|p| self.scenes.as_ref().is_none_or(|s| s.contains(&p.id)))
+            .collect()
+    }
+
+    pub fn calib(&self) -> Calib {
+        let mut c = Calib::kitti_default();
+        if self.identity_rect {
+            c.r_rect = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        }
+        c
+    }
+}
+
+/// What a run wrote and how fast.
+#[derive(Debug, Clone, Default)]
+pub struct SimReport {
+    pub sequences: usize,
+    pub frames: usize,
+    pub points: u64,
+    pub wall_seconds: f64,
+    /// Labelled frames per class name (Car, Van, Pedestrian, Cyclist, Truck).
+    pub labelled_frames: BTreeMap<String, usize>,
+}
+
+impl SimReport {
+    pub fn frames_per_second(&self) -> f64 {
+        if self.wall_seconds > 0.0 {
+            self.frames as f64 / self.wall_seconds
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Generates one sequence. `sink(frame, cloud)` receives every frame's cloud (from rayon
+/// workers, in any order).
+pub fn generate_sequence(
+    params: &SequenceParams,
+    sensor: &SensorConfig,
+    calib: &Calib,
+    sink: &(dyn Fn(usize, &crate::geometry::PointCloud) -> Result<()> + Sync),
+    bar: Option<&ProgressBar>,
+) -> Result<Vec<LabelRow>> {
+    let plan = scene::plan(params);
+    let mut unit_rng = ChaCha8Rng::seed_from_u64(mix64(params.seed, 0x5e75_0a11));
+    let unit = SensorUnit::new(sensor, &mut unit_rng);
+    let observations: Vec<Vec<Observation>> = (0..plan.frames())
+        .into_par_iter()
+        .map(|f| {
+            let frame = render_frame(&plan, &unit, calib, f, mix64(params.seed, 0xf00 + f as u64));
+            sink(f, &frame.cloud)?;
+            if let Some(b) = bar {
+                b.inc(1);
+            }
+            Ok(frame.observations)
+        })
+        .collect::<Result<_>>()?;
+    Ok(label_rows(calib, &observations))
+}
+
+/// Track ids: one per contiguous labelled run of an actor (KITTI tracks have no gaps), in order
+/// of first appearance; rows per frame: DontCare first, then by track id.
+fn label_rows(calib: &Calib, frames: &[Vec<Observation>]) -> Vec<LabelRow> {
+    let mut last_seen: BTreeMap<usize, (usize, i64)> = BTreeMap::new();
+    let mut next_id = 0i64;
+    let mut rows = Vec::new();
+    for (f, obs) in frames.iter().enumerate() {
+        let mut dont_care = Vec::new();
+        let mut labels = Vec::new();
+        for o in obs {
+            match o {
+                Observation::DontCare { bbox2d } => {
+                    dont_care.push(LabelRow::dont_care(f as u32, *bbox2d))
+                }
+                Observation::Label {
+                    actor,
+                    class,
+                    truncated,
+                    occluded,
+                    bbox2d,
+                    velo_box,
+                    ..
+                } => {
+                    let id = match last_seen.get(actor) {
+                        Some(&(lf, id)) if lf + 1 == f => id,
+                        _ => {
+                            next_id += 1;
+                            next_id - 1
+                        }
+                    };
+                    last_seen.insert(*actor, (f, id));
+                    let (xyz, ry) = calib.box_to_label_pose(velo_box, true);
+                    labels.push(LabelRow {
+                        frame: f as u32,
+                        track_id: id,
+                        class: *class,
+                        truncated: *truncated as f64,
+                        occluded: *occluded,
+                        alpha: wrap_angle(ry - xyz[0].atan2(xyz[2])),
+                        bbox2d: *bbox2d,
+                        h: velo_box.h,
+                        w: velo_box.w,
+                        l: velo_box.l,
+                        x: xyz[0],
+                        y: xyz[1],
+                        z: xyz[2],
+                        rotation_y: ry,
+                        score: None,
+                    });
+                }
+            }
+        }
+        labels.sort_by_key(|r| r.track_id);
+        rows.extend(dont_care);
+        rows.extend(labels);
+    }
+    rows
+}
+
+/// Writes the selected sequences under `out_dir/training/` and reports throughput.
+pub fn simulate(opts: &SimOptions, out_dir: &Path, progress: bool) -> Result<SimReport> {
+    let seqs = opts.selected_sequences();
+    if seqs.is_empty() {
+        return Err(Error::InvalidArgument(
+            "no sequences selected (check --sequences and --split)".into(),
+        ));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let calib = opts.calib();
+    let total: usize = seqs.iter().map(|s| s.frames).sum();
+    let bar = ProgressBar::new(total as u64);
+    if !progress {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}")
+            .map_err(|e| Error::InvalidArgument(format!("progress template: {e}")))?,
+    );
+    let start = Instant::now();
+    let mut report = SimReport::default();
+    let points = std::sync::atomic::AtomicU64::new(0);
+    for params in &seqs {
+        bar.set_message(format!("sequence {:04}", params.id));
+        let id = params.id;
+        let sink = |f: usize, cloud: &crate::geometry::PointCloud| {
+            points.fetch_add(cloud.len() as u64, std::sync::atomic::Ordering::Relaxed);
+            write_velodyne(&layout::velodyne_path(out_dir, id, f as u32), cloud)
+        };
+        let rows = generate_sequence(params, &opts.sensor, &calib, &sink, Some(&bar))?;
+        // A sequence whose every frame is empty of labels still needs its velodyne folder.
+        std::fs::create_dir_all(
+            layout::velodyne_path(out_dir, id, 0)
+                .parent()
+                .unwrap_or(out_dir),
+        )
+        .map_err(|e| Error::io(out_dir, e))?;
+        for r in &rows {
+            if matches!(
+                r.class,
+                ObjectClass::Car
+                    | ObjectClass::Van
+                    | ObjectClass::Pedestrian
+                    | ObjectClass::Cyclist
+                    | ObjectClass::Truck
+            ) {
+                *report
+                    .labelled_frames
+                    .entry(r.class.as_str().to_string())
+                    .or_default() += 1;
+            }
+        }
+        write_label_file(&layout::label_path(out_dir, id), &rows)?;
+        calib.write(&layout::calib_path(out_dir, id))?;
+        report.sequences += 1;
+        report.frames += params.frames;
+        tracing::debug!(sequence = id, rows = rows.len(), "sequence written");
+    }
+    bar.finish_and_clear();
+    report.wall_seconds = start.elapsed().as_secs_f64();
+    report.points = points.into_inner();
+    Ok(report)
+}

@@ -56,8 +56,7 @@ pub fn scan(unit: &SensorUnit, scene: &FrameScene, n_slots: usize, frame_key: u6
                 let ds = unit.direction(laser, k);
                 let dw = rotate(&poses.rot[k], ds);
                 let key = mix64(frame_key, (laser * n + k) as u64 + 1);
-                let Some(h) =
-                    scene.cast(poses.origin[k], dw, unit.fire_time[k], CAST_LIMIT, key)
+                let Some(h) = scene.cast(poses.origin[k], dw, unit.fire_time[k], CAST_LIMIT, key)
                 else {
                     continue;
                 };
@@ -73,7 +72,9 @@ pub fn scan(unit: &SensorUnit, scene: &FrameScene, n_slots: usize, frame_key: u6
                     continue;
                 }
                 let refl = unit.reflectance(&h.hit.mat, r_true, h.hit.cos_incidence, &mut rng);
-                let r = r_true + unit.range_bias[laser] + cfg.range_noise_sigma * sample_std_normal(&mut rng);
+                let r = r_true
+                    + unit.range_bias[laser]
+                    + cfg.range_noise_sigma * sample_std_normal(&mut rng);
                 if r > cfg.max_range || r < cfg.min_range {
                     continue;
                 }

@@ -9,12 +9,11 @@ use super::geom::{Aabb, Material, V3};
 
 /// Per-laser elevation of KITTI's unit in storage order, top → bottom, degrees (spec §2.1, [M]).
 pub const KITTI_ELEVATIONS_DEG: [f64; 64] = [
-    2.65, 2.29, 2.03, 1.59, 1.32, 0.82, 0.55, 0.13, -0.21, -0.60, -0.93, -1.29, -1.74, -2.06, -2.39,
-    -2.75, -3.06, -3.49, -3.77, -4.12, -4.41, -4.72, -5.03, -5.34, -5.68, -5.98, -6.27, -6.54,
-    -6.89, -7.23, -7.45, -7.82, -8.43, -8.95, -9.41, -9.79, -10.27, -10.74, -11.24, -11.68,
-    -12.12, -12.55, -13.08, -13.60, -14.18, -14.61, -15.11, -15.47, -16.08, -16.61, -17.16,
-    -17.62, -18.12, -18.53, -18.98, -19.53, -20.05, -20.65, -21.13, -21.54, -21.99, -22.63,
-    -23.15, -23.63,
+    2.65, 2.29, 2.03, 1.59, 1.32, 0.82, 0.55, 0.13, -0.21, -0.60, -0.93, -1.29, -1.74, -2.06,
+    -2.39, -2.75, -3.06, -3.49, -3.77, -4.12, -4.41, -4.72, -5.03, -5.34, -5.68, -5.98, -6.27,
+    -6.54, -6.89, -7.23, -7.45, -7.82, -8.43, -8.95, -9.41, -9.79, -10.27, -10.74, -11.24, -11.68,
+    -12.12, -12.55, -13.08, -13.60, -14.18, -14.61, -15.11, -15.47, -16.08, -16.61, -17.16, -17.62,
+    -18.12, -18.53, -18.98, -19.53, -20.05, -20.65, -21.13, -21.54, -21.99, -22.63, -23.15, -23.63,
 ];
 
 pub const N_LASERS: usize = 64;
@@ -242,7 +241,11 @@ impl SensorUnit {
 
 /// N(0, σ), with a non-finite or negative σ treated as 0 (a degenerate, always-valid normal).
 pub fn centered_normal(sigma: f64) -> Normal<f64> {
-    let s = if sigma.is_finite() && sigma > 0.0 { sigma } else { 0.0 };
+    let s = if sigma.is_finite() && sigma > 0.0 {
+        sigma
+    } else {
+        0.0
+    };
     match Normal::new(0.0, s) {
         Ok(n) => n,
         Err(_) => unreachable!("a finite, non-negative standard deviation is valid"),
@@ -320,6 +323,9 @@ mod tests {
         let rear = n / 2;
         assert!(unit.ego_mask[63 * n + rear]);
         assert!(!unit.ego_mask[10 * n + rear]);
-        assert!(!unit.ego_mask[63 * n + n / 4], "side of the lowest laser stays open");
+        assert!(
+            !unit.ego_mask[63 * n + n / 4],
+            "side of the lowest laser stays open"
+        );
     }
 }

@@ -310,11 +310,17 @@ mod tests {
     #[test]
     fn ground_hit_follows_camber_and_apron() {
         let g = ground();
-        let h = g.intersect([0.0, 0.0, 1.73], [0.0, 0.0, -1.0], 100.0).unwrap();
+        let h = g
+            .intersect([0.0, 0.0, 1.73], [0.0, 0.0, -1.0], 100.0)
+            .unwrap();
         assert!((h.t - 1.73).abs() < 1e-9);
-        let h = g.intersect([0.0, 4.0, 1.73], [0.0, 0.0, -1.0], 100.0).unwrap();
+        let h = g
+            .intersect([0.0, 4.0, 1.73], [0.0, 0.0, -1.0], 100.0)
+            .unwrap();
         assert!((h.t - (1.73 + 0.08)).abs() < 1e-9);
-        let h = g.intersect([0.0, -9.0, 1.73], [0.0, 0.0, -1.0], 100.0).unwrap();
+        let h = g
+            .intersect([0.0, -9.0, 1.73], [0.0, 0.0, -1.0], 100.0)
+            .unwrap();
         assert!((h.t - (1.73 + 0.10)).abs() < 1e-9);
     }
 

@@ -1,0 +1,214 @@
+//! One frame of a planned sequence: the ray-cast sweep and the label observations (camera FOV,
+//! 2D box, truncation, occlusion from the visible ray fraction, DontCare regions; spec §1.3, §3.3).
+
+use super::scan::{ScanResult, scan, unoccluded_hits};
+use super::scene::SequencePlan;
+use super::sensor::SensorUnit;
+use super::world::{FrameScene, SceneObject, SensorPose};
+use crate::geometry::{Box3, PointCloud, wrap_angle};
+use crate::kitti::{Calib, ObjectClass};
+
+pub const IMAGE_WIDTH: f64 = 1242.0;
+pub const IMAGE_HEIGHT: f64 = 375.0;
+/// Objects and static clutter farther than this from the sensor cannot return a point.
+const RENDER_RADIUS: f64 = 110.0;
+
+/// What the label file says about one actor in one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Observation {
+    Label {
+        actor: usize,
+        class: ObjectClass,
+        truncated: i32,
+        occluded: i32,
+        bbox2d: [f64; 4],
+        velo_box: Box3,
+        points: usize,
+    },
+    DontCare {
+        bbox2d: [f64; 4],
+    },
+}
+
+pub struct RenderedFrame {
+    pub cloud: PointCloud,
+    pub observations: Vec<Observation>,
+}
+
+pub fn sensor_pose(plan: &SequencePlan, frame: usize, height: f64) -> SensorPose {
+    let e = plan.ego[frame];
+    let z = plan.layout.surface_height(e.x, e.y) + height + e.bounce;
+    SensorPose {
+        position: [e.x, e.y, z],
+        yaw: e.yaw,
+        pitch: e.pitch,
+        roll: e.roll,
+        velocity: [e.v * e.yaw.cos(), e.v * e.yaw.sin(), 0.0],
+        yaw_rate: e.omega,
+    }
+}
+
+/// The label box of an actor in the velodyne frame at the frame start (the camera trigger).
+pub fn velo_box(plan: &SequencePlan, pose: &SensorPose, actor: usize, frame: usize) -> Box3 {
+    let t = &plan.actors[actor];
+    let s = t.states[frame];
+    let [l, w, h] = t.dims;
+    let z = plan.layout.surface_height(s.x, s.y) + 0.5 * h;
+    let c = pose.to_sensor([s.x, s.y, z]);
+    Box3::new(c, [l, w, h], wrap_angle(s.yaw - pose.yaw))
+}
+
+/// Clipped 2D box and truncation level, or None when the box is not in image_02 at all.
+pub fn image_box(calib: &Calib, b: &Box3) -> Option<([f64; 4], i32)> {
+    let (hl, hw, hh) = (0.5 * b.l, 0.5 * b.w, 0.5 * b.h);
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    let mut behind = 0;
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                let p = b.to_world([sx * hl, sy * hw, sz * hh]);
+                match calib.project_to_image2(p, true) {
+                    Some(uv) => {
+                        for k in 0..2 {
+                            lo[k] = lo[k].min(uv[k]);
+                            hi[k] = hi[k].max(uv[k]);
+                        }
+                    }
+                    None => behind += 1,
+                }
+            }
+        }
+    }
+    if behind == 8 || !lo[0].is_finite() {
+        return None;
+    }
+    let clipped = [
+        lo[0].clamp(0.0, IMAGE_WIDTH - 1.0),
+        lo[1].clamp(0.0, IMAGE_HEIGHT - 1.0),
+        hi[0].clamp(0.0, IMAGE_WIDTH - 1.0),
+        hi[1].clamp(0.0, IMAGE_HEIGHT - 1.0),
+    ];
+    let area = (hi[0] - lo[0]).max(0.0) * (hi[1] - lo[1]).max(0.0);
+    let area_in = (clipped[2] - clipped[0]).max(0.0) * (clipped[3] - clipped[1]).max(0.0);
+    if area_in < 1.0 {
+        return None;
+    }
+    let cut = if area > 0.0 {
+        1.0 - area_in / area
+    } else {
+        1.0
+    };
+    let truncated = if behind > 0 || cut >= 0.5 {
+        2
+    } else if cut > 0.005 {
+        1
+    } else {
+        0
+    };
+    Some((clipped, truncated))
+}
+
+/// KITTI occlusion level from the visible fraction of the object's rays (§3.3 proposal).
+pub fn occlusion_level(visible: u32, unoccluded: u32) -> i32 {
+    if unoccluded == 0 {
+        return 3;
+    }
+    let v = visible as f64 / unoccluded as f64;
+    if v >= 0.8 {
+        0
+    } else if v >= 0.4 {
+        1
+    } else {
+        2
+    }
+}
+
+pub fn render_frame(
+    plan: &SequencePlan,
+    unit: &SensorUnit,
+    calib: &Calib,
+    frame: usize,
+    frame_key: u64,
+) -> RenderedFrame {
+    let pose = sensor_pose(plan, frame, unit.config.height);
+    let ex = pose.position[0];
+    let ey = pose.position[1];
+    let near = |bx: f64, by: f64, r: f64| (bx - ex).hypot(by - ey) < RENDER_RADIUS + r;
+    let mut objects: Vec<SceneObject> = plan
+        .statics
+        .iter()
+        .filter(|o| {
+            let b = o.local_bb;
+            // Static prims are in road coordinates; test the nearest point of their bounds.
+            let cx = ex.clamp(b.min[0], b.max[0]);
+            let cy = ey.clamp(b.min[1], b.max[1]);
+            near(cx, cy, 0.0)
+        })
+        .cloned()
+        .collect();
+    // Candidates for labels: actors whose box reaches into image_02.
+    struct Candidate {
+        actor: usize,
+        object: usize,
+        velo_box: Box3,
+        bbox2d: [f64; 4],
+        truncated: i32,
+    }
+    let mut candidates: Vec<Candidate> = Vec::new();
+    for (i, track) in plan.actors.iter().enumerate() {
+        let s = track.states[frame];
+        if !near(s.x, s.y, track.dims[0]) {
+            continue;
+        }
+        let b = velo_box(plan, &pose, i, frame);
+        let slot = if b.x > -2.0 {
+            image_box(calib, &b).map(|(bbox2d, truncated)| {
+                candidates.push(Candidate {
+                    actor: i,
+                    object: objects.len(),
+                    velo_box: b,
+                    bbox2d,
+                    truncated,
+                });
+                (candidates.len() - 1) as u32
+            })
+        } else {
+            None
+        };
+        objects.push(plan.actor_object(i, frame, slot));
+    }
+    let scene = FrameScene::new(
+        plan.ground.clone(),
+        objects,
+        pose,
+        unit.config.sweep_seconds,
+    );
+    let ScanResult { cloud, first_hits } = scan(unit, &scene, candidates.len(), frame_key);
+    let mut observations = Vec::new();
+    for (slot, c) in candidates.iter().enumerate() {
+        let track = &plan.actors[c.actor];
+        let cam = calib.velo_to_cam(true).apply(c.velo_box.center());
+        let range = (cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]).sqrt();
+        if range > track.label_range || cam[2] <= 0.5 {
+            if c.bbox2d[3] - c.bbox2d[1] >= 3.0 {
+                observations.push(Observation::DontCare { bbox2d: c.bbox2d });
+            }
+            continue;
+        }
+        let alone = unoccluded_hits(unit, &scene, c.object);
+        observations.push(Observation::Label {
+            actor: c.actor,
+            class: track.class(),
+            truncated: c.truncated,
+            occluded: occlusion_level(first_hits[slot].min(alone), alone),
+            bbox2d: c.bbox2d,
+            velo_box: c.velo_box,
+            points: cloud.count_in(&c.velo_box),
+        });
+    }
+    RenderedFrame {
+        cloud,
+        observations,
+    }
+}
