@@ -10,6 +10,7 @@
 pub mod actors;
 pub mod bvh;
 pub mod geom;
+pub mod probe;
 pub mod render;
 pub mod scan;
 pub mod scene;
@@ -247,8 +248,36 @@ fn label_rows(calib: &Calib, frames: &[Vec<Observation>]) -> Vec<LabelRow> {
             }
         }
         labels.sort_by_key(|r| r.track_id);
+        let dont_care = merge_dont_care(dont_care);
         rows.extend(dont_care);
         rows.extend(labels);
+    }
+    rows
+}
+
+/// KITTI marks unlabelled far regions, not every far object: overlapping DontCare boxes merge.
+fn merge_dont_care(mut rows: Vec<LabelRow>) -> Vec<LabelRow> {
+    let overlaps =
+        |a: &[f64; 4], b: &[f64; 4]| a[0] <= b[2] && b[0] <= a[2] && a[1] <= b[3] && b[1] <= a[3];
+    let mut merged = true;
+    while merged {
+        merged = false;
+        'outer: for i in 0..rows.len() {
+            for j in i + 1..rows.len() {
+                if overlaps(&rows[i].bbox2d, &rows[j].bbox2d) {
+                    let (a, b) = (rows[i].bbox2d, rows[j].bbox2d);
+                    rows[i].bbox2d = [
+                        a[0].min(b[0]),
+                        a[1].min(b[1]),
+                        a[2].max(b[2]),
+                        a[3].max(b[3]),
+                    ];
+                    rows.remove(j);
+                    merged = true;
+                    break 'outer;
+                }
+            }
+        }
     }
     rows
 }

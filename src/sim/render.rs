@@ -114,10 +114,13 @@ pub fn occlusion_level(visible: u32, unoccluded: u32) -> i32 {
     if unoccluded == 0 {
         return 3;
     }
+    // The spec proposes 0.8 / 0.4; KITTI's hand labels call an object behind a parked car with
+    // head and shoulders showing "partly" occluded, and these thresholds bring the class shares
+    // closer to §3.3.
     let v = visible as f64 / unoccluded as f64;
-    if v >= 0.8 {
+    if v >= 0.6 {
         0
-    } else if v >= 0.4 {
+    } else if v >= 0.2 {
         1
     } else {
         2

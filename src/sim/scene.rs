@@ -122,6 +122,8 @@ pub struct SequencePlan {
 /// Knob values of §5.4, normal vs hard.
 struct Knobs {
     parked_occupancy: f64,
+    /// Share of block sides that have a parking lane in use.
+    parking_block_share: f64,
     vehicles_per_100m_lane: f64,
     ped_groups_per_100m_side: f64,
     cyclists_per_100m: f64,
@@ -134,17 +136,18 @@ struct Knobs {
 
 impl Knobs {
     fn new(road: RoadKind, hard: bool) -> Knobs {
-        let (peds, parked) = match road {
-            RoadKind::City => (5.0, 0.75),
-            RoadKind::Residential => (3.0, 0.7),
-            RoadKind::Highway => (0.0, 0.0),
+        let (peds, parked, park_blocks) = match road {
+            RoadKind::City => (2.5, 0.65, 0.55),
+            RoadKind::Residential => (1.6, 0.6, 0.65),
+            RoadKind::Highway => (0.0, 0.0, 0.0),
         };
         if hard {
             Knobs {
-                parked_occupancy: (parked + 0.15f64).min(0.95),
-                vehicles_per_100m_lane: 2.6,
+                parked_occupancy: (parked + 0.2f64).min(0.95),
+                parking_block_share: (park_blocks + 0.25f64).min(1.0),
+                vehicles_per_100m_lane: 2.0,
                 ped_groups_per_100m_side: peds * 1.4,
-                cyclists_per_100m: 1.2,
+                cyclists_per_100m: 0.8,
                 turn_probability: 0.45,
                 braking_rate: 0.05,
                 crossing_fraction: 0.25,
@@ -154,9 +157,10 @@ impl Knobs {
         } else {
             Knobs {
                 parked_occupancy: parked,
-                vehicles_per_100m_lane: 1.6,
+                parking_block_share: park_blocks,
+                vehicles_per_100m_lane: 1.2,
                 ped_groups_per_100m_side: peds,
-                cyclists_per_100m: 0.6,
+                cyclists_per_100m: 0.4,
                 turn_probability: 0.1,
                 braking_rate: 0.01,
                 crossing_fraction: 0.06,
@@ -238,7 +242,7 @@ pub fn plan(params: &SequenceParams) -> SequencePlan {
         half_width: layout.half_width,
         roughness: 0.02,
         markings,
-        asphalt: Material::solid(rng.random_range(0.25..0.32)),
+        asphalt: Material::solid(rng.random_range(0.27..0.33)),
         paint: Material::solid(rng.random_range(0.5..0.7)),
     };
     let statics = static_world(&layout, params.road, &knobs, x0, x1, &mut rng);
@@ -438,7 +442,7 @@ fn facades(
             wall,
         );
         prim.windows = Some(WindowGrid {
-            glass: Material::glass(0.05, 0.3),
+            glass: Material::glass(0.05, 0.6),
             floor_height: rng.random_range(2.8..3.4),
             window_height: rng.random_range(1.2..1.6),
             column_period: rng.random_range(2.5..4.0),
@@ -455,6 +459,30 @@ fn facades(
             )]);
         }
         x += len + rng.random_range(gap.0..gap.1);
+    }
+    // A second, taller row farther back (buildings, tree lines) closes the skyline between
+    // the street facades, as in KITTI's town scenes where the top lasers rarely see sky.
+    if road == RoadKind::Highway {
+        return;
+    }
+    let mut x = bx0;
+    while x < bx1 - 4.0 {
+        let len: f64 = rng.random_range(15.0..45.0);
+        let len = len.min(bx1 - x);
+        let depth = side * (walk + rng.random_range(22.0..35.0));
+        let h = rng.random_range(8.0..22.0);
+        let (mat, porous) = if rng.random_bool(0.4) {
+            (Material::porous(0.38, 0.8), true)
+        } else {
+            (Material::solid(rng.random_range(0.2..0.4)), false)
+        };
+        let thickness = if porous { 6.0 } else { 10.0 };
+        push(vec![Prim::cuboid(
+            [x, depth.min(depth + side * thickness), top - 0.1],
+            [x + len, depth.max(depth + side * thickness), top + h],
+            mat,
+        )]);
+        x += len + rng.random_range(0.0..3.0);
     }
 }
 
@@ -532,7 +560,7 @@ impl Traffic {
             body,
             dims,
             states: Vec::with_capacity(params.frames),
-            label_range: rng.random_range(60.0..85.0),
+            label_range: rng.random_range(45.0..80.0),
         };
         let vehicle_body = |rng: &mut ChaCha8Rng, class: ObjectClass, dims: Dims| match class {
             ObjectClass::Van => Body::Van {
@@ -575,12 +603,23 @@ impl Traffic {
                 group_seed: 0,
                 turn_done: false,
             };
-        // Parked rows.
+        // Parked rows, on a share of the block sides.
+        let mut park_blocks: Vec<Vec<bool>> = Vec::new();
+        for _ in 0..2 {
+            park_blocks.push(
+                (0..=layout.intersections.len())
+                    .map(|_| layout.parking > 0.0 && rng.random_bool(knobs.parking_block_share))
+                    .collect(),
+            );
+        }
+        let block_of = |x: f64| layout.intersections.iter().filter(|xi| **xi < x).count();
+        let side_index = |side: f64| usize::from(side > 0.0);
         if layout.parking > 0.0 {
             for side in [-1.0f64, 1.0] {
+                let blocks = &park_blocks[side_index(side)];
                 let mut x = x0;
                 while x < x1 {
-                    if layout.in_intersection(x, 6.0) {
+                    if layout.in_intersection(x, 6.0) || !blocks[block_of(x)] {
                         x += 3.0;
                         continue;
                     }
@@ -660,11 +699,14 @@ impl Traffic {
         if layout.sidewalk > 0.0 {
             let n_groups =
                 ((x1 - x0) / 100.0 * knobs.ped_groups_per_100m_side * 2.0).round() as usize;
-            for _ in 0..n_groups {
-                peds.push((
-                    rng.random_range(x0..x1),
-                    if rng.random_bool(0.5) { 1.0 } else { -1.0 },
-                ));
+            while peds.len() < n_groups {
+                let x = rng.random_range(x0..x1);
+                let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                // Fewer groups walk behind a parked row, where they would be hidden anyway.
+                if park_blocks[side_index(side)][block_of(x)] && !rng.random_bool(0.35) {
+                    continue;
+                }
+                peds.push((x, side));
             }
         }
         // Every non-highway sequence shows each target class early, in front of the ego.

@@ -228,10 +228,12 @@ impl SensorUnit {
         if !self.config.intensity || zero < zero_probability(r) {
             return 0.0;
         }
+        // KITTI's reflectance is nearly flat in incidence (road at grazing angles still reads
+        // 0.23–0.35 within 20 m, spec §2.6), so only a mild cosine term is kept.
         let incidence = if mat.retro {
             1.0
         } else {
-            cos_inc.max(0.0).powf(0.6)
+            0.8 + 0.2 * cos_inc.clamp(0.0, 1.0)
         };
         let v = mat.rho as f64 * incidence * range_falloff(r) + noise;
         let q = (v.clamp(0.0, 0.99) * 100.0).round() / 100.0;
