@@ -404,6 +404,9 @@ fn static_world(
     out
 }
 
+/// A (min, max) range to sample from.
+type Span = (f64, f64);
+
 #[allow(clippy::too_many_arguments)]
 fn facades(
     push: &mut impl FnMut(Vec<Prim>),
@@ -415,13 +418,7 @@ fn facades(
     top: f64,
     rng: &mut ChaCha8Rng,
 ) {
-    let (setback, length, gap, height, p_hedge): (
-        (f64, f64),
-        (f64, f64),
-        (f64, f64),
-        (f64, f64),
-        f64,
-    ) = match road {
+    let (setback, length, gap, height, p_hedge): (Span, Span, Span, Span, f64) = match road {
         RoadKind::City => ((2.0, 5.0), (15.0, 40.0), (0.0, 4.0), (10.0, 25.0), 0.05),
         RoadKind::Residential => ((5.0, 10.0), (8.0, 16.0), (4.0, 14.0), (6.0, 11.0), 0.5),
         RoadKind::Highway => ((15.0, 30.0), (10.0, 30.0), (30.0, 120.0), (4.0, 9.0), 0.0),
@@ -966,7 +963,7 @@ impl Traffic {
 
 /// Intelligent-driver-model acceleration towards `v_des` behind an optional leader (gap, speed).
 fn idm(v: f64, v_des: f64, leader: Option<(f64, f64)>) -> f64 {
-    let (a_max, b, s0, headway) = (1.5, 2.5, 2.0, 1.2);
+    let (a_max, b, s0, headway): (f64, f64, f64, f64) = (1.5, 2.5, 2.0, 1.2);
     let free = if v_des > 0.1 {
         1.0 - (v / v_des).powi(4)
     } else {
@@ -974,7 +971,7 @@ fn idm(v: f64, v_des: f64, leader: Option<(f64, f64)>) -> f64 {
     };
     let inter = match leader {
         Some((gap, v_lead)) if gap < 80.0 => {
-            let s_star = s0 + v * headway + v * (v - v_lead) / (2.0 * (a_max * b as f64).sqrt());
+            let s_star = s0 + v * headway + v * (v - v_lead) / (2.0 * (a_max * b).sqrt());
             (s_star.max(0.0) / gap.max(0.3)).powi(2)
         }
         _ => 0.0,
@@ -1011,23 +1008,20 @@ fn step_agent(
             }
             let is_cyclist = matches!(a.track.body, Body::Cyclist { .. });
             // Turning into a cross street at the next intersection.
-            if !a.turn_done && !is_cyclist && s.v > 1.0 {
-                if let Some(xi) = layout
-                    .intersections
-                    .iter()
-                    .find(|xi| (a.dir * (*xi - s.x) - 3.0).abs() < 0.5 * s.v * DT + 0.05)
-                {
-                    a.turn_done = true;
-                    let _ = xi;
-                    if rng.random_bool(knobs.turn_probability) {
-                        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-                        a.mode = Mode::Turn {
-                            target_yaw: wrap(s.yaw + sign * std::f64::consts::FRAC_PI_2),
-                            radius: rng.random_range(8.0..15.0),
-                            sign,
-                        };
-                        a.v_des = a.v_cruise.min(6.0);
-                    }
+            let at_intersection = layout
+                .intersections
+                .iter()
+                .any(|xi| (a.dir * (*xi - s.x) - 3.0).abs() < 0.5 * s.v * DT + 0.05);
+            if !a.turn_done && !is_cyclist && s.v > 1.0 && at_intersection {
+                a.turn_done = true;
+                if rng.random_bool(knobs.turn_probability) {
+                    let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                    a.mode = Mode::Turn {
+                        target_yaw: wrap(s.yaw + sign * std::f64::consts::FRAC_PI_2),
+                        radius: rng.random_range(8.0..15.0),
+                        sign,
+                    };
+                    a.v_des = a.v_cruise.min(6.0);
                 }
             }
             let base = if a.dir > 0.0 {
@@ -1063,14 +1057,14 @@ fn step_agent(
         Mode::Walk { band, base_yaw } => {
             // Markov stop/go with 2–8 s dwell, shared per group through the group seed.
             let key = mix64(a.group_seed, (t / 4.0) as u64);
-            let moving = a.v_cruise > 0.0 && (key % 5 != 0);
+            let moving = a.v_cruise > 0.0 && !key.is_multiple_of(5);
             let standing = !moving;
             a.v_des = if moving { a.v_cruise } else { 0.0 };
             s.v += (a.v_des - s.v).clamp(-1.5 * DT, 1.0 * DT);
             if standing {
                 // Turning on the spot now and then.
                 let turn = mix64(a.group_seed ^ 0x77, (t / 3.0) as u64);
-                s.omega = if turn % 7 == 0 { 0.6 } else { 0.0 };
+                s.omega = if turn.is_multiple_of(7) { 0.6 } else { 0.0 };
             } else {
                 let yc = 0.5 * (band.0 + band.1);
                 let heading_noise = 0.25 * sample_std_normal(rng);
