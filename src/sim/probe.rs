@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::actors::{self, Body, Dims, Pose};
 use super::geom::{Material, mix64};
-use super::scan::{scan, unoccluded_hits};
+use super::scan::{firing_poses, scan, unoccluded_hits};
 use super::sensor::{SensorConfig, SensorUnit};
 use super::world::{FrameScene, Ground, Motion, SceneObject, SensorPose};
 use crate::geometry::{Box3, PointCloud};
@@ -58,12 +58,13 @@ pub fn scan_single_actor(
         yaw_rate: 0.0,
     };
     let scene = FrameScene::new(ground, vec![object], sensor, config.sweep_seconds);
-    let result = scan(&unit, &scene, 1, mix64(seed, 1));
+    let poses = firing_poses(&unit, &scene);
+    let result = scan(&unit, &scene, &poses, 1, mix64(seed, 1));
     let velo_box = Box3::new([x, y, -config.height + 0.5 * dims[2]], dims, yaw);
     ProbeResult {
         points_in_box: result.cloud.count_in(&velo_box),
         visible_rays: result.first_hits[0],
-        unoccluded_rays: unoccluded_hits(&unit, &scene, 0),
+        unoccluded_rays: unoccluded_hits(&unit, &scene, &poses, 0),
         cloud: result.cloud,
         velo_box,
     }

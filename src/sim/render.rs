@@ -1,7 +1,7 @@
 //! One frame of a planned sequence: the ray-cast sweep and the label observations (camera FOV,
 //! 2D box, truncation, occlusion from the visible ray fraction, DontCare regions; spec §1.3, §3.3).
 
-use super::scan::{ScanResult, scan, unoccluded_hits};
+use super::scan::{ScanResult, firing_poses, scan, unoccluded_hits};
 use super::scene::SequencePlan;
 use super::sensor::SensorUnit;
 use super::world::{FrameScene, SceneObject, SensorPose};
@@ -23,7 +23,6 @@ pub enum Observation {
         occluded: i32,
         bbox2d: [f64; 4],
         velo_box: Box3,
-        points: usize,
     },
     DontCare {
         bbox2d: [f64; 4],
@@ -187,7 +186,8 @@ pub fn render_frame(
         pose,
         unit.config.sweep_seconds,
     );
-    let ScanResult { cloud, first_hits } = scan(unit, &scene, candidates.len(), frame_key);
+    let poses = firing_poses(unit, &scene);
+    let ScanResult { cloud, first_hits } = scan(unit, &scene, &poses, candidates.len(), frame_key);
     let mut observations = Vec::new();
     for (slot, c) in candidates.iter().enumerate() {
         let track = &plan.actors[c.actor];
@@ -199,7 +199,7 @@ pub fn render_frame(
             }
             continue;
         }
-        let alone = unoccluded_hits(unit, &scene, c.object);
+        let alone = unoccluded_hits(unit, &scene, &poses, c.object);
         observations.push(Observation::Label {
             actor: c.actor,
             class: track.class(),
@@ -207,7 +207,6 @@ pub fn render_frame(
             occluded: occlusion_level(first_hits[slot].min(alone), alone),
             bbox2d: c.bbox2d,
             velo_box: c.velo_box,
-            points: cloud.count_in(&c.velo_box),
         });
     }
     RenderedFrame {

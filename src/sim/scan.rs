@@ -22,12 +22,12 @@ pub struct ScanResult {
 }
 
 /// Per-firing ray origin and direction rotation, shared by all lasers.
-struct FiringPoses {
+pub struct FiringPoses {
     origin: Vec<V3>,
     rot: Vec<[[f64; 3]; 3]>,
 }
 
-fn firing_poses(unit: &SensorUnit, scene: &FrameScene) -> FiringPoses {
+pub fn firing_poses(unit: &SensorUnit, scene: &FrameScene) -> FiringPoses {
     let n = unit.n_firings();
     let mut origin = Vec::with_capacity(n);
     let mut rot = Vec::with_capacity(n);
@@ -39,8 +39,13 @@ fn firing_poses(unit: &SensorUnit, scene: &FrameScene) -> FiringPoses {
     FiringPoses { origin, rot }
 }
 
-pub fn scan(unit: &SensorUnit, scene: &FrameScene, n_slots: usize, frame_key: u64) -> ScanResult {
-    let poses = firing_poses(unit, scene);
+pub fn scan(
+    unit: &SensorUnit,
+    scene: &FrameScene,
+    poses: &FiringPoses,
+    n_slots: usize,
+    frame_key: u64,
+) -> ScanResult {
     let n = unit.n_firings();
     let cfg = &unit.config;
     let per_laser: Vec<(Vec<[f32; 4]>, Vec<u32>)> = (0..N_LASERS)
@@ -101,7 +106,12 @@ pub fn scan(unit: &SensorUnit, scene: &FrameScene, n_slots: usize, frame_key: u6
 
 /// Firings that would hit object `index` if it were alone in the world (the denominator of the
 /// visible fraction), restricted to the object's angular window.
-pub fn unoccluded_hits(unit: &SensorUnit, scene: &FrameScene, index: usize) -> u32 {
+pub fn unoccluded_hits(
+    unit: &SensorUnit,
+    scene: &FrameScene,
+    poses: &FiringPoses,
+    index: usize,
+) -> u32 {
     let obj = &scene.objects[index];
     let bb = obj.world_bounds(scene.sweep_seconds);
     let corners: Vec<V3> = bb
@@ -129,17 +139,26 @@ pub fn unoccluded_hits(unit: &SensorUnit, scene: &FrameScene, index: usize) -> u
     spread = (spread + margin).min(std::f64::consts::PI);
     let (el_lo, el_hi) = (el_lo - 0.01, el_hi + 0.01);
     let n = unit.n_firings();
-    let poses = firing_poses(unit, scene);
+    // Firing azimuths increase from 0 to 2π: the window is one or two index ranges.
+    let tau = std::f64::consts::TAU;
+    let lo = (az_c - spread).rem_euclid(tau);
+    let hi = (az_c + spread).rem_euclid(tau);
+    let idx = |a: f64| unit.azimuth.partition_point(|x| *x < a);
+    let ranges: Vec<std::ops::Range<usize>> = if spread >= std::f64::consts::PI {
+        vec![0..n]
+    } else if lo <= hi {
+        vec![idx(lo)..idx(hi)]
+    } else {
+        vec![idx(lo)..n, 0..idx(hi)]
+    };
     let mut count = 0u32;
     for laser in 0..N_LASERS {
         let el = unit.elevation[laser];
         if el < el_lo || el > el_hi {
             continue;
         }
-        for k in 0..n {
-            if crate::geometry::wrap_angle(unit.azimuth[k] - az_c).abs() > spread
-                || unit.ego_mask[laser * n + k]
-            {
+        for k in ranges.iter().flat_map(|r| r.clone()) {
+            if unit.ego_mask[laser * n + k] {
                 continue;
             }
             let dw = rotate(&poses.rot[k], unit.direction(laser, k));
