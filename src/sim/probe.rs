@@ -43,6 +43,7 @@ pub fn scan_single_actor(
         markings: vec![],
         asphalt: Material::solid(0.3),
         paint: Material::solid(0.6),
+        curbs: None,
     };
     let object = SceneObject::new(
         Motion::fixed([x, y, 0.0], yaw),

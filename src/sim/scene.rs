@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use super::actors::{self, Body, Dims, Pose};
 use super::geom::{Material, Prim, WindowGrid, mix64};
 use super::sensor::sample_std_normal;
-use super::world::{Ground, Marking, Motion, SceneObject};
+use super::world::{Curbs, Ground, Marking, Motion, SceneObject};
 use crate::kitti::ObjectClass;
 
 pub const DT: f64 = 0.1;
@@ -244,6 +244,21 @@ pub fn plan(params: &SequenceParams) -> SequencePlan {
         markings,
         asphalt: Material::solid(rng.random_range(0.27..0.33)),
         paint: Material::solid(rng.random_range(0.5..0.7)),
+        curbs: Some(Curbs {
+            height: layout.curb_height,
+            sidewalk_width: layout.sidewalk,
+            gaps: layout
+                .intersections
+                .iter()
+                .map(|x| (x - 0.5 * layout.cross_width, x + 0.5 * layout.cross_width))
+                .collect(),
+            sidewalk: CONCRETE,
+            verge: if params.road == RoadKind::City {
+                CONCRETE
+            } else {
+                GRASS
+            },
+        }),
     };
     let statics = static_world(&layout, params.road, &knobs, x0, x1, &mut rng);
     let ego_lane = layout.lane_y(
@@ -303,26 +318,6 @@ fn static_world(
             continue;
         }
         for side in [-1.0f64, 1.0] {
-            let y_in = side * hw;
-            let y_walk = side * (hw + layout.sidewalk);
-            let y_back = side * (hw + layout.sidewalk + 40.0);
-            if layout.sidewalk > 0.0 {
-                push(vec![Prim::cuboid(
-                    [bx0, y_in.min(y_walk), base - 0.5],
-                    [bx1, y_in.max(y_walk), top],
-                    CONCRETE,
-                )]);
-            }
-            let verge = if road == RoadKind::City {
-                CONCRETE
-            } else {
-                GRASS
-            };
-            push(vec![Prim::cuboid(
-                [bx0, y_walk.min(y_back), base - 0.5],
-                [bx1, y_walk.max(y_back), top - 0.02],
-                verge,
-            )]);
             if highway {
                 // Guard rail on the verge.
                 let y = side * (hw + 0.8);
