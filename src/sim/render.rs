@@ -200,6 +200,12 @@ pub fn render_frame(
             continue;
         }
         let alone = unoccluded_hits(unit, &scene, &poses, c.object);
+        // Nobody labels what cannot be seen: a fully hidden object ends its track (a new id
+        // starts when it reappears). Hard sequences keep such frames, so trackers must coast
+        // through full occlusions (§5.4 knob 2).
+        if first_hits[slot] == 0 && alone > 0 && !plan.params.hard {
+            continue;
+        }
         observations.push(Observation::Label {
             actor: c.actor,
             class: track.class(),

@@ -137,8 +137,8 @@ struct Knobs {
 impl Knobs {
     fn new(road: RoadKind, hard: bool) -> Knobs {
         let (peds, parked, park_blocks) = match road {
-            RoadKind::City => (2.5, 0.65, 0.55),
-            RoadKind::Residential => (1.6, 0.6, 0.65),
+            RoadKind::City => (2.5, 0.65, 0.45),
+            RoadKind::Residential => (1.6, 0.6, 0.55),
             RoadKind::Highway => (0.0, 0.0, 0.0),
         };
         if hard {
@@ -147,7 +147,7 @@ impl Knobs {
                 parking_block_share: (park_blocks + 0.25f64).min(1.0),
                 vehicles_per_100m_lane: 2.0,
                 ped_groups_per_100m_side: peds * 1.4,
-                cyclists_per_100m: 0.8,
+                cyclists_per_100m: 1.6,
                 turn_probability: 0.45,
                 braking_rate: 0.05,
                 crossing_fraction: 0.25,
@@ -160,7 +160,7 @@ impl Knobs {
                 parking_block_share: park_blocks,
                 vehicles_per_100m_lane: 1.2,
                 ped_groups_per_100m_side: peds,
-                cyclists_per_100m: 0.4,
+                cyclists_per_100m: 1.0,
                 turn_probability: 0.1,
                 braking_rate: 0.01,
                 crossing_fraction: 0.06,
@@ -552,7 +552,13 @@ impl Traffic {
             body,
             dims,
             states: Vec::with_capacity(params.frames),
-            label_range: rng.random_range(45.0..80.0),
+            // Annotators labelled far pedestrians and cyclists less often than far cars: these
+            // ranges reproduce §3.3's range medians and the tracklet lengths of §3.4.
+            label_range: match body.class() {
+                ObjectClass::Pedestrian => rng.random_range(18.0..40.0),
+                ObjectClass::Cyclist => rng.random_range(25.0..50.0),
+                _ => rng.random_range(25.0..70.0),
+            },
         };
         let vehicle_body = |rng: &mut ChaCha8Rng, class: ObjectClass, dims: Dims| match class {
             ObjectClass::Van => Body::Van {
