@@ -137,8 +137,8 @@ struct Knobs {
 impl Knobs {
     fn new(road: RoadKind, hard: bool) -> Knobs {
         let (peds, parked, park_blocks) = match road {
-            RoadKind::City => (2.5, 0.65, 0.45),
-            RoadKind::Residential => (1.6, 0.6, 0.55),
+            RoadKind::City => (2.5, 0.7, 0.65),
+            RoadKind::Residential => (1.6, 0.65, 0.7),
             RoadKind::Highway => (0.0, 0.0, 0.0),
         };
         if hard {
@@ -158,7 +158,7 @@ impl Knobs {
             Knobs {
                 parked_occupancy: parked,
                 parking_block_share: park_blocks,
-                vehicles_per_100m_lane: 1.2,
+                vehicles_per_100m_lane: 0.9,
                 ped_groups_per_100m_side: peds,
                 cyclists_per_100m: 1.0,
                 turn_probability: 0.1,
