@@ -144,12 +144,13 @@ pub fn unoccluded_hits(
     let lo = (az_c - spread).rem_euclid(tau);
     let hi = (az_c + spread).rem_euclid(tau);
     let idx = |a: f64| unit.azimuth.partition_point(|x| *x < a);
-    let ranges: Vec<std::ops::Range<usize>> = if spread >= std::f64::consts::PI {
-        vec![0..n]
+    // Two index ranges (the second empty unless the window wraps through azimuth 0).
+    let ranges: [std::ops::Range<usize>; 2] = if spread >= std::f64::consts::PI {
+        [0..n, 0..0]
     } else if lo <= hi {
-        vec![idx(lo)..idx(hi)]
+        [idx(lo)..idx(hi), 0..0]
     } else {
-        vec![idx(lo)..n, 0..idx(hi)]
+        [idx(lo)..n, 0..idx(hi)]
     };
     let mut count = 0u32;
     for laser in 0..N_LASERS {
