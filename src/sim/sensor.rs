@@ -75,18 +75,23 @@ pub fn ego_body_boxes(height: f64) -> Vec<Aabb> {
     vec![
         // Lower body (bonnet, doors, boot), up to the belt line.
         Aabb {
-            min: [-2.75, -0.9, ground + 0.2],
-            max: [1.95, 0.9, ground + 0.88],
+            min: [-2.45, -0.9, ground + 0.2],
+            max: [2.05, 0.9, ground + 0.88],
         },
         // Cabin and roof; the sensor sits 0.3 m above the roof, over its front third.
         Aabb {
-            min: [-1.65, -0.55, ground + 0.88],
+            min: [-0.85, -0.55, ground + 0.88],
             max: [0.35, 0.55, -0.30],
         },
-        // Boot lid of the wagon: higher than the bonnet.
+        // The wagon's roof falls towards the tailgate.
         Aabb {
-            min: [-2.75, -0.85, ground + 0.88],
-            max: [-1.65, 0.85, ground + 1.12],
+            min: [-1.6, -0.55, ground + 0.88],
+            max: [-0.85, 0.55, -0.55],
+        },
+        // Boot lid: higher than the bonnet.
+        Aabb {
+            min: [-2.45, -0.85, ground + 0.88],
+            max: [-1.6, 0.85, ground + 0.9],
         },
     ]
 }
