@@ -137,8 +137,8 @@ struct Knobs {
 impl Knobs {
     fn new(road: RoadKind, hard: bool) -> Knobs {
         let (peds, parked, park_blocks) = match road {
-            RoadKind::City => (2.5, 0.7, 0.65),
-            RoadKind::Residential => (1.6, 0.65, 0.7),
+            RoadKind::City => (3.2, 0.7, 0.65),
+            RoadKind::Residential => (2.0, 0.65, 0.7),
             RoadKind::Highway => (0.0, 0.0, 0.0),
         };
         if hard {
@@ -710,6 +710,13 @@ impl Traffic {
         // Every non-highway sequence shows each target class early, in front of the ego.
         if !highway {
             cyclists.push((rng.random_range(10.0..22.0), 1.0));
+            // Cyclists riding the ego's way along the route: the ego overtakes them slowly,
+            // so they give the long cyclist tracks that the test split needs.
+            let mut x = rng.random_range(60.0..160.0);
+            while x < x1 - 100.0 {
+                cyclists.push((x, 1.0));
+                x += rng.random_range(80.0..200.0);
+            }
             peds.push((rng.random_range(8.0..22.0), -1.0));
             let dims = actors::sample_dims(ObjectClass::Van, rng);
             let body = vehicle_body(rng, ObjectClass::Van, dims);
