@@ -242,7 +242,7 @@ pub fn plan(params: &SequenceParams) -> SequencePlan {
         half_width: layout.half_width,
         roughness: 0.02,
         markings,
-        asphalt: Material::solid(rng.random_range(0.27..0.33)),
+        asphalt: Material::solid(rng.random_range(0.29..0.35)),
         paint: Material::solid(rng.random_range(0.5..0.7)),
         curbs: Some(Curbs {
             height: layout.curb_height,
