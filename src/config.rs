@@ -14,6 +14,16 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../configs/bevtrack.toml");
 pub struct Config {
     pub splits: SplitsConfig,
     pub tracker: crate::tracker::TrackerConfig,
+    /// The learned tracker's sections, read by the Python trainer (training/); kept untyped here
+    /// until the Rust side serves the model.
+    #[serde(default)]
+    pub bev: Option<toml::Table>,
+    #[serde(default)]
+    pub rpn: Option<toml::Table>,
+    #[serde(default)]
+    pub siamese3d: Option<toml::Table>,
+    #[serde(default)]
+    pub train: Option<toml::Table>,
 }
 
 /// Scene ids of each split.
