@@ -1,0 +1,347 @@
+"""ONNX export of a trained checkpoint, with a manifest and golden vectors for Rust parity tests.
+
+    python -m bevtrack_train.export --checkpoint runs/NAME/best.pt --out ../models [--data DIR]
+
+Writes OUT/template.onnx (model raster → correlation kernels), OUT/search_rpn.onnx (search
+raster + kernels → cls probabilities, reg), OUT/pointnet.onnx (points → embedding), all with a
+dynamic batch (and a dynamic point count for the PointNet); OUT/golden/*.npy + golden.json
+(inputs and PyTorch outputs of each graph, and BEV / crop cases: points + box in, tensor out);
+OUT/manifest.json (sha256, input/output names and shapes, config snapshot, data and seeds,
+training-code commit, validation metrics, ORT-vs-PyTorch differences when onnxruntime exists).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import subprocess
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .bev import model_bev, search_bev, to_canonical
+from .config import Config, load_config
+from .geometry import Box
+from .model import DoubleSiamese
+from .shapes import crop_canonical
+
+OPSET = 17
+MAX_FILE_BYTES = 25 * 1024 * 1024
+
+
+class TemplateGraph(nn.Module):
+    def __init__(self, m: DoubleSiamese):
+        super().__init__()
+        self.rpn = m.rpn
+
+    def forward(self, model_bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.rpn.template(model_bev)
+
+
+class SearchGraph(nn.Module):
+    def __init__(self, m: DoubleSiamese):
+        super().__init__()
+        self.rpn = m.rpn
+
+    def forward(
+        self, search_bev: torch.Tensor, cls_kernel: torch.Tensor, reg_kernel: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        cls, reg = self.rpn.search(search_bev, cls_kernel, reg_kernel)
+        return torch.sigmoid(cls), reg
+
+
+class PointNetGraph(nn.Module):
+    def __init__(self, m: DoubleSiamese):
+        super().__init__()
+        self.encoder = m.siamese3d.encoder
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        return self.encoder(points)
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def golden_inputs(cfg: Config, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Sparse raster-like inputs (most pixels 0, like real rasters) and box-like point sets."""
+
+    def raster(size: int) -> np.ndarray:
+        r = np.zeros((batch, cfg.bev.channels, size, size), dtype=np.float32)
+        mask = rng.random((batch, size, size)) < 0.08
+        r[:, : cfg.bev.vertical_slices][:, :, mask[0]] = 1.0
+        r[:, :, mask[0]] = rng.random((batch, cfg.bev.channels, int(mask[0].sum()))).astype(
+            np.float32
+        )
+        return r
+
+    pts = rng.uniform(-1.0, 1.0, (batch, cfg.siamese3d.points, 3)).astype(np.float32) * np.array(
+        [2.0, 0.9, 0.8], np.float32
+    )
+    return {
+        "model_bev": raster(cfg.bev.model_size_px),
+        "search_bev": raster(cfg.bev.search_size_px),
+        "points": pts,
+    }
+
+
+def bev_cases(cfg: Config, rng: np.random.Generator) -> list[dict[str, Any]]:
+    """Points + box in, tensors out: search raster, model raster of the box crop, canonical crop."""
+    cases = []
+    for i in range(3):
+        box = Box(
+            float(rng.uniform(5, 30)),
+            float(rng.uniform(-10, 10)),
+            float(rng.uniform(-1.2, -0.5)),
+            float(rng.uniform(3.5, 4.5)),
+            float(rng.uniform(1.5, 1.9)),
+            float(rng.uniform(1.3, 1.7)),
+            float(rng.uniform(-np.pi, np.pi)),
+        )
+        local = np.concatenate(
+            [
+                rng.uniform(-6, 6, (4000, 3)) * np.array([1, 1, 0.4]),
+                rng.uniform(-0.5, 0.5, (1500, 3)) * np.array([box.l, box.w, box.h]),
+            ]
+        )
+        world = box.to_world(local)
+        pts = np.concatenate([world, rng.uniform(0, 1, (world.shape[0], 1))], axis=1).astype(
+            np.float32
+        )
+        if i == 2:
+            pts = pts[:0]
+        crop = crop_canonical(pts, box, cfg.tracker.crop_scale)
+        cases.append(
+            {
+                "name": f"case{i}",
+                "box": box.to_array(),
+                "points": pts,
+                "search_bev": search_bev(pts, box, cfg.bev),
+                "canonical": to_canonical(pts, box),
+                "crop_canonical": crop,
+                "model_bev_of_crop": model_bev(crop, cfg.bev),
+            }
+        )
+    return cases
+
+
+def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) -> dict[str, Any]:
+    model = model.eval().cpu()
+    out.mkdir(parents=True, exist_ok=True)
+    gdir = out / "golden"
+    gdir.mkdir(exist_ok=True)
+    rng = np.random.default_rng(20191)
+    inp = golden_inputs(cfg, 2, rng)
+    with torch.no_grad():
+        ck, rk = model.rpn.template(torch.from_numpy(inp["model_bev"]))
+        cls, reg = SearchGraph(model)(torch.from_numpy(inp["search_bev"]), ck, rk)
+        emb = model.siamese3d.encoder(torch.from_numpy(inp["points"]))
+    graphs = {
+        "template": (
+            TemplateGraph(model),
+            ("model_bev",),
+            ("cls_kernel", "reg_kernel"),
+            (torch.from_numpy(inp["model_bev"]),),
+            {"model_bev": {0: "batch"}, "cls_kernel": {0: "batch"}, "reg_kernel": {0: "batch"}},
+        ),
+        "search_rpn": (
+            SearchGraph(model),
+            ("search_bev", "cls_kernel", "reg_kernel"),
+            ("cls_prob", "reg"),
+            (torch.from_numpy(inp["search_bev"]), ck, rk),
+            {
+                "search_bev": {0: "batch"},
+                "cls_kernel": {0: "batch"},
+                "reg_kernel": {0: "batch"},
+                "cls_prob": {0: "batch"},
+                "reg": {0: "batch"},
+            },
+        ),
+        "pointnet": (
+            PointNetGraph(model),
+            ("points",),
+            ("embedding",),
+            (torch.from_numpy(inp["points"]),),
+            {"points": {0: "batch", 1: "points"}, "embedding": {0: "batch"}},
+        ),
+    }
+    tensors = {
+        "model_bev": inp["model_bev"],
+        "search_bev": inp["search_bev"],
+        "points": inp["points"],
+        "cls_kernel": ck.numpy(),
+        "reg_kernel": rk.numpy(),
+        "cls_prob": cls.numpy(),
+        "reg": reg.numpy(),
+        "embedding": emb.numpy(),
+    }
+    manifest: dict[str, Any] = {"format": 1, "opset": OPSET, "graphs": {}}
+    for name, (mod, ins, outs, args, dyn) in graphs.items():
+        path = out / f"{name}.onnx"
+        torch.onnx.export(
+            mod,
+            args,
+            str(path),
+            input_names=list(ins),
+            output_names=list(outs),
+            dynamic_axes=dyn,
+            opset_version=OPSET,
+            dynamo=False,
+        )
+        size = path.stat().st_size
+        entry = {
+            "file": path.name,
+            "sha256": sha256(path),
+            "bytes": size,
+            "within_25MB": size <= MAX_FILE_BYTES,
+            "inputs": {
+                n: {"shape": _sym(tensors[n].shape, dyn.get(n, {})), "dtype": "float32"}
+                for n in ins
+            },
+            "outputs": {
+                n: {"shape": _sym(tensors[n].shape, dyn.get(n, {})), "dtype": "float32"}
+                for n in outs
+            },
+            "golden_inputs": [f"golden/{n}.npy" for n in ins],
+            "golden_outputs": [f"golden/{n}.npy" for n in outs],
+        }
+        manifest["graphs"][name] = entry
+    for n, v in tensors.items():
+        np.save(gdir / f"{n}.npy", np.ascontiguousarray(v))
+    cases = []
+    for c in bev_cases(cfg, np.random.default_rng(7)):
+        files = {}
+        for k in ("points", "search_bev", "canonical", "crop_canonical", "model_bev_of_crop"):
+            f = f"golden/bev_{c['name']}_{k}.npy"
+            np.save(out / f, np.ascontiguousarray(c[k]))
+            files[k] = f
+        cases.append({"name": c["name"], "box": c["box"], "files": files})
+    (gdir / "bev_cases.json").write_text(
+        json.dumps(
+            {
+                "description": "points (float32 N×4, velodyne) + box [x,y,z,l,w,h,yaw] → search_bev "
+                "(to_canonical + "
+                "rasterise at the search size), canonical (to_canonical), crop_canonical (crop at "
+                "[tracker] crop_scale, canonical, input order), model_bev_of_crop; "
+                "max abs diff ≤ 1e-5",
+                "crop_scale": cfg.tracker.crop_scale,
+                "cases": cases,
+            },
+            indent=1,
+        )
+    )
+    manifest["ort_vs_torch_max_abs_diff"] = ort_check(out, manifest, tensors)
+    manifest["config"] = cfg.snapshot()
+    manifest["code_commit"] = git_commit()
+    manifest |= extra
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str))
+    return manifest
+
+
+def _sym(shape: tuple[int, ...], dyn: dict[int, str]) -> list[int | str]:
+    return [dyn.get(i, int(s)) for i, s in enumerate(shape)]
+
+
+def ort_check(
+    out: Path, manifest: dict[str, Any], tensors: dict[str, np.ndarray]
+) -> dict[str, float] | None:
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    diffs = {}
+    for name, g in manifest["graphs"].items():
+        sess = ort.InferenceSession(str(out / g["file"]), providers=["CPUExecutionProvider"])
+        res = sess.run(list(g["outputs"]), {n: tensors[n] for n in g["inputs"]})
+        diffs[name] = max(
+            float(np.max(np.abs(r - tensors[n]))) for r, n in zip(res, g["outputs"], strict=True)
+        )
+    return diffs
+
+
+def dataset_fingerprint(root: Path, scenes: list[int]) -> str:
+    h = hashlib.sha256()
+    for s in scenes:
+        for sub in ("label_02", "calib"):
+            p = root / "training" / sub / f"{s:04d}.txt"
+            if p.exists():
+                h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--checkpoint", type=Path, help="a training checkpoint (best.pt / last.pt)")
+    ap.add_argument(
+        "--untrained-width",
+        type=float,
+        default=None,
+        help="export a seeded untrained model (pipeline checks)",
+    )
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    extra: dict[str, Any] = {}
+    if a.checkpoint is not None:
+        st = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
+        meta = st["meta"]
+        cfg = replace(
+            cfg, siamese3d=replace(cfg.siamese3d, points=meta.get("points", cfg.siamese3d.points))
+        )
+        model = DoubleSiamese(cfg, meta["width"])
+        model.load_state_dict(st["model"])
+        root = Path(meta["data"])
+        extra = {
+            "training": meta,
+            "step": st["step"],
+            "validation": st.get("val"),
+            "data_fingerprint": dataset_fingerprint(
+                root, meta["train_scenes"] + meta["val_scenes"]
+            ),
+        }
+    elif a.untrained_width is not None:
+        torch.manual_seed(0)
+        model = DoubleSiamese(cfg, a.untrained_width)
+        extra = {"training": None, "note": "untrained: pipeline check only"}
+    else:
+        ap.error("give --checkpoint or --untrained-width")
+    m = export(model, cfg, a.out, extra)
+    print(
+        json.dumps(
+            {
+                k: {"bytes": g["bytes"], "within_25MB": g["within_25MB"]}
+                for k, g in m["graphs"].items()
+            }
+        )
+    )
+    print("ORT vs PyTorch max abs diff:", m["ort_vs_torch_max_abs_diff"])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,46 @@
+"""The training losses, paper Eq. 1–4."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .config import OptimConfig
+
+
+def gather_anchors(
+    cls: torch.Tensor, reg: torch.Tensor, index: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """cls (B, K, S, S), reg (B, 2K, S, S), index (B, M) anchor ids a = k·S² + i·S + j →
+    logits (B, M) and regressions (B, M, 2)."""
+    b, k = cls.shape[:2]
+    logits = cls.reshape(b, -1).gather(1, index)
+    r = reg.reshape(b, k, 2, -1).permute(0, 1, 3, 2).reshape(b, -1, 2)
+    return logits, r.gather(1, index[..., None].expand(-1, -1, 2))
+
+
+def chamfer_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Eq. 3 per sample: Σ_a min_b |a − b|² + Σ_b min_a |a − b|², (B, N, 3) × (B, M, 3) → (B,)."""
+    d = torch.cdist(a, b).square()
+    return d.min(dim=2).values.sum(dim=1) + d.min(dim=1).values.sum(dim=1)
+
+
+def total_loss(
+    out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], opt: OptimConfig
+) -> dict[str, torch.Tensor]:
+    logits, reg = gather_anchors(out["cls"], out["reg"], batch["anchor_index"])
+    l_cls = F.binary_cross_entropy_with_logits(logits, batch["cls_label"])
+    pos = batch["positive"]
+    if pos.any():
+        l_reg = F.smooth_l1_loss(reg[pos], batch["reg_target"][pos], beta=1.0)
+    else:
+        l_reg = reg.sum() * 0.0
+    l_tr = F.mse_loss(out["sim"], batch["sim_target"])
+    l_comp = chamfer_sum(out["completion"], batch["model_points"]).mean()
+    total = (
+        opt.lambda_cls * l_cls
+        + opt.lambda_reg * l_reg
+        + opt.lambda_tr * l_tr
+        + opt.lambda_comp * l_comp
+    )
+    return {"loss": total, "cls": l_cls, "reg": l_reg, "tr": l_tr, "comp": l_comp}

@@ -1,0 +1,140 @@
+"""Training samples (numpy): for a tracklet frame, the search and model rasters, 48 sampled
+anchors with labels and regression targets, their 3D candidate shapes with Gaussian similarity
+targets, and the tracklet's model shape.
+
+A sample is a pure function of (seed, sample key): the trainer can resume exactly.
+- Reference ("previous") box: the current GT box moved in its own frame by a Gaussian offset
+  ([train] search_offset_std: m, m, deg), as Open3DSOT's search sampling (sot-protocol §2.4).
+- Model raster: the GT shapes (crop at [tracker] crop_scale, canonical) of up to
+  [train] template_frames earlier frames, concatenated (aggregation "all" over the known past),
+  capped at [tracker] model_max_points.
+- 3D model shape: the concatenation of all GT shapes of the tracklet (paper §3.3).
+- Current frames whose GT shape holds fewer than [train] min_points points are not drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from tqdm import tqdm
+
+from .anchors import Anchors, anchor_ious, make_anchors, sample_anchors
+from .bev import model_bev, search_bev
+from .config import Config
+from .geometry import Box
+from .kitti import Dataset, Tracklet
+from .shapes import crop_canonical, resample, similarity_target
+
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass
+class TrackletShapes:
+    tracklet: Tracklet
+    shapes: list[F32]  # canonical GT shape per frame
+    full: F32  # concatenation of all of them (the 3D model shape)
+
+
+class SampleSource:
+    """Tracklets of some scenes with their GT shapes, and the drawable (tracklet, frame) pairs."""
+
+    def __init__(
+        self, ds: Dataset, scenes: list[int], cls: str, cfg: Config, progress: bool = True
+    ):
+        self.ds = ds
+        self.cfg = cfg
+        self.anchors: Anchors = make_anchors(cfg.rpn, cfg.bev)
+        tracklets = [t for t in ds.tracklets(scenes, cls) if len(t.frames) >= 2]
+        scale = cfg.tracker.crop_scale
+        shapes: dict[int, list[F32]] = {i: [] for i in range(len(tracklets))}
+        by_frame: dict[tuple[int, int], list[tuple[int, Box]]] = {}
+        for i, t in enumerate(tracklets):
+            for f in t.frames:
+                by_frame.setdefault((t.scene, f.frame), []).append((i, f.box))
+        for (scene, frame), users in tqdm(
+            sorted(by_frame.items()), desc="GT shapes", disable=not progress, leave=False
+        ):
+            pts = ds.load_points(scene, frame)
+            for i, box in users:
+                shapes[i].append(crop_canonical(pts, box, scale))
+        self.items: list[TrackletShapes] = []
+        self.keys: list[tuple[int, int]] = []
+        for i, t in enumerate(tracklets):
+            full = np.concatenate(shapes[i]) if shapes[i] else np.zeros((0, 3), np.float32)
+            self.items.append(TrackletShapes(t, shapes[i], full))
+            for fi in range(1, len(t.frames)):
+                if shapes[i][fi].shape[0] >= cfg.train.min_points:
+                    self.keys.append((len(self.items) - 1, fi))
+        if not self.keys:
+            raise ValueError(
+                f"no training frames: scenes {scenes} class {cls} hold no tracklet frame with "
+                f">= {cfg.train.min_points} points"
+            )
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        cfg = self.cfg
+        ti, fi = self.keys[int(rng.integers(len(self.keys)))]
+        item = self.items[ti]
+        gt = item.tracklet.frames[fi].box
+        pts = self.ds.load_points(item.tracklet.scene, item.tracklet.frames[fi].frame)
+        sx, sy, syaw = cfg.train.search_offset_std
+        ref = gt.offset(
+            float(rng.normal(0, sx)),
+            float(rng.normal(0, sy)),
+            0.0,
+            math.radians(rng.normal(0, syaw)),
+        )
+        search = search_bev(pts, ref, cfg.bev)
+        past = item.shapes[max(0, fi - cfg.train.template_frames) : fi]
+        model_pc = np.concatenate(past)
+        cap = cfg.tracker.model_max_points
+        if model_pc.shape[0] > cap:
+            model_pc = model_pc[rng.choice(model_pc.shape[0], cap, replace=False)]
+        template = model_bev(model_pc, cfg.bev)
+        gx, gy, _, gyaw = ref.offset_to(gt)
+        gt_local = (gx, gy, gyaw)
+        ious = anchor_ious(self.anchors, gt_local, gt.l, gt.w)
+        s = sample_anchors(ious, self.anchors, gt_local, gt.l, gt.w, cfg.rpn, rng)
+        # Pre-crop the frame to the candidates' reach before the per-candidate crops.
+        reach = 0.5 * math.hypot(*(self.anchors.x.max(), self.anchors.y.max())) * 2
+        reach += 0.5 * cfg.tracker.crop_scale * math.hypot(gt.l, gt.w, gt.h)
+        near = pts[np.hypot(pts[:, 0] - ref.x, pts[:, 1] - ref.y) <= reach + 1.0]
+        n = cfg.siamese3d.points
+        cands = np.zeros((s.index.size, n, 3), dtype=np.float32)
+        target = np.zeros(s.index.size, dtype=np.float32)
+        for k, a in enumerate(s.index):
+            cand = ref.offset(
+                float(self.anchors.x[a]), float(self.anchors.y[a]), 0.0, float(self.anchors.yaw[a])
+            )
+            cands[k] = resample(crop_canonical(near, cand, cfg.tracker.crop_scale), n, rng)
+            target[k] = similarity_target(
+                gt, cand, cfg.siamese3d.target_sigma, cfg.siamese3d.target_yaw_scale_deg
+            )
+        return {
+            "search_bev": search,
+            "model_bev": template,
+            "anchor_index": s.index,
+            "cls_label": s.label,
+            "positive": s.positive,
+            "reg_target": s.reg_target,
+            "cand_points": cands,
+            "sim_target": target,
+            "model_points": resample(item.full, n, rng),
+            "gt_local": np.array(gt_local, dtype=np.float64),
+            "size_lw": np.array([gt.l, gt.w], dtype=np.float64),
+        }
+
+    def batch(self, seed: int, stream: int, index: int, batch_size: int) -> dict[str, np.ndarray]:
+        """Batch `index` of stream `stream` (0 = train, 1 = val): deterministic in its arguments."""
+        out: dict[str, list[np.ndarray]] = {}
+        for b in range(batch_size):
+            rng = np.random.default_rng([seed, stream, index, b])
+            for k, v in self.sample(rng).items():
+                out.setdefault(k, []).append(v)
+        return {k: np.stack(v) for k, v in out.items()}

@@ -1,0 +1,263 @@
+"""Training loop: seeded, resumable, logged (JSONL), on CPU or CUDA unchanged.
+
+    python -m bevtrack_train.train --data DIR --out runs/NAME [--config-name adam] [--width 0.5]
+        [--max-steps N] [--resume] [--device auto|cpu|cuda]
+
+Batches are pure functions of (seed, stream, index), so a resumed run draws what the
+uninterrupted one would have. Checkpoints: OUT/last.pt (every --checkpoint-every steps and each
+epoch) and OUT/best.pt (lowest validation loss). Logs: OUT/steps.jsonl, OUT/epochs.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .anchors import decode, rank_proposals
+from .config import Config, OptimConfig, load_config
+from .geometry import bev_iou_many
+from .kitti import Dataset
+from .losses import total_loss
+from .model import DoubleSiamese
+from .samples import SampleSource
+
+
+def to_device(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v).to(device) for k, v in batch.items() if v.dtype != np.float64}
+
+
+def forward(model: DoubleSiamese, t: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    cls, reg = model.rpn(t["model_bev"], t["search_bev"])
+    sim, completion = model.siamese3d(t["cand_points"], t["model_points"])
+    return {"cls": cls, "reg": reg, "sim": sim, "completion": completion}
+
+
+def make_optimizer(model: torch.nn.Module, opt: OptimConfig) -> torch.optim.Optimizer:
+    if opt.optimizer == "sgd":
+        return torch.optim.SGD(
+            model.parameters(), lr=opt.lr, momentum=opt.momentum, weight_decay=opt.weight_decay
+        )
+    if opt.optimizer == "adam":
+        return torch.optim.Adam(model.parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
+    raise ValueError(f"unknown optimizer '{opt.optimizer}' in config {opt.name}")
+
+
+def proposal_metrics(
+    out: dict[str, torch.Tensor], batch: dict[str, np.ndarray], cfg: Config, src: SampleSource
+) -> dict[str, float]:
+    """RPN proposal quality on a batch: top-1 centre error, best-of-top-C error, IoU > 0.5 recall."""
+    prob = torch.sigmoid(out["cls"]).detach().cpu().numpy()
+    reg = out["reg"].detach().cpu().numpy()
+    d1, dc, rc = [], [], []
+    c = cfg.rpn.candidates
+    for b in range(prob.shape[0]):
+        length, width = batch["size_lw"][b]
+        gx, gy, gyaw = batch["gt_local"][b]
+        order = rank_proposals(prob[b], cfg.rpn)[:c]
+        props = decode(src.anchors, reg[b], length, width)[order]
+        dist = np.hypot(props[:, 0] - gx, props[:, 1] - gy)
+        iou = bev_iou_many(props[:, 0], props[:, 1], props[:, 2], length, width, (gx, gy, gyaw))
+        d1.append(dist[0])
+        dc.append(dist.min())
+        rc.append(float(iou.max() > 0.5))
+    return {
+        "top1_dist_m": float(np.mean(d1)),
+        f"top{c}_best_dist_m": float(np.mean(dc)),
+        f"top{c}_recall50": float(np.mean(rc)),
+    }
+
+
+def evaluate(
+    model: DoubleSiamese,
+    src: SampleSource,
+    cfg: Config,
+    opt: OptimConfig,
+    device: torch.device,
+    steps: int,
+    seed: int,
+) -> dict[str, float]:
+    model.eval()
+    acc: dict[str, list[float]] = {}
+    with torch.no_grad():
+        for i in range(steps):
+            batch = src.batch(seed, 1, i, cfg.train.batch_size)
+            t = to_device(batch, device)
+            out = forward(model, t)
+            parts = {k: float(v) for k, v in total_loss(out, t, opt).items()}
+            parts |= proposal_metrics(out, batch, cfg, src)
+            for k, v in parts.items():
+                acc.setdefault(k, []).append(v)
+    model.train()
+    return {k: float(np.mean(v)) for k, v in acc.items()}
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--data", required=True, type=Path, help="KITTI-format root (holds training/)")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--config", type=Path, default=None, help="configs/bevtrack.toml by default")
+    ap.add_argument("--config-name", default=None, help="a [train.configs.NAME] table")
+    ap.add_argument("--class", dest="cls", default="Car")
+    ap.add_argument("--width", type=float, default=None, help="override [train] width")
+    ap.add_argument("--batch-size", type=int, default=None)
+    ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--steps-per-epoch", type=int, default=None)
+    ap.add_argument("--val-steps", type=int, default=None)
+    ap.add_argument(
+        "--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)"
+    )
+    ap.add_argument("--points", type=int, default=None, help="override [siamese3d] points")
+    ap.add_argument("--train-split", default="train")
+    ap.add_argument("--val-split", default="val")
+    ap.add_argument("--checkpoint-every", type=int, default=100)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+
+    cfg = load_config(a.config)
+    tc = cfg.train
+    opt = tc.optim(a.config_name)
+    width = a.width if a.width is not None else tc.width
+    batch_size = a.batch_size or tc.batch_size
+    epochs = a.epochs or tc.epochs
+    spe = a.steps_per_epoch or tc.steps_per_epoch
+    val_steps = a.val_steps if a.val_steps is not None else tc.val_steps
+    if a.points is not None:
+        cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, points=a.points))
+    device = torch.device(
+        "cuda"
+        if a.device == "auto" and torch.cuda.is_available()
+        else ("cpu" if a.device == "auto" else a.device)
+    )
+    seed = tc.seed
+    torch.manual_seed(seed)
+    random.seed(seed)
+
+    ds = Dataset(a.data, apply_rect=tc.apply_rect)
+    train_src = SampleSource(
+        ds, cfg.splits.scenes(a.train_split, ds.scenes), a.cls, cfg, not a.no_progress
+    )
+    val_scenes = [s for s in cfg.splits.scenes(a.val_split, ds.scenes) if s in ds.scenes]
+    val_src = (
+        SampleSource(ds, val_scenes, a.cls, cfg, not a.no_progress)
+        if val_scenes and val_steps > 0
+        else None
+    )
+
+    model = DoubleSiamese(cfg, width).to(device)
+    optimizer = make_optimizer(model, opt)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimizer, factor=opt.plateau_factor, patience=opt.plateau_patience
+    )
+    a.out.mkdir(parents=True, exist_ok=True)
+    step, best = 0, float("inf")
+    last = a.out / "last.pt"
+    if a.resume and last.exists():
+        st = torch.load(last, map_location=device, weights_only=False)
+        model.load_state_dict(st["model"])
+        optimizer.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["scheduler"])
+        step, best = st["step"], st["best_val"]
+        torch.set_rng_state(st["torch_rng"])
+    meta = {
+        "config_name": opt.name,
+        "width": width,
+        "batch_size": batch_size,
+        "class": a.cls,
+        "data": str(a.data),
+        "train_scenes": cfg.splits.scenes(a.train_split, ds.scenes),
+        "val_scenes": val_scenes,
+        "seed": seed,
+        "points": cfg.siamese3d.points,
+        "device": str(device),
+        "train_frames": len(train_src),
+    }
+    (a.out / "run.json").write_text(json.dumps(meta, indent=2))
+    total_steps = epochs * spe
+    stop = min(total_steps, a.max_steps) if a.max_steps is not None else total_steps
+
+    def state() -> dict[str, Any]:
+        return {
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": sched.state_dict(),
+            "step": step,
+            "best_val": best,
+            "torch_rng": torch.get_rng_state(),
+            "meta": meta,
+        }
+
+    model.train()
+    bar = tqdm(total=stop, initial=step, desc=f"train w={width}", disable=a.no_progress)
+    with (
+        open(a.out / "steps.jsonl", "a") as steps_log,
+        open(a.out / "epochs.jsonl", "a") as epochs_log,
+    ):
+        while step < stop:
+            t0 = time.perf_counter()
+            batch = train_src.batch(seed, 0, step, batch_size)
+            t1 = time.perf_counter()
+            tb = to_device(batch, device)
+            parts = total_loss(forward(model, tb), tb, opt)
+            optimizer.zero_grad(set_to_none=True)
+            parts["loss"].backward()
+            optimizer.step()
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t2 = time.perf_counter()
+            step += 1
+            rec = {
+                "step": step,
+                **{k: float(v.detach()) for k, v in parts.items()},
+                "lr": optimizer.param_groups[0]["lr"],
+                "data_s": t1 - t0,
+                "compute_s": t2 - t1,
+            }
+            steps_log.write(json.dumps(rec) + "\n")
+            steps_log.flush()
+            bar.set_postfix(loss=f"{rec['loss']:.4f}", s_step=f"{t2 - t0:.2f}")
+            bar.update(1)
+            end_epoch = step % spe == 0 or step == stop
+            if end_epoch and val_src is not None:
+                val = evaluate(model, val_src, cfg, opt, device, val_steps, seed)
+                sched.step(val["loss"])
+                epochs_log.write(
+                    json.dumps(
+                        {
+                            "step": step,
+                            "epoch": (step - 1) // spe + 1,
+                            **{f"val_{k}": v for k, v in val.items()},
+                        }
+                    )
+                    + "\n"
+                )
+                epochs_log.flush()
+                if val["loss"] < best:
+                    best = val["loss"]
+                    save_checkpoint(a.out / "best.pt", state() | {"val": val})
+            if end_epoch or step % a.checkpoint_every == 0:
+                save_checkpoint(last, state())
+    bar.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

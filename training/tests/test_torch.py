@@ -1,0 +1,134 @@
+"""Network, losses, a 2-step training smoke run and the ONNX round trip (skipped without torch)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from bevtrack_train.kitti import Dataset  # noqa: E402
+from bevtrack_train.losses import chamfer_sum, gather_anchors, total_loss  # noqa: E402
+from bevtrack_train.model import DoubleSiamese  # noqa: E402
+from bevtrack_train.samples import SampleSource  # noqa: E402
+from bevtrack_train.train import forward, main, to_device  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def small_cfg(config):
+    return replace(config, siamese3d=replace(config.siamese3d, points=64))
+
+
+def test_feature_and_score_map_sizes(config):
+    m = DoubleSiamese(config, 0.25)
+    f_model = m.rpn.backbone(torch.zeros(1, 3, config.bev.model_size_px, config.bev.model_size_px))
+    f_search = m.rpn.backbone(
+        torch.zeros(1, 3, config.bev.search_size_px, config.bev.search_size_px)
+    )
+    assert f_model.shape[-2:] == (6, 6) and f_search.shape[-2:] == (22, 22)
+    assert DoubleSiamese(config, 1.0).rpn.backbone.out_channels == 256
+    cls, reg = m.rpn(torch.zeros(3, 3, 127, 127), torch.zeros(3, 3, 255, 255))
+    s, k = config.rpn.score_size, config.rpn.anchor_count
+    assert cls.shape == (3, k, s, s) and reg.shape == (3, 2 * k, s, s)
+
+
+def test_correlation_matches_grouped_convolution(config):
+    m = DoubleSiamese(config, 0.25).eval()
+    x = torch.randn(2, m.rpn.c, 20, 20)
+    kernel = torch.randn(2, config.rpn.anchor_count, m.rpn.c * 16)
+    got = m.rpn._correlate(x, kernel)
+    w = kernel.reshape(2 * config.rpn.anchor_count, m.rpn.c, 4, 4)
+    ref = torch.nn.functional.conv2d(x.reshape(1, -1, 20, 20), w, groups=2).reshape(2, -1, 17, 17)
+    assert torch.allclose(got, ref * (m.rpn.c * 16) ** -0.5, atol=1e-4)
+
+
+def test_gather_follows_anchor_index_layout():
+    cls = torch.arange(2 * 5 * 17 * 17, dtype=torch.float32).reshape(2, 5, 17, 17)
+    reg = torch.zeros(2, 10, 17, 17)
+    reg[1, 2 * 3 + 1, 4, 6] = 7.0
+    a = 3 * 289 + 4 * 17 + 6
+    logits, r = gather_anchors(cls, reg, torch.tensor([[a], [a]]))
+    assert logits[0, 0] == cls[0, 3, 4, 6] and r[1, 0, 1] == 7.0 and r[1, 0, 0] == 0.0
+
+
+def test_losses_shapes_and_chamfer(config, tiny_root: Path, small_cfg):
+    a = torch.tensor([[[0.0, 0, 0], [1, 0, 0]]])
+    b = torch.tensor([[[0.0, 0, 0], [0, 2, 0], [1, 0, 0]]])
+    assert float(chamfer_sum(a, b)[0]) == pytest.approx(4.0)  # (0, 2, 0) → (0, 0, 0)
+    src = SampleSource(Dataset(tiny_root), [0, 1], "Car", small_cfg, progress=False)
+    batch = src.batch(1, 0, 0, 2)
+    assert batch["cand_points"].shape == (2, config.rpn.samples_per_frame, 64, 3)
+    m = DoubleSiamese(small_cfg, 0.25)
+    t = to_device(batch, torch.device("cpu"))
+    parts = total_loss(forward(m, t), t, config.train.optim("paper"))
+    assert set(parts) == {"loss", "cls", "reg", "tr", "comp"}
+    assert all(v.dim() == 0 and torch.isfinite(v) for v in parts.values())
+    parts["loss"].backward()
+    assert m.rpn.backbone.features[0].weight.grad is not None
+
+
+def test_batches_are_deterministic(tiny_root: Path, small_cfg):
+    src = SampleSource(Dataset(tiny_root), [0, 1], "Car", small_cfg, progress=False)
+    a, b = src.batch(5, 0, 3, 2), src.batch(5, 0, 3, 2)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["search_bev"], src.batch(5, 0, 4, 2)["search_bev"])
+
+
+def test_two_step_training_and_resume(tiny_root: Path, tmp_path: Path):
+    args = [
+        "--data",
+        str(tiny_root),
+        "--out",
+        str(tmp_path),
+        "--width",
+        "0.125",
+        "--points",
+        "32",
+        "--batch-size",
+        "2",
+        "--steps-per-epoch",
+        "2",
+        "--epochs",
+        "2",
+        "--val-split",
+        "val",
+        "--val-steps",
+        "1",
+        "--no-progress",
+    ]
+    assert main([*args, "--max-steps", "2"]) == 0
+    steps = [json.loads(x) for x in (tmp_path / "steps.jsonl").read_text().splitlines()]
+    assert [s["step"] for s in steps] == [1, 2] and all(np.isfinite(s["loss"]) for s in steps)
+    assert (tmp_path / "last.pt").exists() and (tmp_path / "best.pt").exists()
+    epochs = [json.loads(x) for x in (tmp_path / "epochs.jsonl").read_text().splitlines()]
+    assert "val_top16_recall50" in epochs[0]
+    assert main([*args, "--resume"]) == 0
+    steps = [json.loads(x) for x in (tmp_path / "steps.jsonl").read_text().splitlines()]
+    assert [s["step"] for s in steps] == [1, 2, 3, 4]
+
+
+def test_export_round_trip(tmp_path: Path, small_cfg):
+    pytest.importorskip("onnx")
+    from bevtrack_train.export import export
+
+    torch.manual_seed(0)
+    m = DoubleSiamese(small_cfg, 0.125)
+    man = export(m, small_cfg, tmp_path, {"training": None})
+    assert set(man["graphs"]) == {"template", "search_rpn", "pointnet"}
+    assert all(g["within_25MB"] for g in man["graphs"].values())
+    assert man["graphs"]["search_rpn"]["inputs"]["search_bev"]["shape"] == ["batch", 3, 255, 255]
+    cases = json.loads((tmp_path / "golden" / "bev_cases.json").read_text())["cases"]
+    assert len(cases) == 3 and np.load(tmp_path / cases[0]["files"]["search_bev"]).any()
+    ort = pytest.importorskip("onnxruntime")
+    assert max(man["ort_vs_torch_max_abs_diff"].values()) < 1e-4
+    # Dynamic batch: one sample through the PointNet graph, with another point count.
+    sess = ort.InferenceSession(str(tmp_path / "pointnet.onnx"), providers=["CPUExecutionProvider"])
+    pts = np.random.default_rng(0).normal(size=(1, 100, 3)).astype(np.float32)
+    (emb,) = sess.run(["embedding"], {"points": pts})
+    with torch.no_grad():
+        ref = m.eval().siamese3d.encoder(torch.from_numpy(pts)).numpy()
+    assert np.abs(emb - ref).max() < 1e-4
