@@ -4,8 +4,8 @@
 
 Writes OUT/template.onnx (model raster → correlation kernels), OUT/search_rpn.onnx (search
 raster + kernels → cls probabilities, reg), OUT/pointnet.onnx (points → embedding), all with a
-dynamic batch (and a dynamic point count for the PointNet); OUT/golden/*.npy + golden.json
-(inputs and PyTorch outputs of each graph, and BEV / crop cases: points + box in, tensor out);
+dynamic batch (and a dynamic point count for the PointNet); OUT/golden/*.npy (little-endian
+float32, C order) + bev_cases.json (inputs and PyTorch outputs of each graph, and BEV / crop cases: points + box in, tensor out);
 OUT/manifest.json (sha256, input/output names and shapes, config snapshot, data and seeds,
 training-code commit, validation metrics, ORT-vs-PyTorch differences when onnxruntime exists).
 """
@@ -216,32 +216,27 @@ def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) 
             "sha256": sha256(path),
             "bytes": size,
             "within_25MB": size <= MAX_FILE_BYTES,
-            "inputs": {
-                n: {"shape": _sym(tensors[n].shape, dyn.get(n, {})), "dtype": "float32"}
-                for n in ins
-            },
-            "outputs": {
-                n: {"shape": _sym(tensors[n].shape, dyn.get(n, {})), "dtype": "float32"}
-                for n in outs
-            },
+            # The Rust `infer::Signature` layout: ordered {name, shape}, -1 = dynamic; float32.
+            "inputs": [{"name": n, "shape": _sym(tensors[n].shape, dyn.get(n, {}))} for n in ins],
+            "outputs": [{"name": n, "shape": _sym(tensors[n].shape, dyn.get(n, {}))} for n in outs],
             "golden_inputs": [f"golden/{n}.npy" for n in ins],
             "golden_outputs": [f"golden/{n}.npy" for n in outs],
         }
         manifest["graphs"][name] = entry
     for n, v in tensors.items():
-        np.save(gdir / f"{n}.npy", np.ascontiguousarray(v))
+        np.save(gdir / f"{n}.npy", np.ascontiguousarray(v, dtype="<f4"))
     cases = []
     for c in bev_cases(cfg, np.random.default_rng(7)):
         files = {}
         for k in ("points", "search_bev", "canonical", "crop_canonical", "model_bev_of_crop"):
             f = f"golden/bev_{c['name']}_{k}.npy"
-            np.save(out / f, np.ascontiguousarray(c[k]))
+            np.save(out / f, np.ascontiguousarray(c[k], dtype="<f4"))
             files[k] = f
         cases.append({"name": c["name"], "box": c["box"], "files": files})
     (gdir / "bev_cases.json").write_text(
         json.dumps(
             {
-                "description": "points (float32 N×4, velodyne) + box [x,y,z,l,w,h,yaw] → search_bev "
+                "description": "points (f32 N×4, velodyne) + box [x,y,z,l,w,h,yaw] → search_bev "
                 "(to_canonical + "
                 "rasterise at the search size), canonical (to_canonical), crop_canonical (crop at "
                 "[tracker] crop_scale, canonical, input order), model_bev_of_crop; "
@@ -260,8 +255,8 @@ def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) 
     return manifest
 
 
-def _sym(shape: tuple[int, ...], dyn: dict[int, str]) -> list[int | str]:
-    return [dyn.get(i, int(s)) for i, s in enumerate(shape)]
+def _sym(shape: tuple[int, ...], dyn: dict[int, str]) -> list[int]:
+    return [-1 if i in dyn else int(s) for i, s in enumerate(shape)]
 
 
 def ort_check(
@@ -274,9 +269,10 @@ def ort_check(
     diffs = {}
     for name, g in manifest["graphs"].items():
         sess = ort.InferenceSession(str(out / g["file"]), providers=["CPUExecutionProvider"])
-        res = sess.run(list(g["outputs"]), {n: tensors[n] for n in g["inputs"]})
+        outs = [o["name"] for o in g["outputs"]]
+        res = sess.run(outs, {i["name"]: tensors[i["name"]] for i in g["inputs"]})
         diffs[name] = max(
-            float(np.max(np.abs(r - tensors[n]))) for r, n in zip(res, g["outputs"], strict=True)
+            float(np.max(np.abs(r - tensors[n]))) for r, n in zip(res, outs, strict=True)
         )
     return diffs
 

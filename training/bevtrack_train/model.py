@@ -80,7 +80,7 @@ class BevSiameseRpn(nn.Module):
     def search(
         self, search_bev: torch.Tensor, cls_kernel: torch.Tensor, reg_kernel: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Search raster (B, C_in, 255, 255) + kernels → cls logits (B, K, S, S), reg (B, 2K, S, S)."""
+        """Search raster (B, C, 255, 255), kernels → cls logits (B, K, S, S), reg (B, 2K, S, S)"""
         f = self.backbone(search_bev)
         cls = self._correlate(self.cls_search(f), cls_kernel)
         reg = self.reg_adjust(self._correlate(self.reg_search(f), reg_kernel))

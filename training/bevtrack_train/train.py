@@ -54,7 +54,7 @@ def make_optimizer(model: torch.nn.Module, opt: OptimConfig) -> torch.optim.Opti
 def proposal_metrics(
     out: dict[str, torch.Tensor], batch: dict[str, np.ndarray], cfg: Config, src: SampleSource
 ) -> dict[str, float]:
-    """RPN proposal quality on a batch: top-1 centre error, best-of-top-C error, IoU > 0.5 recall."""
+    """RPN proposals of a batch: top-1 centre error, best-of-top-C error, IoU>0.5 recall."""
     prob = torch.sigmoid(out["cls"]).detach().cpu().numpy()
     reg = out["reg"].detach().cpu().numpy()
     d1, dc, rc = [], [], []

@@ -120,7 +120,11 @@ def test_export_round_trip(tmp_path: Path, small_cfg):
     man = export(m, small_cfg, tmp_path, {"training": None})
     assert set(man["graphs"]) == {"template", "search_rpn", "pointnet"}
     assert all(g["within_25MB"] for g in man["graphs"].values())
-    assert man["graphs"]["search_rpn"]["inputs"]["search_bev"]["shape"] == ["batch", 3, 255, 255]
+    assert man["graphs"]["search_rpn"]["inputs"][0] == {
+        "name": "search_bev",
+        "shape": [-1, 3, 255, 255],
+    }
+    assert man["graphs"]["pointnet"]["inputs"][0]["shape"] == [-1, -1, 3]
     cases = json.loads((tmp_path / "golden" / "bev_cases.json").read_text())["cases"]
     assert len(cases) == 3 and np.load(tmp_path / cases[0]["files"]["search_bev"]).any()
     ort = pytest.importorskip("onnxruntime")
