@@ -5,7 +5,8 @@
 Writes OUT/template.onnx (model raster → correlation kernels), OUT/search_rpn.onnx (search
 raster + kernels → cls probabilities, reg), OUT/pointnet.onnx (points → embedding), all with a
 dynamic batch (and a dynamic point count for the PointNet); OUT/golden/*.npy (little-endian
-float32, C order) + bev_cases.json (inputs and PyTorch outputs of each graph, and BEV / crop cases: points + box in, tensor out);
+float32, C order) + bev_cases.json (inputs and PyTorch outputs of each graph, and BEV / crop
+cases: points + box in, tensor out);
 OUT/manifest.json (sha256, input/output names and shapes, config snapshot, data and seeds,
 training-code commit, validation metrics, ORT-vs-PyTorch differences when onnxruntime exists).
 """
