@@ -6,6 +6,7 @@ it is read from here.
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
 from dataclasses import dataclass
@@ -153,7 +154,9 @@ class Config:
 
     def snapshot(self) -> dict[str, Any]:
         """The sections a trained model depends on, for its manifest."""
-        return {k: self.raw[k] for k in ("splits", "bev", "rpn", "siamese3d", "train")} | {
+        return {
+            k: copy.deepcopy(self.raw[k]) for k in ("splits", "bev", "rpn", "siamese3d", "train")
+        } | {
             "tracker": {
                 "crop_scale": self.tracker.crop_scale,
                 "model_max_points": self.tracker.model_max_points,

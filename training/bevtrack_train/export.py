@@ -90,12 +90,11 @@ def golden_inputs(cfg: Config, batch: int, rng: np.random.Generator) -> dict[str
     """Sparse raster-like inputs (most pixels 0, like real rasters) and box-like point sets."""
 
     def raster(size: int) -> np.ndarray:
-        r = np.zeros((batch, cfg.bev.channels, size, size), dtype=np.float32)
-        mask = rng.random((batch, size, size)) < 0.08
-        r[:, : cfg.bev.vertical_slices][:, :, mask[0]] = 1.0
-        r[:, :, mask[0]] = rng.random((batch, cfg.bev.channels, int(mask[0].sum()))).astype(
-            np.float32
-        )
+        # 8 % occupied pixels: occupancy 1, height and density in [0, 1).
+        shape = (batch, cfg.bev.channels, size, size)
+        occupied = rng.random((batch, 1, size, size)) < 0.08
+        r = np.where(occupied, rng.random(shape), 0.0).astype(np.float32)
+        r[:, : cfg.bev.vertical_slices] = np.where(occupied, 1.0, 0.0)
         return r
 
     pts = rng.uniform(-1.0, 1.0, (batch, cfg.siamese3d.points, 3)).astype(np.float32) * np.array(
@@ -250,6 +249,8 @@ def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) 
     )
     manifest["ort_vs_torch_max_abs_diff"] = ort_check(out, manifest, tensors)
     manifest["config"] = cfg.snapshot()
+    # Overrides of the run (e.g. --points) live in the dataclasses, not in the TOML text.
+    manifest["config"]["siamese3d"]["points"] = cfg.siamese3d.points
     manifest["code_commit"] = git_commit()
     manifest |= extra
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str))

@@ -102,9 +102,9 @@ class SampleSource:
         ious = anchor_ious(self.anchors, gt_local, gt.l, gt.w)
         s = sample_anchors(ious, self.anchors, gt_local, gt.l, gt.w, cfg.rpn, rng)
         # Pre-crop the frame to the candidates' reach before the per-candidate crops.
-        reach = 0.5 * math.hypot(*(self.anchors.x.max(), self.anchors.y.max())) * 2
+        reach = math.hypot(self.anchors.x.max(), self.anchors.y.max())
         reach += 0.5 * cfg.tracker.crop_scale * math.hypot(gt.l, gt.w, gt.h)
-        near = pts[np.hypot(pts[:, 0] - ref.x, pts[:, 1] - ref.y) <= reach + 1.0]
+        near = pts[np.hypot(pts[:, 0] - ref.x, pts[:, 1] - ref.y) <= reach + 0.1]
         n = cfg.siamese3d.points
         cands = np.zeros((s.index.size, n, 3), dtype=np.float32)
         target = np.zeros(s.index.size, dtype=np.float32)
