@@ -48,6 +48,19 @@ def main(argv: list[str] | None = None) -> int:
                 "model_points": torch.randn(b, n, 3, device=dev),
             }
             t["positive"][:, :16] = True
+            parts: dict[str, list[float]] = {"rpn": [], "siamese3d": []}
+            for i in range(a.steps + 1):
+                # Each branch alone, forward + backward (the step below runs both).
+                t0 = time.perf_counter()
+                cls, reg = model.rpn(t["model_bev"], t["search_bev"])
+                (cls.sum() + reg.sum()).backward()
+                t1 = time.perf_counter()
+                sim, comp = model.siamese3d(t["cand_points"], t["model_points"])
+                (sim.sum() + comp.sum()).backward()
+                t2 = time.perf_counter()
+                if i > 0:
+                    parts["rpn"].append(t1 - t0)
+                    parts["siamese3d"].append(t2 - t1)
             times = []
             for i in range(a.steps + 1):
                 t0 = time.perf_counter()
@@ -67,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
                 "batch": b,
                 "s_per_step": sum(times) / len(times),
                 "min_s": min(times),
+                "rpn_fwd_bwd_s": min(parts["rpn"]),
+                "siamese3d_fwd_bwd_s": min(parts["siamese3d"]),
             }
             print(json.dumps(rec), flush=True)
     return 0
