@@ -11,6 +11,8 @@ product) instead of a grouped convolution, so the exported graph keeps a dynamic
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -22,6 +24,13 @@ def _w(c: int, width: float) -> int:
     return max(8, int(round(c * width)))
 
 
+def _norm(c: int) -> nn.GroupNorm:
+    # GroupNorm, not BatchNorm: the shared backbone sees template and search rasters in separate
+    # passes, so BatchNorm's running statistics (a mix of both) would not match either at eval
+    # time (measured: validation RPN recall collapsed from 1.0 in batch-statistics mode to 0).
+    return nn.GroupNorm(math.gcd(c, 8), c)
+
+
 class Backbone(nn.Module):
     """AlexNet as SiamRPN uses it: 127 px → 6×6, 255 px → 22×22, 256·width channels."""
 
@@ -30,13 +39,13 @@ class Backbone(nn.Module):
         c1, c2, c3, c4, c5 = (_w(c, width) for c in (96, 256, 384, 384, 256))
         self.out_channels = c5
         self.features = nn.Sequential(
-            nn.Conv2d(in_channels, c1, 11, stride=2), nn.BatchNorm2d(c1), nn.ReLU(inplace=True),
+            nn.Conv2d(in_channels, c1, 11, stride=2), _norm(c1), nn.ReLU(inplace=True),
             nn.MaxPool2d(3, 2),
-            nn.Conv2d(c1, c2, 5), nn.BatchNorm2d(c2), nn.ReLU(inplace=True),
+            nn.Conv2d(c1, c2, 5), _norm(c2), nn.ReLU(inplace=True),
             nn.MaxPool2d(3, 2),
-            nn.Conv2d(c2, c3, 3), nn.BatchNorm2d(c3), nn.ReLU(inplace=True),
-            nn.Conv2d(c3, c4, 3), nn.BatchNorm2d(c4), nn.ReLU(inplace=True),
-            nn.Conv2d(c4, c5, 3), nn.BatchNorm2d(c5),
+            nn.Conv2d(c2, c3, 3), _norm(c3), nn.ReLU(inplace=True),
+            nn.Conv2d(c3, c4, 3), _norm(c4), nn.ReLU(inplace=True),
+            nn.Conv2d(c4, c5, 3), _norm(c5),
         )  # fmt: skip
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -140,8 +149,11 @@ class Siamese3d(nn.Module):
         """cand (B, M, N, 3), model (B, N, 3) → cosine similarities (B, M) and the model
         completion (B, N, 3)."""
         b, m = cand.shape[:2]
-        zc = self.encoder(cand.reshape(b * m, *cand.shape[2:])).reshape(b, m, -1)
-        zm = self.encoder(model)
+        # One encoder pass over candidates and models together: BatchNorm then normalises both
+        # with the same statistics in training, the ones its running averages track for eval.
+        z = self.encoder(torch.cat([cand.reshape(b * m, *cand.shape[2:]), model], dim=0))
+        zc = z[: b * m].reshape(b, m, -1)
+        zm = z[b * m :]
         sim = F.cosine_similarity(zc, zm[:, None, :], dim=2)
         return sim, self.decoder(zm)
 

@@ -136,3 +136,16 @@ def test_export_round_trip(tmp_path: Path, small_cfg):
     with torch.no_grad():
         ref = m.eval().siamese3d.encoder(torch.from_numpy(pts)).numpy()
     assert np.abs(emb - ref).max() < 1e-4
+
+
+def test_rpn_is_batch_independent_so_eval_matches_training(config):
+    # The shared backbone sees template and search in separate passes: with batch statistics
+    # its eval-time behaviour drifted from training (see model._norm). One sample alone must
+    # score as it does within a batch, in train and eval mode alike.
+    torch.manual_seed(0)
+    m = DoubleSiamese(config, 0.125)
+    mb, sb = torch.rand(3, 3, 127, 127), torch.rand(3, 3, 255, 255)
+    with torch.no_grad():
+        cls_train, _ = m.train().rpn(mb, sb)
+        cls_eval, _ = m.eval().rpn(mb[:1], sb[:1])
+    assert torch.allclose(cls_train[:1], cls_eval, atol=1e-5)
