@@ -280,12 +280,21 @@ def ort_check(
 
 
 def dataset_fingerprint(root: Path, scenes: list[int]) -> str:
+    """The Rust `Dataset::fingerprint` of `scenes`: per present scene, its id (u32 LE) + label
+    bytes, its id + calib bytes, then each velodyne file's name and size (u64 LE), by name."""
     h = hashlib.sha256()
     for s in scenes:
-        for sub in ("label_02", "calib"):
-            p = root / "training" / sub / f"{s:04d}.txt"
-            if p.exists():
-                h.update(p.read_bytes())
+        label = root / "training" / "label_02" / f"{s:04d}.txt"
+        if not label.exists():
+            continue
+        for p in (label, root / "training" / "calib" / f"{s:04d}.txt"):
+            h.update(s.to_bytes(4, "little"))
+            h.update(p.read_bytes())
+        vdir = root / "training" / "velodyne" / f"{s:04d}"
+        if vdir.is_dir():
+            for name, size in sorted((e.name, e.stat().st_size) for e in vdir.iterdir()):
+                h.update(name.encode())
+                h.update(size.to_bytes(8, "little"))
     return h.hexdigest()
 
 

@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         "batch_size": batch_size,
         "class": a.cls,
         "data": str(a.data),
-        "train_scenes": cfg.splits.scenes(a.train_split, ds.scenes),
+        "train_scenes": [s for s in cfg.splits.scenes(a.train_split, ds.scenes) if s in ds.scenes],
         "val_scenes": val_scenes,
         "seed": seed,
         "points": cfg.siamese3d.points,

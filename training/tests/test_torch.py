@@ -109,6 +109,15 @@ def test_two_step_training_and_resume(tiny_root: Path, tmp_path: Path):
     assert main([*args, "--resume"]) == 0
     steps = [json.loads(x) for x in (tmp_path / "steps.jsonl").read_text().splitlines()]
     assert [s["step"] for s in steps] == [1, 2, 3, 4]
+    pytest.importorskip("onnx")
+    from bevtrack_train.export import main as export_main
+
+    out = tmp_path / "models"
+    assert export_main(["--checkpoint", str(tmp_path / "best.pt"), "--out", str(out)]) == 0
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["training"]["width"] == 0.125 and man["config"]["siamese3d"]["points"] == 32
+    assert man["training"]["train_scenes"] == [0, 1] and len(man["data_fingerprint"]) == 64
+    assert "top16_recall50" in man["validation"]
 
 
 def test_export_round_trip(tmp_path: Path, small_cfg):
