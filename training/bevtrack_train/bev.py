@@ -8,7 +8,8 @@ s, c = sin, cos of the yaw from the C library), then rounded to float32 (as
 
 Grid (all arithmetic float64 on the float32 coordinates promoted):
 - cell = search_extent_m / search_size_px, the same for the search and the model raster;
-- a raster of S pixels spans [lo, −lo) with lo = −S·cell/2 on both axes; axis 0 (rows) is the
+- a raster of S pixels spans [lo, −lo) with lo = ((−0.5) · S) · cell (evaluated in that order)
+  on both axes; span = z_max_m − z_min_m; axis 0 (rows) is the
   canonical x (forward, along the heading), axis 1 (columns) the canonical y (left);
 - row = floor((x − lo) / cell), col = floor((y − lo) / cell); pixel (r, c) covers
   [lo + r·cell, lo + (r+1)·cell) and its centre is lo + (r + ½)·cell; with S odd the origin is
