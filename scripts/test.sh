@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
-# Every check CI runs: formatting, lints, and the whole test suite (unit, property, integration,
-# real-KITTI tests that skip without ../shared, and the simulate → eval end-to-end run).
+# Every check CI runs: formatting, lints, and the whole test suite — Rust unit, property and
+# integration tests (real ONNX Runtime, real gRPC/HTTP servers on port 0, the simulate → eval
+# main job, real-KITTI tests that skip without ../shared) and the Python training package's
+# tests (numpy-only here: the torch tests skip unless torch is installed in .venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 echo "== ONNX Runtime library (PyPI wheel)"
 bash scripts/fetch-ort.sh
+echo "== Python environment (.venv: numpy, tqdm, pytest, ruff)"
+bash scripts/python-env.sh
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy --all-targets -- -D warnings"
@@ -13,3 +17,7 @@ cargo clippy --all-targets -- -D warnings
 echo "== cargo test"
 cargo test --all-targets
 cargo test --doc
+echo "== ruff + pytest (training/)"
+.venv/bin/ruff check training
+.venv/bin/ruff format --check training
+(cd training && ../.venv/bin/python -m pytest -q)
