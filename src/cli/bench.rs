@@ -29,6 +29,15 @@ pub enum Bench {
         #[arg(long, default_value_t = 1_000_000)]
         pairs: usize,
     },
+    /// Simulator frames per second (bench-preset scenes, written to a temporary folder).
+    Sim {
+        /// Frames of each sequence.
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+        /// Sequences (ids 0..N of the bench preset).
+        #[arg(long, default_value_t = 2)]
+        sequences: u32,
+    },
     /// Tracker frames per second of each search space on a KITTI-format data set (one thread).
     Eval {
         #[arg(long, value_name = "DIR")]
@@ -48,6 +57,7 @@ pub enum Bench {
 pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     match args.what {
         Bench::Iou { pairs } => bench_iou(pairs),
+        Bench::Sim { frames, sequences } => bench_sim(frames, sequences),
         Bench::Eval {
             data,
             split,
@@ -152,5 +162,26 @@ fn bench_eval(
             p(0.99)
         );
     }
+    Ok(())
+}
+
+fn bench_sim(frames: usize, sequences: u32) -> anyhow::Result<()> {
+    let mut options = crate::sim::SimOptions::new(crate::sim::Preset::Bench);
+    options.frames = Some(frames);
+    options.sequences = Some(sequences);
+    let dir = std::env::temp_dir().join(format!("bevtrack-bench-sim-{}", std::process::id()));
+    let report = crate::sim::simulate(&options, &dir, false);
+    // The data is only a by-product of the measurement.
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = report?;
+    println!(
+        "simulator: {} frames ({} sequences, {:.0} points/frame) in {:.1} s = {:.1} frames/s on {} threads, files written",
+        report.frames,
+        report.sequences,
+        report.points as f64 / report.frames.max(1) as f64,
+        report.wall_seconds,
+        report.frames_per_second(),
+        rayon::current_num_threads()
+    );
     Ok(())
 }
