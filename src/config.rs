@@ -14,10 +14,11 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../configs/bevtrack.toml");
 pub struct Config {
     pub splits: SplitsConfig,
     pub tracker: crate::tracker::TrackerConfig,
-    /// The learned tracker's sections, read by the Python trainer (training/); kept untyped here
-    /// until the Rust side serves the model.
+    /// `[bev]`: the rasters shared with the Python trainer (validated on load when present).
     #[serde(default)]
-    pub bev: Option<toml::Table>,
+    pub bev: Option<crate::bev::BevConfig>,
+    /// The learned tracker's other sections, read by the Python trainer (training/); kept
+    /// untyped here until the Rust side serves the model.
     #[serde(default)]
     pub rpn: Option<toml::Table>,
     #[serde(default)]
@@ -50,10 +51,14 @@ impl SplitsConfig {
 
 impl Config {
     pub fn from_toml(text: &str, origin: &str) -> Result<Config> {
-        toml::from_str(text).map_err(|e| Error::Config {
+        let config: Config = toml::from_str(text).map_err(|e| Error::Config {
             origin: origin.to_string(),
             message: e.to_string(),
-        })
+        })?;
+        if let Some(bev) = &config.bev {
+            bev.validate(origin)?;
+        }
+        Ok(config)
     }
 
     pub fn load(path: Option<&Path>) -> Result<Config> {

@@ -1,6 +1,7 @@
 //! bevtrack: 3D single-object tracking in LIDAR point clouds with Bird Eye View proposals
 //! (Zarzar, Giancola, Ghanem, BMVC 2019), with the data, evaluation and baselines around it.
 //!
+//! - [`bev`]: bird-eye-view rasters of the learned tracker (mirror of training/bevtrack_train/bev.py).
 //! - [`geometry`]: boxes, transforms, IoU.
 //! - [`kitti`]: KITTI tracking files (velodyne, label_02, calib), tracklets and splits.
 //! - [`sim`]: the HDL-64E scene simulator that writes KITTI tracking data.
@@ -8,6 +9,7 @@
 //! - [`eval`]: one-pass evaluation, Success/Precision, reports.
 //! - [`server`]: the tracking service (gRPC streaming sessions + HTTP).
 
+pub mod bev;
 pub mod cli;
 pub mod config;
 pub mod error;
