@@ -16,7 +16,20 @@ pub fn to_canonical_xyz(p: &[f32; 4], reference: &Box3) -> [f32; 3] {
 /// its canonical frame, S = `search_size_px`.
 pub fn search_bev(frame: &PointCloud, reference: &Box3, cfg: &BevConfig) -> Vec<f32> {
     let mut raster = Raster::new(cfg.search_size_px, cfg);
+    // Most of a frame lies outside the raster: two cheap rejections before the rotation. Both
+    // are conservative, so the result is the same as transforming every point.
+    let reach = -raster.lo * std::f64::consts::SQRT_2 + 1.0;
+    let reach2 = reach * reach;
     for p in &frame.points {
+        // The canonical z is exactly this (rotation leaves z alone), so the test is exact.
+        let z = ((p[2] as f64 - reference.z) as f32) as f64;
+        if !(z >= cfg.z_min_m && z < cfg.z_max_m) {
+            continue;
+        }
+        let (dx, dy) = (p[0] as f64 - reference.x, p[1] as f64 - reference.y);
+        if dx * dx + dy * dy > reach2 {
+            continue;
+        }
         raster.add(to_canonical_xyz(p, reference));
     }
     raster.finish()
