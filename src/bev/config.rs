@@ -33,9 +33,8 @@ impl BevConfig {
     pub fn validate(&self, origin: &str) -> Result<()> {
         let mut problems = Vec::new();
         if self.search_size_px % 2 != 1 || self.model_size_px % 2 != 1 {
-            problems.push(
-                "[bev] raster sizes must be odd so the reference centre is a pixel centre",
-            );
+            problems
+                .push("[bev] raster sizes must be odd so the reference centre is a pixel centre");
         }
         if !(self.z_max_m > self.z_min_m) {
             problems.push("[bev] z_max_m must exceed z_min_m");

@@ -132,9 +132,7 @@ def _inputs(cfg: BevConfig) -> list[dict[str, Any]]:
     )
     model = car.to_local(box_surface_points(car, 150.0, rng)).astype(np.float32)
     cases.append({"name": "model_car", "points": model})
-    cases.append(
-        {"name": "model_edges", "points": _edge_points(cfg, cfg.model_size_px, rng)}
-    )
+    cases.append({"name": "model_edges", "points": _edge_points(cfg, cfg.model_size_px, rng)})
     cases.append({"name": "model_empty", "points": np.zeros((0, 3), dtype=np.float32)})
     return cases
 
