@@ -36,7 +36,7 @@ impl BevConfig {
             problems
                 .push("[bev] raster sizes must be odd so the reference centre is a pixel centre");
         }
-        if !(self.z_max_m > self.z_min_m) {
+        if self.z_max_m.is_nan() || self.z_min_m.is_nan() || self.z_max_m <= self.z_min_m {
             problems.push("[bev] z_max_m must exceed z_min_m");
         }
         if self.vertical_slices < 1 {
@@ -56,5 +56,32 @@ impl BevConfig {
                 message: problems.join("; "),
             })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{Config, DEFAULT_CONFIG_TOML};
+
+    #[test]
+    fn embedded_bev_section_is_typed_and_valid() {
+        let bev = Config::load(None)
+            .expect("embedded config")
+            .bev
+            .expect("[bev]");
+        assert_eq!(bev.channels(), bev.vertical_slices + 2);
+        assert!(bev.search_size_px % 2 == 1 && bev.model_size_px % 2 == 1);
+    }
+
+    #[test]
+    fn unknown_or_invalid_bev_keys_are_rejected() {
+        let unknown = DEFAULT_CONFIG_TOML.replace("[bev]\n", "[bev]\nbogus_key = 1\n");
+        let err = Config::from_toml(&unknown, "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bogus_key"), "{err}");
+        let even = DEFAULT_CONFIG_TOML.replace("model_size_px = 127", "model_size_px = 128");
+        let err = Config::from_toml(&even, "t.toml").unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains("odd"), "{err}");
     }
 }
