@@ -8,6 +8,7 @@ use std::path::Path;
 use bevtrack::bev::{BevConfig, model_bev, search_bev};
 use bevtrack::config::Config;
 use bevtrack::geometry::{Box3, PointCloud};
+use bevtrack::tracker::crop_canonical;
 use serde::Deserialize;
 
 const TOLERANCE: f32 = 1e-5;
@@ -16,6 +17,17 @@ const TOLERANCE: f32 = 1e-5;
 struct Fixture {
     bev: BevConfig,
     cases: Vec<Case>,
+    crops: Vec<CropCase>,
+}
+
+#[derive(Deserialize)]
+struct CropCase {
+    name: String,
+    points_of: String,
+    #[serde(rename = "box")]
+    bbox: [f64; 7],
+    scale: f64,
+    expected: Vec<[f64; 3]>,
 }
 
 #[derive(Deserialize)]
@@ -127,6 +139,55 @@ fn raster_is_order_independent_and_detects_a_moved_point() {
     // One point moved by a pixel must change the raster: the comparison above can fail.
     points.points[0][0] += cfg.cell_m() as f32;
     assert_ne!(model_bev(&points, cfg), base);
+}
+
+/// The tracker's crop (`tracker::crop_canonical`) computes in float32 relative to the box
+/// centre where Python computes in float64 and rounds once, so coordinates agree within the
+/// tolerance rather than bit for bit, and membership could differ for a point within ~1e-6 m
+/// of a face (none in these cases).
+#[test]
+fn tracker_crop_matches_python_crop_within_tolerance() {
+    let fx = fixture();
+    let embedded = Config::load(None).expect("embedded config");
+    assert!(!fx.crops.is_empty(), "fixture has no crop cases");
+    let mut worst = 0.0f64;
+    for crop in &fx.crops {
+        assert_eq!(
+            crop.scale, embedded.tracker.crop_scale,
+            "{}: crop scale",
+            crop.name
+        );
+        let source = fx
+            .cases
+            .iter()
+            .find(|c| c.name == crop.points_of)
+            .expect("crop source case");
+        let got = crop_canonical(
+            &cloud(&source.points),
+            &Box3::from_array(crop.bbox),
+            crop.scale,
+        );
+        assert!(
+            crop.expected.len() > 100,
+            "{}: crop too small to test",
+            crop.name
+        );
+        assert_eq!(got.len(), crop.expected.len(), "{}: point count", crop.name);
+        for (g, w) in got.points.iter().zip(&crop.expected) {
+            for k in 0..3 {
+                worst = worst.max((g[k] as f64 - w[k]).abs());
+            }
+        }
+        println!(
+            "{}: {} points, max abs diff {worst:e}",
+            crop.name,
+            got.len()
+        );
+    }
+    assert!(
+        worst <= TOLERANCE as f64,
+        "crop coordinates differ by {worst}"
+    );
 }
 
 /// Timing on a 120k-point frame; run with

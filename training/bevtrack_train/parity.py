@@ -23,6 +23,7 @@ import numpy as np
 from .bev import model_bev, search_bev
 from .config import REPO_ROOT, BevConfig, load_config
 from .geometry import Box
+from .shapes import crop_canonical
 from .synthetic import box_surface_points
 
 FIXTURE_PATH = REPO_ROOT / "tests" / "fixtures" / "bev_cases.json"
@@ -137,7 +138,7 @@ def _inputs(cfg: BevConfig) -> list[dict[str, Any]]:
     return cases
 
 
-def build_fixture(cfg: BevConfig) -> dict[str, Any]:
+def build_fixture(cfg: BevConfig, crop_scale: float) -> dict[str, Any]:
     cases = []
     for c in _inputs(cfg):
         pts = np.asarray(c["points"], dtype=np.float32).reshape(-1, 3)
@@ -155,11 +156,36 @@ def build_fixture(cfg: BevConfig) -> dict[str, Any]:
         "generator": "training/bevtrack_train/parity.py",
         "bev": asdict(cfg),
         "cases": cases,
+        "crops": _crop_cases(cases, crop_scale),
     }
 
 
+def _crop_cases(cases: list[dict[str, Any]], scale: float) -> list[dict[str, Any]]:
+    """Candidate crop + canonicalisation (`shapes.crop_canonical`) of the car scene's points
+    around boxes near the car; the points are those of the `search_car` case."""
+    car_case = next(c for c in cases if c["name"] == "search_car")
+    pts = np.array(car_case["points"], dtype=np.float32)
+    rng = np.random.default_rng(SEED + 1)
+    prev = Box.from_array(car_case["reference"])
+    out = []
+    for i in range(2):
+        dx, dy, dyaw = rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)
+        b = prev.offset(float(dx), float(dy), 0.0, float(dyaw))
+        out.append(
+            {
+                "name": f"crop_car_{i}",
+                "points_of": "search_car",
+                "box": b.to_array(),
+                "scale": scale,
+                "expected": _f32_list(crop_canonical(pts, b, scale)),
+            }
+        )
+    return out
+
+
 def write_fixture(path: Path = FIXTURE_PATH) -> dict[str, Any]:
-    fixture = build_fixture(load_config().bev)
+    config = load_config()
+    fixture = build_fixture(config.bev, config.tracker.crop_scale)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(fixture, separators=(",", ":")) + "\n")
     return fixture

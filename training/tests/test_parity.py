@@ -15,11 +15,12 @@ from bevtrack_train.parity import FIXTURE_PATH, build_fixture
 
 def test_fixture_equals_current_python_output(config):
     stored = json.loads(FIXTURE_PATH.read_text())
-    fresh = json.loads(json.dumps(build_fixture(config.bev)))
+    fresh = json.loads(json.dumps(build_fixture(config.bev, config.tracker.crop_scale)))
     assert stored["bev"] == fresh["bev"], "[bev] changed: regenerate the parity fixture"
     assert [c["name"] for c in stored["cases"]] == [c["name"] for c in fresh["cases"]]
     for s, f in zip(stored["cases"], fresh["cases"], strict=True):
         assert s == f, f"case {s['name']} differs: run python -m bevtrack_train.parity"
+    assert stored["crops"] == fresh["crops"], "crop cases differ: regenerate the parity fixture"
 
 
 def test_fixture_is_small_and_exercises_every_channel(config):
