@@ -7,11 +7,13 @@
 //! - [`tracker`]: the per-frame tracking step with pluggable proposal generators and scorers.
 //! - [`eval`]: one-pass evaluation, Success/Precision, reports.
 //! - [`server`]: the tracking service (gRPC streaming sessions + HTTP).
+//! - [`fleet`]: clients that drive many sessions at once (fleet evaluation, load benchmark).
 
 pub mod cli;
 pub mod config;
 pub mod error;
 pub mod eval;
+pub mod fleet;
 pub mod geometry;
 pub mod infer;
 pub mod kitti;

@@ -348,6 +348,7 @@ async fn bad_input_is_rejected_in_band_and_the_session_keeps_working() {
                     seq: 1,
                     timestamp_us: 0,
                     points: Some(points),
+                    ..Default::default()
                 })),
             })
             .await

@@ -43,6 +43,59 @@ pub enum Bench {
         #[arg(long, default_value_t = 1000)]
         frames: usize,
     },
+    /// Load on the tracking service over gRPC: N sessions streaming frames for a fixed time;
+    /// frames/s, round-trip p50/p99, mean batch size; batching on vs off (with --spawn); the
+    /// 1-session gRPC latency against the in-process step.
+    Load(LoadArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LoadArgs {
+    /// Servers to load (gRPC URLs, comma-separated); or use --spawn.
+    #[arg(long, value_name = "URL[,URL...]", value_delimiter = ',')]
+    pub server: Vec<String>,
+    /// Start the servers in this process on loopback (one per batching mode).
+    #[arg(long)]
+    pub spawn: bool,
+    /// Concurrent sessions; a comma-separated list runs each in turn.
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
+    pub sessions: Vec<usize>,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// With --spawn: dynamic batching on (--max-batch-size), off (batches of 1), or both.
+    #[arg(long, value_enum, default_value = "both")]
+    pub batching: Batching,
+    /// With --spawn: the servers' largest batch when batching is on.
+    #[arg(long, default_value_t = crate::server::config::DEFAULT_MAX_BATCH_SIZE)]
+    pub max_batch_size: usize,
+    /// With --spawn: worker threads of each server (default: one per core).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// With --spawn: the servers' tracker (and the in-process comparison's).
+    #[arg(long, value_enum, default_value = "kalman")]
+    pub search: SearchKind,
+    #[arg(long, default_value_t = 147)]
+    pub candidates: usize,
+    /// Stream the first tracklet of this KITTI-format data set instead of a synthetic car.
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// Frames per session before it restarts.
+    #[arg(long, default_value_t = 30)]
+    pub frames: usize,
+    /// The servers' API key.
+    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
+    /// Frames stepped in this process for the in-process latency comparison.
+    #[arg(long, default_value_t = 60)]
+    pub in_process_frames: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Batching {
+    On,
+    Off,
+    Both,
 }
 
 pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
@@ -55,6 +108,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             candidates,
             frames,
         } => bench_eval(config, &data, &split, class, candidates, frames),
+        Bench::Load(args) => bench_load(&args, config),
     }
 }
 
@@ -150,6 +204,179 @@ fn bench_eval(
             records.len() as f64 / wall,
             p(0.5),
             p(0.99)
+        );
+    }
+    Ok(())
+}
+
+/// The stream every load session sends: the first tracklet of `--data`, or a synthetic car.
+fn load_sequence(args: &LoadArgs) -> anyhow::Result<crate::fleet::load::LoadSequence> {
+    use crate::fleet::load::LoadSequence;
+    anyhow::ensure!(args.frames >= 2, "--frames must be at least 2");
+    if let Some(data) = &args.data {
+        let dataset = Dataset::open(data, true)
+            .with_context(|| format!("cannot open --data {}", data.display()))?;
+        let tracklet = dataset
+            .tracklets(dataset.scenes(), ClassFilter::All)?
+            .into_iter()
+            .find(|t| t.frames.len() >= 2)
+            .with_context(|| format!("no tracklet of two or more frames in {}", data.display()))?;
+        let frames = tracklet
+            .frames
+            .iter()
+            .take(args.frames)
+            .map(|f| dataset.load_points(tracklet.scene, f.frame))
+            .collect::<crate::Result<Vec<_>>>()?;
+        return Ok(LoadSequence {
+            first_box: tracklet.frames[0].bbox,
+            frames,
+        });
+    }
+    let spec = crate::tracker::synthetic::SceneSpec {
+        frames: args.frames,
+        ..Default::default()
+    };
+    let seq = crate::tracker::synthetic::moving_object_sequence(&spec, 7);
+    Ok(LoadSequence {
+        first_box: seq.boxes[0],
+        frames: seq.frames,
+    })
+}
+
+/// An in-process server on loopback ports, stopped by `stop`.
+struct SpawnedServer {
+    grpc: std::net::SocketAddr,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<crate::Result<()>>,
+}
+
+async fn spawn_server(
+    settings: crate::server::ServiceSettings,
+    config: &Config,
+) -> anyhow::Result<SpawnedServer> {
+    let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let http = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = grpc.local_addr()?;
+    let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+    let server_config = crate::server::ServerConfig {
+        settings,
+        app: config.clone(),
+    };
+    let task = tokio::spawn(crate::server::run(server_config, grpc, http, async {
+        let _ = rx.await;
+    }));
+    Ok(SpawnedServer {
+        grpc: addr,
+        stop,
+        task,
+    })
+}
+
+fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
+    println!(
+        "{label:<28} sessions {:>3}: {:>7.1} frames/s, round trip p50 {:>7.2} ms, p99 {:>7.2} ms, mean batch {:.2}, {} frames in {:.1} s, {} in-band errors",
+        r.sessions,
+        r.frames_per_second,
+        r.p50_ms,
+        r.p99_ms,
+        r.mean_batch,
+        r.frames,
+        r.seconds,
+        r.errors
+    );
+}
+
+fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
+    use crate::fleet::{Fleet, load};
+    anyhow::ensure!(
+        args.spawn != !args.server.is_empty(),
+        "give either --server URL[,URL...] or --spawn"
+    );
+    anyhow::ensure!(
+        args.duration.is_finite() && args.duration > 0.0,
+        "--duration must be a positive number of seconds"
+    );
+    anyhow::ensure!(
+        args.sessions.iter().all(|&n| n > 0),
+        "--sessions must be positive"
+    );
+    let sequence = load_sequence(args)?;
+    let duration = std::time::Duration::from_secs_f64(args.duration);
+    let points: usize = sequence.frames.iter().map(|f| f.points.len()).sum();
+    println!(
+        "load: {} frames of {} points on average per session cycle, {:.1} s per measurement",
+        sequence.frames.len(),
+        points / sequence.frames.len(),
+        args.duration
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    let run_id = format!("{:08x}", rand::random::<u32>());
+    let connect_timeout = std::time::Duration::from_secs(60);
+    let mut one_session_p50 = None;
+    runtime.block_on(async {
+        if !args.spawn {
+            let fleet = Fleet::connect(&args.server, args.api_key.clone(), connect_timeout).await?;
+            for &n in &args.sessions {
+                let r = load::run(&fleet, &sequence, n, duration, &run_id).await?;
+                print_report("server", &r);
+                if n == 1 {
+                    one_session_p50 = Some(r.p50_ms);
+                }
+            }
+            return anyhow::Ok(());
+        }
+        let modes: &[(bool, &str)] = match args.batching {
+            Batching::On => &[(true, "batching on")],
+            Batching::Off => &[(false, "batching off")],
+            Batching::Both => &[(true, "batching on"), (false, "batching off")],
+        };
+        for &(on, name) in modes {
+            let settings = crate::server::ServiceSettings {
+                search: args.search,
+                candidates: args.candidates,
+                workers: args.workers,
+                max_batch_size: if on { args.max_batch_size } else { 1 },
+                max_sessions: 4096,
+                ..Default::default()
+            };
+            let label = format!("{name} (max batch {})", settings.max_batch_size);
+            let server = spawn_server(settings, config).await?;
+            let url = format!("http://{}", server.grpc);
+            let fleet = Fleet::connect(&[url], None, connect_timeout).await?;
+            for &n in &args.sessions {
+                let r =
+                    load::run(&fleet, &sequence, n, duration, &format!("{run_id}-{on}")).await?;
+                print_report(&label, &r);
+                if n == 1 && one_session_p50.is_none() {
+                    one_session_p50 = Some(r.p50_ms);
+                }
+            }
+            drop(fleet);
+            let _ = server.stop.send(());
+            server.task.await.context("the spawned server panicked")??;
+        }
+        anyhow::Ok(())
+    })?;
+    runtime.shutdown_timeout(std::time::Duration::from_millis(100));
+
+    let options = TrackerOptions {
+        search: args.search,
+        candidates: args.candidates,
+        aggregation: Aggregation::All,
+    };
+    let (p50, p99, n) =
+        load::in_process_latency(&config.tracker, &options, &sequence, args.in_process_frames)?;
+    println!(
+        "in-process step ({:?}, C = {}, 1 thread): p50 {p50:.2} ms, p99 {p99:.2} ms over {n} frames",
+        args.search, args.candidates
+    );
+    if let Some(grpc) = one_session_p50 {
+        println!(
+            "1-session serving overhead: gRPC round trip p50 {grpc:.2} ms vs in-process {p50:.2} ms = {:+.1} %",
+            (grpc / p50 - 1.0) * 100.0
         );
     }
     Ok(())

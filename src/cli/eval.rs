@@ -57,6 +57,20 @@ pub struct Args {
     /// Tracklets tracked in parallel (1 keeps latency numbers clean; results do not depend on it).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Track on `bevtrack serve` instances instead of in this process (fleet evaluation):
+    /// gRPC URLs, comma-separated; sessions are spread over them by hashing "{scene}-{track_id}".
+    /// Results equal the local evaluator's; latency_ms is then the round trip.
+    #[arg(long, value_name = "URL[,URL...]", value_delimiter = ',')]
+    pub server: Vec<String>,
+    /// With --server: sessions streaming at once, over all servers.
+    #[arg(long, default_value_t = 8)]
+    pub concurrency: usize,
+    /// With --server: the servers' API key (sent as `authorization: Bearer <key>`).
+    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
+    /// With --server: how long to wait for each server to connect and become ready (seconds).
+    #[arg(long, default_value_t = 30.0)]
+    pub connect_timeout: f64,
 }
 
 fn parse_class(s: &str) -> Result<ClassFilter, String> {
@@ -95,6 +109,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     }
     let dataset = Dataset::open(&args.data, args.apply_rect)
         .with_context(|| format!("cannot open --data {}", args.data.display()))?;
+    let dataset = std::sync::Arc::new(dataset);
     let scenes = config.splits.scenes(&args.split, dataset.scenes());
     let mut tracklets = dataset
         .tracklets(&scenes, args.class)
@@ -136,12 +151,16 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         threads: args.threads,
         progress: true,
     };
-    let records = eval::run_tracklets(
-        &dataset,
-        &tracklets,
-        || SingleObjectTracker::new(tracker_config, &options),
-        &run_options,
-    )?;
+    let records = if args.server.is_empty() {
+        eval::run_tracklets(
+            &*dataset,
+            &tracklets,
+            || SingleObjectTracker::new(tracker_config, &options),
+            &run_options,
+        )?
+    } else {
+        fleet_records(&args, dataset.clone(), &tracklets, run_options, options)?
+    };
 
     let info = RunInfo {
         class: args.class,
@@ -175,6 +194,43 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     }
     println!("results in {}", args.out.display());
     Ok(())
+}
+
+/// The records of a fleet evaluation on `--server`.
+fn fleet_records(
+    args: &Args,
+    dataset: std::sync::Arc<Dataset>,
+    tracklets: &[crate::kitti::Tracklet],
+    run: RunOptions,
+    tracker: TrackerOptions,
+) -> anyhow::Result<Vec<eval::FrameRecord>> {
+    if !(args.connect_timeout.is_finite() && args.connect_timeout > 0.0) {
+        anyhow::bail!("--connect-timeout must be a positive number of seconds");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    let options = crate::fleet::FleetOptions {
+        run,
+        tracker,
+        concurrency: args.concurrency,
+        session_prefix: format!("eval-{:08x}-", rand::random::<u32>()),
+    };
+    runtime.block_on(async {
+        let timeout = std::time::Duration::from_secs_f64(args.connect_timeout);
+        let fleet = crate::fleet::Fleet::connect(&args.server, args.api_key.clone(), timeout)
+            .await
+            .context("fleet evaluation: a --server is not usable")?;
+        tracing::info!(
+            servers = fleet.servers.len(),
+            concurrency = args.concurrency,
+            "fleet evaluation"
+        );
+        crate::fleet::evaluate(&fleet, dataset, tracklets, &options)
+            .await
+            .context("fleet evaluation failed")
+    })
 }
 
 #[cfg(test)]

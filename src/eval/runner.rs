@@ -194,8 +194,8 @@ pub fn run_tracklet<S: PointSource>(
 }
 
 /// A step that "succeeded" with a non-finite box or score is a failure too: its numbers would
-/// poison every later frame and the JSON.
-fn checked(out: crate::tracker::StepOutput) -> Result<crate::tracker::StepOutput> {
+/// poison every later frame and the JSON. (The fleet client checks server replies with it.)
+pub fn checked(out: crate::tracker::StepOutput) -> Result<crate::tracker::StepOutput> {
     if !out.pred.is_finite() {
         return Err(Error::Tracker(format!(
             "non-finite predicted box {:?}",
@@ -215,7 +215,9 @@ fn elapsed_ms(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1000.0
 }
 
-fn record(
+/// The record of one frame before its score and candidate count are filled in (shared with
+/// the fleet client, so both evaluators build records the same way).
+pub fn record(
     tracklet: &Tracklet,
     gt: &TrackletFrame,
     points: &PointCloud,

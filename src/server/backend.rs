@@ -20,6 +20,8 @@ pub struct SessionStart {
     pub init_box: Box3,
     pub points: PointCloud,
     pub seed: u64,
+    /// The session's own tracker settings; None takes the backend's.
+    pub options: Option<TrackerOptions>,
 }
 
 /// The result of stepping one frame.
@@ -36,6 +38,8 @@ pub struct BatchItem<'a> {
     pub session_id: &'a str,
     pub state: &'a mut SessionState,
     pub frame: &'a PointCloud,
+    /// Centre the search here instead of on the last result (evaluation's oracle setting).
+    pub oracle: Option<&'a Box3>,
 }
 
 /// What `/v1/models` and `bevtrack_build_info` report.
@@ -89,7 +93,8 @@ impl TrackerBackend for BaselineBackend {
     }
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
-        let mut tracker = SingleObjectTracker::new(&self.config, &self.options)?;
+        let options = start.options.as_ref().unwrap_or(&self.options);
+        let mut tracker = SingleObjectTracker::new(&self.config, options)?;
         tracker.start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(tracker))
     }
@@ -115,7 +120,7 @@ impl BackendWorker for BaselineWorker {
                             item.session_id
                         ))
                     })?;
-                let out = tracker.step(item.frame, None)?;
+                let out = tracker.step(item.frame, item.oracle)?;
                 Ok(StepResult {
                     pred: out.pred,
                     score: out.score,

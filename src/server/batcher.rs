@@ -245,6 +245,7 @@ fn run_batch(
                 session_id: &job.session.id,
                 state: &mut job.slot.state,
                 frame: &job.frame,
+                oracle: job.oracle.as_ref(),
             })
             .collect();
         // A panicking step must not take the worker (and every later frame) down with it.

@@ -34,6 +34,10 @@ pub enum ServiceError {
     Unauthenticated(String),
     #[error("{0}")]
     Internal(String),
+    /// The tracker failed on one frame (INTERNAL): the stream survives, as a local evaluation
+    /// records the failure and goes on.
+    #[error("{0}")]
+    StepFailed(String),
 }
 
 /// The retry hint sent with RESOURCE_EXHAUSTED / 429.
@@ -57,7 +61,7 @@ impl ServiceError {
             ServiceError::Unavailable(_) => tonic::Code::Unavailable,
             ServiceError::DeadlineExceeded(_) => tonic::Code::DeadlineExceeded,
             ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
-            ServiceError::Internal(_) => tonic::Code::Internal,
+            ServiceError::Internal(_) | ServiceError::StepFailed(_) => tonic::Code::Internal,
         }
     }
 
@@ -72,7 +76,9 @@ impl ServiceError {
             ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ServiceError::DeadlineExceeded(_) => StatusCode::GATEWAY_TIMEOUT,
             ServiceError::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
-            ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ServiceError::Internal(_) | ServiceError::StepFailed(_) => {
+                StatusCode::INTERNAL_SERVER_ERROR
+            }
         }
     }
 
@@ -85,6 +91,7 @@ impl ServiceError {
                 | ServiceError::FailedPrecondition(_)
                 | ServiceError::Overloaded { .. }
                 | ServiceError::DeadlineExceeded(_)
+                | ServiceError::StepFailed(_)
         )
     }
 
@@ -117,6 +124,7 @@ impl From<crate::Error> for ServiceError {
     fn from(e: crate::Error) -> ServiceError {
         match e {
             crate::Error::InvalidArgument(m) => ServiceError::InvalidArgument(m),
+            e @ crate::Error::Tracker(_) => ServiceError::StepFailed(e.to_string()),
             other => ServiceError::Internal(other.to_string()),
         }
     }

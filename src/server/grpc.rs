@@ -79,6 +79,40 @@ fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, 
         points: points_from_proto("start.init_points", s.init_points, limits)?,
         seed: s.seed,
         top_k: s.top_k,
+        search: parse_choice("start.search", s.search.as_deref())?,
+        candidates: s.candidates.map(session_candidates).transpose()?,
+        aggregation: parse_choice("start.aggregation", s.aggregation.as_deref())?,
+    })
+}
+
+/// The most candidates a session may ask for: each costs a crop and a Chamfer distance per
+/// frame, so an unbounded count would let one client stall a worker.
+pub const MAX_SESSION_CANDIDATES: u32 = 4096;
+
+fn session_candidates(n: u32) -> Result<usize, ServiceError> {
+    if n == 0 || n > MAX_SESSION_CANDIDATES {
+        return Err(ServiceError::InvalidArgument(format!(
+            "start.candidates must be 1 to {MAX_SESSION_CANDIDATES}, got {n}"
+        )));
+    }
+    Ok(n as usize)
+}
+
+/// A tracker setting in its CLI spelling (`kalman`, `first-and-previous`, ...).
+fn parse_choice<T: clap::ValueEnum>(
+    field: &str,
+    text: Option<&str>,
+) -> Result<Option<T>, ServiceError> {
+    let Some(text) = text else { return Ok(None) };
+    T::from_str(text, false).map(Some).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
+            .collect();
+        ServiceError::InvalidArgument(format!(
+            "{field} {text:?} is not one of {}",
+            names.join(", ")
+        ))
     })
 }
 
@@ -92,6 +126,10 @@ fn frame_from_proto(
         timestamp_us: f.timestamp_us,
         points: points_from_proto("frame.points", f.points, limits)?,
         top_k,
+        oracle: f
+            .oracle_box
+            .map(|b| box_from_proto("frame.oracle_box", Some(b)))
+            .transpose()?,
     })
 }
 
@@ -109,9 +147,10 @@ pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
         candidates: r
             .candidates
             .iter()
-            .map(|(b, s)| proto::Candidate {
+            .map(|(b, s, i)| proto::Candidate {
                 r#box: Some(box_to_proto(b)),
                 score: *s,
+                index: *i,
             })
             .collect(),
         timing: Some(proto::Timing {
@@ -121,6 +160,7 @@ pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
         }),
         batch_size: r.batch_size,
         error: None,
+        num_candidates: r.num_candidates,
     }
 }
 

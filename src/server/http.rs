@@ -176,7 +176,7 @@ impl From<&TrackReply> for JsonTrackResponse {
             candidates: r
                 .candidates
                 .iter()
-                .map(|(b, s)| JsonCandidate {
+                .map(|(b, s, _)| JsonCandidate {
                     bbox: JsonBox::from(b),
                     score: *s,
                 })
@@ -217,6 +217,9 @@ async fn create_session(
         points: decode_points("init_points", &body.init_points, svc.limits())?,
         seed: body.seed,
         top_k: body.top_k,
+        search: None,
+        candidates: None,
+        aggregation: None,
     };
     let session = svc.create_session(input).await?;
     Ok((StatusCode::CREATED, Json(JsonSession::from(&*session))))
@@ -235,6 +238,7 @@ async fn track_frame(
             timestamp_us: b.timestamp_us,
             points: decode_points("points", &b.points, svc.limits())?,
             top_k: b.top_k,
+            oracle: None,
         })
     });
     let reply = svc.track(session, input, received, None).await?;

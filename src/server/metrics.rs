@@ -161,7 +161,7 @@ impl Outcome {
             E::Overloaded { .. } => Outcome::Overloaded,
             E::DeadlineExceeded(_) => Outcome::Deadline,
             E::Unavailable(_) => Outcome::Unavailable,
-            E::Unauthenticated(_) | E::Internal(_) => Outcome::Error,
+            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) => Outcome::Error,
         }
     }
 }

@@ -11,6 +11,7 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
+use crate::tracker::{Aggregation, SearchKind};
 
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
@@ -32,6 +33,10 @@ pub struct StartInput {
     pub points: PointCloud,
     pub seed: Option<u64>,
     pub top_k: u32,
+    /// Per-session overrides of the server's tracker settings.
+    pub search: Option<SearchKind>,
+    pub candidates: Option<usize>,
+    pub aggregation: Option<Aggregation>,
 }
 
 /// A validated frame.
@@ -42,6 +47,8 @@ pub struct FrameInput {
     pub points: PointCloud,
     /// Overrides the session's top_k for this frame.
     pub top_k: Option<u32>,
+    /// Centre the search on this box (evaluation's oracle setting).
+    pub oracle: Option<Box3>,
 }
 
 pub struct Service {
@@ -144,6 +151,9 @@ impl Service {
                 points,
                 seed: Some(i as u64),
                 top_k: 0,
+                search: None,
+                candidates: None,
+                aggregation: None,
             };
             sessions.push(self.build_session(input).await?);
         }
@@ -154,6 +164,7 @@ impl Service {
                 timestamp_us: 0,
                 points: super::synthetic::object_frame(&moved, 0.2, 12.0),
                 top_k: None,
+                oracle: None,
             };
             self.step(s, input, Instant::now(), None)
         });
@@ -219,10 +230,21 @@ impl Service {
     async fn build_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
         let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
+        let overridden =
+            input.search.is_some() || input.candidates.is_some() || input.aggregation.is_some();
+        let options = overridden.then(|| {
+            let server = self.settings.tracker_options();
+            crate::tracker::TrackerOptions {
+                search: input.search.unwrap_or(server.search),
+                candidates: input.candidates.unwrap_or(server.candidates),
+                aggregation: input.aggregation.unwrap_or(server.aggregation),
+            }
+        });
         let start = SessionStart {
             init_box: input.init_box,
             points: input.points,
             seed,
+            options,
         };
         let backend = self.backend.clone();
         let state = tokio::task::spawn_blocking(move || backend.start_session(&start))
@@ -235,6 +257,7 @@ impl Service {
             pred: input.init_box,
             score: 1.0,
             candidates: Vec::new(),
+            num_candidates: 0,
             timing: Timing::default(),
             batch_size: 0,
         };
@@ -371,6 +394,7 @@ impl Service {
             session: session.clone(),
             slot,
             frame: input.points,
+            oracle: input.oracle,
             seq: input.seq,
             timestamp_us: input.timestamp_us,
             top_k: input.top_k.unwrap_or(session.top_k),

@@ -35,8 +35,11 @@ pub struct TrackReply {
     pub timestamp_us: i64,
     pub pred: Box3,
     pub score: f32,
-    /// The best candidates, best first (at most the frame's top_k).
-    pub candidates: Vec<(Box3, f32)>,
+    /// The best candidates, best first (at most the frame's top_k), each with its index in
+    /// proposal order.
+    pub candidates: Vec<(Box3, f32, u32)>,
+    /// How many candidates the tracker scored.
+    pub num_candidates: u32,
     pub timing: Timing,
     pub batch_size: u32,
 }
@@ -142,6 +145,7 @@ pub struct Job {
     pub session: Arc<Session>,
     pub slot: OwnedMutexGuard<SessionSlot>,
     pub frame: PointCloud,
+    pub oracle: Option<Box3>,
     pub seq: u64,
     pub timestamp_us: i64,
     pub top_k: u32,
@@ -151,11 +155,16 @@ pub struct Job {
     pub reply: oneshot::Sender<Result<TrackReply, ServiceError>>,
 }
 
-/// The best `k` candidates, best first.
-pub fn top_candidates(mut all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32)> {
+/// The best `k` candidates, best first, with their proposal-order indices.
+pub fn top_candidates(all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32, u32)> {
     if k == 0 {
         return Vec::new();
     }
+    let mut all: Vec<(Box3, f32, u32)> = all
+        .into_iter()
+        .enumerate()
+        .map(|(i, (b, s))| (b, s, i as u32))
+        .collect();
     all.sort_by(|a, b| b.1.total_cmp(&a.1));
     all.truncate(k);
     all
@@ -178,6 +187,7 @@ impl Job {
                 timestamp_us: self.timestamp_us,
                 pred: step.pred,
                 score: step.score,
+                num_candidates: step.candidates.len() as u32,
                 candidates: top_candidates(step.candidates, self.top_k as usize),
                 timing: Timing {
                     queue,
@@ -329,6 +339,7 @@ mod tests {
             pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
             score: 1.0,
             candidates: Vec::new(),
+            num_candidates: 0,
             timing: Timing::default(),
             batch_size: 0,
         }

@@ -196,6 +196,7 @@ pub fn start_message(id: &str, b: &Box3, cloud: &PointCloud, seed: u64) -> proto
         seed: Some(seed),
         top_k: 0,
         resume: false,
+        ..Default::default()
     }
 }
 
@@ -211,6 +212,7 @@ pub fn frame_request(seq: u64, cloud: &PointCloud) -> proto::TrackRequest {
             seq,
             timestamp_us: seq as i64 * 100_000,
             points: Some(packed(cloud, 4)),
+            ..Default::default()
         })),
     }
 }
@@ -222,6 +224,7 @@ pub fn frame_unary(id: &str, seq: u64, cloud: &PointCloud) -> proto::TrackFrameR
             seq,
             timestamp_us: seq as i64,
             points: Some(packed(cloud, 4)),
+            ..Default::default()
         }),
         top_k: None,
     }

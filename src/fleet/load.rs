@@ -1,0 +1,246 @@
+//! The load benchmark: N sessions streaming a prepared sequence of frames over gRPC as fast as
+//! the servers answer, for a fixed time; frames/s, round-trip latency percentiles, and the mean
+//! batch size the server formed. Figures are printed, never asserted.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+
+use super::connect::Fleet;
+use crate::error::{Error, Result};
+use crate::geometry::{Box3, PointCloud};
+use crate::server::grpc::box_to_proto;
+use crate::server::input::encode_packed;
+use crate::server::proto::{self, track_request};
+
+/// What every session streams: the first box, then frames 0..n (frame 0 starts the session).
+#[derive(Debug, Clone)]
+pub struct LoadSequence {
+    pub first_box: Box3,
+    pub frames: Vec<PointCloud>,
+}
+
+/// The wire form of a sequence, encoded once and shared by all sessions.
+struct Encoded {
+    first_box: proto::Box3D,
+    frames: Vec<proto::PointCloud>,
+}
+
+impl Encoded {
+    fn new(seq: &LoadSequence) -> Encoded {
+        Encoded {
+            first_box: box_to_proto(&seq.first_box),
+            frames: seq
+                .frames
+                .iter()
+                .map(|f| proto::PointCloud {
+                    data: encode_packed(&f.points, 4),
+                    num_points: f.points.len() as u32,
+                    point_dim: 4,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// One load run's figures.
+#[derive(Debug, Clone)]
+pub struct LoadReport {
+    pub sessions: usize,
+    pub frames: u64,
+    /// In-band frame errors (overloaded, stale); such frames are resent.
+    pub errors: u64,
+    pub seconds: f64,
+    pub frames_per_second: f64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    /// Frames per executed batch (server side), estimated from each frame's batch size.
+    pub mean_batch: f64,
+}
+
+#[derive(Default)]
+struct SessionStats {
+    latencies_ms: Vec<f64>,
+    inverse_batch_sum: f64,
+    errors: u64,
+}
+
+/// The `q` quantile (nearest rank) of sorted values; NaN when empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Streams `sessions` concurrent sessions for `duration` (sessions restart at the end of the
+/// sequence) and measures every tracked frame.
+pub async fn run(
+    fleet: &Fleet,
+    sequence: &LoadSequence,
+    sessions: usize,
+    duration: Duration,
+    run_id: &str,
+) -> Result<LoadReport> {
+    if sessions == 0 {
+        return Err(Error::InvalidArgument(
+            "--sessions must be at least 1".into(),
+        ));
+    }
+    if sequence.frames.len() < 2 {
+        return Err(Error::InvalidArgument(
+            "the load sequence needs at least two frames".into(),
+        ));
+    }
+    let encoded = Arc::new(Encoded::new(sequence));
+    let started = Instant::now();
+    let deadline = started + duration;
+    let workers = (0..sessions).map(|i| {
+        let encoded = encoded.clone();
+        let fleet = fleet.clone();
+        let prefix = format!("load-{run_id}-{i}");
+        tokio::spawn(async move { session_loop(&fleet, &encoded, &prefix, deadline).await })
+    });
+    let mut all = SessionStats::default();
+    for joined in futures_util::future::join_all(workers).await {
+        let stats =
+            joined.map_err(|e| Error::Server(format!("a load session panicked: {e}")))??;
+        all.latencies_ms.extend(stats.latencies_ms);
+        all.inverse_batch_sum += stats.inverse_batch_sum;
+        all.errors += stats.errors;
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    all.latencies_ms.sort_by(f64::total_cmp);
+    let frames = all.latencies_ms.len() as u64;
+    Ok(LoadReport {
+        sessions,
+        frames,
+        errors: all.errors,
+        seconds,
+        frames_per_second: frames as f64 / seconds,
+        p50_ms: quantile(&all.latencies_ms, 0.5),
+        p99_ms: quantile(&all.latencies_ms, 0.99),
+        mean_batch: if all.inverse_batch_sum > 0.0 {
+            frames as f64 / all.inverse_batch_sum
+        } else {
+            f64::NAN
+        },
+    })
+}
+
+async fn session_loop(
+    fleet: &Fleet,
+    encoded: &Encoded,
+    prefix: &str,
+    deadline: Instant,
+) -> Result<SessionStats> {
+    let mut stats = SessionStats::default();
+    let mut round = 0u64;
+    while Instant::now() < deadline {
+        let id = format!("{prefix}-{round}");
+        round += 1;
+        let server = fleet.route(&id);
+        let (tx, rx) = mpsc::channel(2);
+        let start = proto::Start {
+            session_id: id.clone(),
+            object_class: "Car".into(),
+            init_box: Some(encoded.first_box),
+            init_points: Some(encoded.frames[0].clone()),
+            seed: Some(round),
+            ..Default::default()
+        };
+        let _ = tx
+            .send(proto::TrackRequest {
+                kind: Some(track_request::Kind::Start(start)),
+            })
+            .await;
+        let mut client = server.client.clone();
+        let status = |s: tonic::Status| {
+            Error::Server(format!(
+                "{}: session {id:?}: {:?}: {}",
+                server.url,
+                s.code(),
+                s.message()
+            ))
+        };
+        let mut rx = client
+            .track(fleet.request(ReceiverStream::new(rx), Some(&id))?)
+            .await
+            .map_err(status)?
+            .into_inner();
+        rx.message().await.map_err(status)?;
+        let mut seq = 1u64;
+        let mut next = 1usize;
+        while next < encoded.frames.len() && Instant::now() < deadline {
+            let sent = Instant::now();
+            let request = proto::TrackRequest {
+                kind: Some(track_request::Kind::Frame(proto::Frame {
+                    seq,
+                    timestamp_us: seq as i64 * 100_000,
+                    points: Some(encoded.frames[next].clone()),
+                    oracle_box: None,
+                })),
+            };
+            if tx.send(request).await.is_err() {
+                return Err(Error::Server(format!(
+                    "{}: session {id:?}: stream closed",
+                    server.url
+                )));
+            }
+            let reply = rx.message().await.map_err(status)?.ok_or_else(|| {
+                Error::Server(format!("{}: session {id:?} ended early", server.url))
+            })?;
+            match reply.error {
+                // A tracker failure is not applied (the seq is reused) but was real work: count it.
+                Some(e) if e.code == 13 => {
+                    stats.errors += 1;
+                    next += 1;
+                }
+                Some(_) => {
+                    stats.errors += 1;
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                None => {
+                    stats
+                        .latencies_ms
+                        .push(sent.elapsed().as_secs_f64() * 1000.0);
+                    stats.inverse_batch_sum += 1.0 / f64::from(reply.batch_size.max(1));
+                    seq += 1;
+                    next += 1;
+                }
+            }
+        }
+        let _ = tx
+            .send(proto::TrackRequest {
+                kind: Some(track_request::Kind::End(proto::End {})),
+            })
+            .await;
+    }
+    Ok(stats)
+}
+
+/// Per-frame step time of the same tracker in this process, one thread: `(p50, p99)` in ms.
+pub fn in_process_latency(
+    config: &crate::tracker::TrackerConfig,
+    options: &crate::tracker::TrackerOptions,
+    sequence: &LoadSequence,
+    min_frames: usize,
+) -> Result<(f64, f64, usize)> {
+    let mut times = Vec::new();
+    let mut round = 0u64;
+    while times.len() < min_frames.max(1) {
+        let mut tracker = crate::tracker::SingleObjectTracker::new(config, options)?;
+        tracker.start(&sequence.first_box, &sequence.frames[0], round);
+        round += 1;
+        for f in &sequence.frames[1..] {
+            let t = Instant::now();
+            // A failed step costs what a good one costs; the time is what is measured.
+            let _ = tracker.step(f, None);
+            times.push(t.elapsed().as_secs_f64() * 1000.0);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((quantile(&times, 0.5), quantile(&times, 0.99), times.len()))
+}

@@ -1,0 +1,15 @@
+//! Clients of the tracking service that drive many sessions at once.
+//!
+//! - [`route`]: which server a session goes to (rendezvous hashing of the session key).
+//! - [`connect`]: channels to the servers, readiness waits, request metadata.
+//! - [`eval`]: fleet evaluation — every tracklet of a data set streamed to the servers over
+//!   `Track`, producing the same [`crate::eval::FrameRecord`]s as the local evaluator.
+//! - [`load`]: the load benchmark (frames/s, latency percentiles, batch sizes).
+
+pub mod connect;
+pub mod eval;
+pub mod load;
+pub mod route;
+
+pub use connect::{Fleet, ServerHandle};
+pub use eval::{FleetOptions, evaluate};
