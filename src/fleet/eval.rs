@@ -306,12 +306,18 @@ async fn track_one<S: PointSource + Send + 'static>(
         progress.inc(1);
     }
     // Closing is best effort: the records are complete, and an unclosed session idles out.
-    let _ = stream
+    // The server ends the stream once the session is closed; waiting for that keeps the process
+    // from exiting with the `end` unsent.
+    if stream
         .tx
         .send(proto::TrackRequest {
             kind: Some(track_request::Kind::End(proto::End {})),
         })
-        .await;
+        .await
+        .is_ok()
+    {
+        let _ = tokio::time::timeout(Duration::from_secs(5), stream.rx.message()).await;
+    }
     Ok(records)
 }
 

@@ -1,0 +1,69 @@
+//! Smoke test of `bevtrack bench load --spawn`: two sessions for one second against in-process
+//! servers with batching on and off; the figures are printed, and only their presence and
+//! sanity are checked (no timing assertions).
+
+use std::process::Command;
+
+#[test]
+fn bench_load_spawn_prints_figures_for_both_batching_modes() {
+    let out = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
+        .args([
+            "bench",
+            "load",
+            "--spawn",
+            "--sessions",
+            "2",
+            "--duration",
+            "1",
+            "--batching",
+            "both",
+            "--candidates",
+            "16",
+            "--frames",
+            "5",
+            "--in-process-frames",
+            "4",
+            "--workers",
+            "1",
+        ])
+        .env("BEVTRACK_LOG", "warn")
+        .output()
+        .expect("run the bevtrack binary");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for mode in ["batching on (max batch 8)", "batching off (max batch 1)"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(mode))
+            .unwrap_or_else(|| panic!("no {mode} line in\n{stdout}"));
+        let fps: f64 = line
+            .split("frames/s")
+            .next()
+            .and_then(|s| s.rsplit(':').next())
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(fps > 0.0, "{line}");
+        assert!(line.contains("sessions   2"), "{line}");
+    }
+    assert!(stdout.contains("in-process step"), "{stdout}");
+}
+
+#[test]
+fn bench_load_needs_a_server_or_spawn() {
+    let out = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
+        .args(["bench", "load", "--duration", "1"])
+        .output()
+        .expect("run the bevtrack binary");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--server") && stderr.contains("--spawn"),
+        "{stderr}"
+    );
+}
