@@ -289,7 +289,7 @@ fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
 fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     use crate::fleet::{Fleet, load};
     anyhow::ensure!(
-        args.spawn != !args.server.is_empty(),
+        args.spawn == args.server.is_empty(),
         "give either --server URL[,URL...] or --spawn"
     );
     anyhow::ensure!(
