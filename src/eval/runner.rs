@@ -87,7 +87,7 @@ where
         ));
     }
     let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
-    let progress = progress_bar(total as u64, options.progress);
+    let progress = progress_bar("eval", total as u64, options.progress);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(options.threads)
         .build()
@@ -109,14 +109,15 @@ where
     Ok(records)
 }
 
-fn progress_bar(total: u64, show: bool) -> ProgressBar {
+/// The frame progress bar of an evaluation (local or fleet), hidden unless `show`.
+pub fn progress_bar(label: &str, total: u64, show: bool) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(total);
-    if let Ok(style) = ProgressStyle::with_template(
-        "{spinner} eval [{elapsed_precise}] {wide_bar} {pos}/{len} frames ({per_sec}, eta {eta})",
-    ) {
+    if let Ok(style) = ProgressStyle::with_template(&format!(
+        "{{spinner}} {label} [{{elapsed_precise}}] {{wide_bar}} {{pos}}/{{len}} frames ({{per_sec}}, eta {{eta}})"
+    )) {
         bar.set_style(style);
     }
     bar

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use clap::ValueEnum;
 use futures_util::{StreamExt, TryStreamExt};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 
@@ -93,7 +93,8 @@ where
         )));
     }
     let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
-    let progress = progress_bar(total as u64, options.run.progress);
+    let progress =
+        crate::eval::runner::progress_bar("fleet eval", total as u64, options.run.progress);
     let per_tracklet: Vec<Vec<FrameRecord>> = futures_util::stream::iter(tracklets)
         .map(|t| track_one(fleet, source.clone(), t, options, &progress))
         .buffer_unordered(options.concurrency)
@@ -103,19 +104,6 @@ where
     let mut records: Vec<FrameRecord> = per_tracklet.into_iter().flatten().collect();
     records.sort_by_key(record_order);
     Ok(records)
-}
-
-fn progress_bar(total: u64, show: bool) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(total);
-    if let Ok(style) = ProgressStyle::with_template(
-        "{spinner} fleet eval [{elapsed_precise}] {wide_bar} {pos}/{len} frames ({per_sec}, eta {eta})",
-    ) {
-        bar.set_style(style);
-    }
-    bar
 }
 
 async fn load<S: PointSource + Send + 'static>(
