@@ -162,30 +162,26 @@ pub fn run_tracklet<S: PointSource>(
         let mut rec = match result.and_then(checked) {
             Ok(out) => {
                 last_good = out.pred;
-                let best = options.best_proposal.then(|| {
-                    BestProposal::among(&out.candidates, &gt.bbox)
-                        .unwrap_or_else(|| BestProposal::single(&out.pred, &gt.bbox))
-                });
-                let mut rec = record(tracklet, gt, &points, &out.pred, latency_ms, best);
-                rec.score = Some(f64::from(out.score));
-                rec.candidates = out.candidates.len();
-                rec
+                let n = out.candidates.len();
+                tracked_record(
+                    tracklet,
+                    gt,
+                    &points,
+                    &out,
+                    n,
+                    latency_ms,
+                    options.best_proposal,
+                )
             }
-            Err(e) => {
-                tracing::warn!(
-                    scene = tracklet.scene,
-                    track_id = tracklet.track_id,
-                    frame = gt.frame,
-                    error = %e,
-                    "tracker failed; keeping the last good box"
-                );
-                let best = options
-                    .best_proposal
-                    .then(|| BestProposal::single(&last_good, &gt.bbox));
-                let mut rec = record(tracklet, gt, &points, &last_good, latency_ms, best);
-                rec.error = Some(e.to_string());
-                rec
-            }
+            Err(e) => failed_record(
+                tracklet,
+                gt,
+                &points,
+                &last_good,
+                e.to_string(),
+                latency_ms,
+                options.best_proposal,
+            ),
         };
         rec.latency_ms = latency_ms;
         records.push(rec);
@@ -196,6 +192,51 @@ pub fn run_tracklet<S: PointSource>(
 
 /// A step that "succeeded" with a non-finite box or score is a failure too: its numbers would
 /// poison every later frame and the JSON. (The fleet client checks server replies with it.)
+/// The record of a frame the tracker handled; `num_candidates` is how many it scored (a remote
+/// tracker may send back fewer boxes than it scored).
+pub fn tracked_record(
+    tracklet: &Tracklet,
+    gt: &TrackletFrame,
+    points: &PointCloud,
+    out: &crate::tracker::StepOutput,
+    num_candidates: usize,
+    latency_ms: f64,
+    best_proposal: bool,
+) -> FrameRecord {
+    let best = best_proposal.then(|| {
+        BestProposal::among(&out.candidates, &gt.bbox)
+            .unwrap_or_else(|| BestProposal::single(&out.pred, &gt.bbox))
+    });
+    let mut rec = record(tracklet, gt, points, &out.pred, latency_ms, best);
+    rec.score = Some(f64::from(out.score));
+    rec.candidates = num_candidates;
+    rec
+}
+
+/// The record of a frame the tracker failed on: the last good box stands as the prediction and
+/// tracking goes on from it.
+pub fn failed_record(
+    tracklet: &Tracklet,
+    gt: &TrackletFrame,
+    points: &PointCloud,
+    last_good: &Box3,
+    error: String,
+    latency_ms: f64,
+    best_proposal: bool,
+) -> FrameRecord {
+    tracing::warn!(
+        scene = tracklet.scene,
+        track_id = tracklet.track_id,
+        frame = gt.frame,
+        error = %error,
+        "tracker failed; keeping the last good box"
+    );
+    let best = best_proposal.then(|| BestProposal::single(last_good, &gt.bbox));
+    let mut rec = record(tracklet, gt, points, last_good, latency_ms, best);
+    rec.error = Some(error);
+    rec
+}
+
 pub fn checked(out: crate::tracker::StepOutput) -> Result<crate::tracker::StepOutput> {
     if !out.pred.is_finite() {
         return Err(Error::Tracker(format!(

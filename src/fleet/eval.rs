@@ -19,7 +19,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use super::connect::Fleet;
 use crate::error::{Error, Result};
 use crate::eval::record::record_order;
-use crate::eval::runner::{checked, record};
+use crate::eval::runner::{checked, failed_record, record, tracked_record};
 use crate::eval::{BestProposal, FrameRecord, PointSource, RunOptions, tracklet_seed};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::Tracklet;
@@ -260,33 +260,31 @@ async fn track_one<S: PointSource + Send + 'static>(
             Ok(out) => {
                 seq += 1;
                 last_good = out.pred;
-                let best = run.best_proposal.then(|| {
-                    BestProposal::among(&out.candidates, &gt.bbox)
-                        .unwrap_or_else(|| BestProposal::single(&out.pred, &gt.bbox))
-                });
-                let mut rec = record(tracklet, gt, &points, &out.pred, latency_ms, best);
-                rec.score = Some(f64::from(out.score));
-                rec.candidates = reply.num_candidates as usize;
-                rec
+                let n = reply.num_candidates as usize;
+                tracked_record(
+                    tracklet,
+                    gt,
+                    &points,
+                    &out,
+                    n,
+                    latency_ms,
+                    run.best_proposal,
+                )
             }
             Err(message) => {
                 if reply.error.is_none() {
                     // Applied by the server, rejected by the check: the next frame moves on.
                     seq += 1;
                 }
-                tracing::warn!(
-                    scene = tracklet.scene,
-                    track_id = tracklet.track_id,
-                    frame = gt.frame,
-                    error = %message,
-                    "tracker failed on the server; keeping the last good box"
-                );
-                let best = run
-                    .best_proposal
-                    .then(|| BestProposal::single(&last_good, &gt.bbox));
-                let mut rec = record(tracklet, gt, &points, &last_good, latency_ms, best);
-                rec.error = Some(message);
-                rec
+                failed_record(
+                    tracklet,
+                    gt,
+                    &points,
+                    &last_good,
+                    message,
+                    latency_ms,
+                    run.best_proposal,
+                )
             }
         };
         rec.latency_ms = latency_ms;
