@@ -5,6 +5,7 @@
 //! - [`geometry`]: boxes, transforms, IoU.
 //! - [`kitti`]: KITTI tracking files (velodyne, label_02, calib), tracklets and splits.
 //! - [`sim`]: the HDL-64E scene simulator that writes KITTI tracking data.
+//! - [`learned`]: the learned tracker (BEV RPN proposals, 3D Siamese scorer) on ONNX Runtime.
 //! - [`tracker`]: the per-frame tracking step with pluggable proposal generators and scorers.
 //! - [`eval`]: one-pass evaluation, Success/Precision, reports.
 //! - [`server`]: the tracking service (gRPC streaming sessions + HTTP).
@@ -19,6 +20,7 @@ pub mod fleet;
 pub mod geometry;
 pub mod infer;
 pub mod kitti;
+pub mod learned;
 pub mod server;
 pub mod sim;
 pub mod stats;

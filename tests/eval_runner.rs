@@ -78,6 +78,7 @@ fn options_with(search: SearchKind, candidates: usize) -> TrackerOptions {
         search,
         candidates,
         aggregation: Aggregation::FirstAndPrevious,
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
     }
 }
 

@@ -48,6 +48,7 @@ fn info(class: ClassFilter, best_proposal: bool) -> RunInfo {
             split: "test".into(),
             class: class.to_string(),
             search: "kalman".into(),
+            scorer: "chamfer".into(),
             candidates: 147,
             aggregation: "all".into(),
             oracle: false,

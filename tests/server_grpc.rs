@@ -19,6 +19,7 @@ fn in_process_track(boxes: &[Box3], frames: &[PointCloud], seed: u64) -> Vec<Box
         search: SearchKind::Kalman,
         candidates: 147,
         aggregation: Aggregation::All,
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
     };
     let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
     t.start(&boxes[0], &frames[0], seed);

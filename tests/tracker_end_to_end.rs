@@ -26,6 +26,7 @@ fn mean_iou(
         search,
         candidates: cfg.grid_candidate_count(),
         aggregation,
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
     };
     let mut tracker = SingleObjectTracker::new(&cfg, &options).unwrap();
     tracker.start(&seq.boxes[0], &seq.frames[0], seed);
@@ -124,6 +125,7 @@ fn same_seed_gives_the_same_track() {
             search: SearchKind::Kalman,
             candidates: 64,
             aggregation: Aggregation::All,
+            scorer: bevtrack::tracker::ScorerKind::Chamfer,
         };
         let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
         t.start(&seq.boxes[0], &seq.frames[0], seed);
@@ -172,6 +174,7 @@ fn nan_score_fails_the_frame_and_the_next_continues_from_the_last_good_state() {
         search: SearchKind::Exhaustive,
         candidates: cfg.grid_candidate_count(),
         aggregation: Aggregation::All,
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
     };
     let make = |nan_on: Vec<usize>| {
         SingleObjectTracker::with_parts(
@@ -213,6 +216,7 @@ fn step_before_start_is_an_error() {
         search: SearchKind::Particle,
         candidates: 10,
         aggregation: Aggregation::First,
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
     };
     let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
     assert!(t.step(&PointCloud::default(), None).is_err());
@@ -245,6 +249,7 @@ fn the_tracker_feeds_its_model_by_the_aggregation_policy() {
             search: SearchKind::Kalman,
             candidates: 40,
             aggregation,
+            scorer: bevtrack::tracker::ScorerKind::Chamfer,
         };
         let mut t = SingleObjectTracker::new(&cfg, &options).unwrap();
         t.start(&seq.boxes[0], &seq.frames[0], 4);

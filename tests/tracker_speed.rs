@@ -109,6 +109,7 @@ fn step_cost_per_search_space() {
             search,
             candidates: cfg.grid_candidate_count(),
             aggregation: Aggregation::All,
+            scorer: bevtrack::tracker::ScorerKind::Chamfer,
         };
         // The machine may be shared: the best of a few passes is the least disturbed one.
         let steps = (frames - 1) as f64;

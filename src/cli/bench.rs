@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::eval::{RunOptions, run_tracklets};
 use crate::geometry::{Box3, iou3d};
 use crate::kitti::{ClassFilter, Dataset};
-use crate::tracker::{Aggregation, SearchKind, SingleObjectTracker, TrackerOptions};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -51,6 +51,27 @@ pub enum Bench {
         /// Stop adding tracklets once this many frames are queued.
         #[arg(long, default_value_t = 1000)]
         frames: usize,
+    },
+    /// Per-frame latency of the learned tracker (RPN proposals + a scorer) on a KITTI-format
+    /// data set, p50/p99 of the step and of each stage, with 1 and 2 ONNX Runtime intra-op
+    /// threads (one tracker, one thread of its own).
+    Learned {
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        #[arg(long, default_value = "test")]
+        split: String,
+        #[arg(long, default_value = "Car")]
+        class: ClassFilter,
+        /// Tracked frames (steps) to time, over as many tracklets as it takes.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        #[arg(long, default_value_t = 16)]
+        candidates: usize,
+        #[arg(long, value_enum, default_value = "siamese")]
+        scorer: ScorerKind,
+        /// Exported model directory (default: BEVTRACK_MODELS, else `models/`).
+        #[arg(long, value_name = "DIR")]
+        models: Option<PathBuf>,
     },
     /// Load on the tracking service over gRPC: N sessions streaming frames for a fixed time;
     /// frames/s, round-trip p50/p99, mean batch size; batching on vs off (with --spawn); the
@@ -118,8 +139,134 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             candidates,
             frames,
         } => bench_eval(config, &data, &split, class, candidates, frames),
+        Bench::Learned {
+            data,
+            split,
+            class,
+            frames,
+            candidates,
+            scorer,
+            models,
+        } => bench_learned(
+            config,
+            &LearnedBench {
+                data,
+                split,
+                class,
+                frames,
+                candidates,
+                scorer,
+                models,
+            },
+        ),
         Bench::Load(args) => bench_load(&args, config),
     }
+}
+
+struct LearnedBench {
+    data: PathBuf,
+    split: String,
+    class: ClassFilter,
+    frames: usize,
+    candidates: usize,
+    scorer: ScorerKind,
+    models: Option<PathBuf>,
+}
+
+fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
+    use crate::learned::{ModelBundle, Stage, StageTimings, default_models_dir};
+    use std::sync::{Arc, Mutex};
+
+    anyhow::ensure!(args.frames > 0, "--frames must be positive");
+    let dataset = Dataset::open(&args.data, true)
+        .with_context(|| format!("cannot open {}", args.data.display()))?;
+    let scenes = config.splits.scenes(&args.split, dataset.scenes());
+    // Frames are read before timing so the disk never shows in the figures.
+    let mut work = Vec::new();
+    let mut steps = 0;
+    for t in dataset.tracklets(&scenes, args.class)? {
+        if steps >= args.frames {
+            break;
+        }
+        if t.frames.len() < 2 {
+            continue;
+        }
+        let take = t.frames.len().min(args.frames - steps + 1);
+        let clouds = t.frames[..take]
+            .iter()
+            .map(|f| dataset.load_points(t.scene, f.frame))
+            .collect::<crate::Result<Vec<_>>>()?;
+        steps += take - 1;
+        work.push((t.frames[0].bbox, clouds));
+    }
+    anyhow::ensure!(
+        steps > 0,
+        "no {} tracklets of two or more frames in split {} of {}",
+        args.class,
+        args.split,
+        args.data.display()
+    );
+    let dir = args.models.clone().unwrap_or_else(default_models_dir);
+    let options = TrackerOptions {
+        search: SearchKind::Rpn,
+        candidates: args.candidates,
+        aggregation: Aggregation::All,
+        scorer: args.scorer,
+    };
+    println!(
+        "learned tracker latency, {}, split {}: {} tracklets, {steps} steps, search rpn, scorer {:?}, C = {}, models {}",
+        args.class,
+        args.split,
+        work.len(),
+        args.scorer,
+        args.candidates,
+        dir.display()
+    );
+    for intra in [1usize, 2] {
+        let bundle = ModelBundle::open(&dir, config, intra)
+            .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
+        let timings = Arc::new(Mutex::new(StageTimings::default()));
+        let mut errors = 0;
+        for (seed, (first_box, clouds)) in work.iter().enumerate() {
+            let mut tracker = SingleObjectTracker::build_timed(
+                &config.tracker,
+                &options,
+                Some(&bundle),
+                Some(timings.clone()),
+            )?;
+            tracker.start(first_box, &clouds[0], seed as u64);
+            for cloud in &clouds[1..] {
+                let start = Instant::now();
+                let result = tracker.step(cloud, None);
+                let secs = start.elapsed().as_secs_f64();
+                errors += usize::from(result.is_err());
+                timings
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .end_frame(secs);
+            }
+        }
+        let t = timings.lock().unwrap_or_else(|e| e.into_inner());
+        let stages = Stage::ALL
+            .iter()
+            .map(|&s| {
+                format!(
+                    "{} {:.2}/{:.2}",
+                    s.name(),
+                    t.stage_ms(s, 0.5),
+                    t.stage_ms(s, 0.99)
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        println!(
+            "intra-op threads {intra}: step p50 {:.2} ms, p99 {:.2} ms over {} frames ({errors} failed); stages p50/p99 ms: {stages}",
+            t.total_ms(0.5),
+            t.total_ms(0.99),
+            t.frames()
+        );
+    }
+    Ok(())
 }
 
 fn bench_iou(pairs: usize) -> anyhow::Result<()> {
@@ -197,6 +344,7 @@ fn bench_eval(
             search,
             candidates,
             aggregation: Aggregation::All,
+            scorer: crate::tracker::ScorerKind::Chamfer,
         };
         let start = Instant::now();
         let records = run_tracklets(
@@ -347,6 +495,8 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let settings = crate::server::ServiceSettings {
                 search: args.search,
                 candidates: args.candidates,
+                // The in-process comparison below steps the Chamfer baseline too.
+                scorer: crate::tracker::ScorerKind::Chamfer,
                 workers: args.workers,
                 max_batch_size: if on { args.max_batch_size } else { 1 },
                 max_sessions: 4096,
@@ -376,6 +526,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         search: args.search,
         candidates: args.candidates,
         aggregation: Aggregation::All,
+        scorer: crate::tracker::ScorerKind::Chamfer,
     };
     let (p50, p99, n) =
         load::in_process_latency(&config.tracker, &options, &sequence, args.in_process_frames)?;

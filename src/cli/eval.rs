@@ -9,7 +9,8 @@ use clap::ValueEnum;
 use crate::config::Config;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset};
-use crate::tracker::{Aggregation, SearchKind, SingleObjectTracker, TrackerOptions};
+use crate::learned::{ModelBundle, default_models_dir};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
 
 /// The classes `--class` takes: the four SOT benchmark classes and their union.
 const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];
@@ -26,12 +27,23 @@ pub struct Args {
     /// Car, Van, Pedestrian, Cyclist, or All (the four, each reported, plus their pool).
     #[arg(long, default_value = "Car", value_parser = parse_class)]
     pub class: ClassFilter,
-    /// Candidate search: SC3D's exhaustive grid, SC3D's "Kalman" sampler, or a particle filter.
+    /// Candidate search: SC3D's exhaustive grid, SC3D's "Kalman" sampler, a particle filter, or
+    /// the learned BEV RPN's top candidates.
     #[arg(long, value_enum, default_value = "kalman")]
     pub search: SearchKind,
-    /// Candidates per frame.
+    /// Candidates per frame (the paper's RPN setting: 16).
     #[arg(long, default_value_t = 147)]
     pub candidates: usize,
+    /// Candidate scorer: the Chamfer distance, or the learned 3D Siamese PointNet.
+    #[arg(long, value_enum, default_value = "chamfer")]
+    pub scorer: ScorerKind,
+    /// Exported model directory for `--search rpn` / `--scorer siamese` (default:
+    /// BEVTRACK_MODELS, else `models/` of the source tree).
+    #[arg(long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads per tracker (default: max(1, 2 / --threads)).
+    #[arg(long, value_name = "N")]
+    pub intra_threads: Option<usize>,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]
     pub out: PathBuf,
@@ -133,9 +145,27 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         search: args.search,
         candidates: args.candidates,
         aggregation: args.aggregation,
+        scorer: args.scorer,
+    };
+    let models = if options.search == SearchKind::Rpn || options.scorer == ScorerKind::Siamese {
+        let dir = args.models.clone().unwrap_or_else(default_models_dir);
+        let intra = args.intra_threads.unwrap_or((2 / args.threads).max(1));
+        let bundle = ModelBundle::open(&dir, config, intra).with_context(|| {
+            format!(
+                "--search {} / --scorer {} need the model directory {}",
+                cli_name(&args.search),
+                cli_name(&args.scorer),
+                dir.display()
+            )
+        })?;
+        tracing::info!(models = %dir.display(), intra_threads = intra, "learned models verified");
+        Some(bundle)
+    } else {
+        None
     };
     // Building one tracker up front turns a bad setting into one clear error before any work.
-    SingleObjectTracker::new(tracker_config, &options).context("invalid tracker settings")?;
+    SingleObjectTracker::build(tracker_config, &options, models.as_ref())
+        .context("invalid tracker settings")?;
     let frames: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     tracing::info!(
         tracklets = tracklets.len(),
@@ -155,7 +185,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         eval::run_tracklets(
             &*dataset,
             &tracklets,
-            || SingleObjectTracker::new(tracker_config, &options),
+            || SingleObjectTracker::build(tracker_config, &options, models.as_ref()),
             &run_options,
         )?
     } else {
@@ -170,6 +200,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             split: args.split.clone(),
             class: args.class.to_string(),
             search: cli_name(&args.search),
+            scorer: cli_name(&args.scorer),
             candidates: args.candidates,
             aggregation: cli_name(&args.aggregation),
             oracle: args.oracle,

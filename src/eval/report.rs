@@ -69,8 +69,9 @@ pub fn summary_markdown(summary: &Summary) -> String {
     let _ = writeln!(md, "# Evaluation: {} / {}\n", c.split, c.class);
     let _ = writeln!(
         md,
-        "search `{}`, {} candidates, aggregation `{}`, oracle {}, seed {}, R_rect {}\n",
+        "search `{}`, scorer `{}`, {} candidates, aggregation `{}`, oracle {}, seed {}, R_rect {}\n",
         c.search,
+        c.scorer,
         c.candidates,
         c.aggregation,
         c.oracle,

@@ -26,8 +26,11 @@ pub struct RunInfo {
 pub struct EvalConfig {
     pub split: String,
     pub class: String,
-    /// CLI spelling (`exhaustive`, `kalman`, `particle`).
+    /// CLI spelling (`exhaustive`, `kalman`, `particle`, `rpn`).
     pub search: String,
+    /// CLI spelling (`chamfer`, `siamese`); absent in summaries written before it existed.
+    #[serde(default)]
+    pub scorer: String,
     pub candidates: usize,
     /// CLI spelling (`all`, `previous`, `first`, `first-and-previous`).
     pub aggregation: String,

@@ -101,21 +101,45 @@ impl OnnxModel {
     /// Loads `path` and checks it against `expected`; `intra_threads` sizes ONNX Runtime's
     /// intra-op pool for this session.
     pub fn load(path: &Path, expected: &Signature, intra_threads: usize) -> Result<OnnxModel> {
+        if !path.is_file() {
+            return Err(Error::Model {
+                path: path.to_path_buf(),
+                message: "model file not found".into(),
+                expected: expected.to_string(),
+            });
+        }
+        Self::load_with(path, expected, intra_threads, |b| b.commit_from_file(path))
+    }
+
+    /// [`OnnxModel::load`] of a model already read into memory (e.g. once, after its checksum
+    /// was verified, for many sessions); `path` names it in errors.
+    pub fn load_from_memory(
+        path: &Path,
+        bytes: &[u8],
+        expected: &Signature,
+        intra_threads: usize,
+    ) -> Result<OnnxModel> {
+        Self::load_with(path, expected, intra_threads, |b| b.commit_from_memory(bytes))
+    }
+
+    fn load_with(
+        path: &Path,
+        expected: &Signature,
+        intra_threads: usize,
+        commit: impl FnOnce(&mut ort::session::builder::SessionBuilder) -> ort::Result<Session>,
+    ) -> Result<OnnxModel> {
         let env = environment(None)?;
         let fail = |message: String| Error::Model {
             path: path.to_path_buf(),
             message,
             expected: expected.to_string(),
         };
-        if !path.is_file() {
-            return Err(fail("model file not found".into()));
-        }
         let session = Session::builder(env)
             .and_then(|b| {
                 b.with_intra_threads(intra_threads.max(1))
                     .map_err(ort::Error::from)
             })
-            .and_then(|mut b| b.commit_from_file(path))
+            .and_then(|mut b| commit(&mut b))
             .map_err(|e| fail(format!("ONNX Runtime cannot load it: {e}")))?;
         let actual = Signature {
             inputs: outlet_specs(session.inputs()).map_err(fail)?,

@@ -4,10 +4,12 @@
 //! takes `&mut self`), and a batch never holds two frames of one session.
 
 use std::any::Any;
+use std::sync::Arc;
 
 use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
+use crate::learned::ModelBundle;
 use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
 
 /// A session's tracker state, owned by the session and lent to one worker at a time. Its
@@ -66,18 +68,28 @@ pub trait BackendWorker: Send {
     fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>>;
 }
 
-/// The classical baseline: one [`SingleObjectTracker`] per session, stepped frame by frame (on
-/// a CPU a batch costs the sum of its frames anyway).
+/// One [`SingleObjectTracker`] per session, stepped frame by frame (on a CPU a batch costs the
+/// sum of its frames anyway). With `models`, sessions may use the learned generator and scorer;
+/// each such session then opens its own ONNX Runtime sessions from the verified bytes.
 pub struct BaselineBackend {
     config: TrackerConfig,
     options: TrackerOptions,
+    models: Option<Arc<ModelBundle>>,
 }
 
 impl BaselineBackend {
-    pub fn new(config: TrackerConfig, options: TrackerOptions) -> Result<Self, ServiceError> {
+    pub fn new(
+        config: TrackerConfig,
+        options: TrackerOptions,
+        models: Option<Arc<ModelBundle>>,
+    ) -> Result<Self, ServiceError> {
         // Build one tracker now so a bad configuration fails at startup, not at the first session.
-        SingleObjectTracker::new(&config, &options)?;
-        Ok(BaselineBackend { config, options })
+        SingleObjectTracker::build(&config, &options, models.as_deref())?;
+        Ok(BaselineBackend {
+            config,
+            options,
+            models,
+        })
     }
 }
 
@@ -86,15 +98,33 @@ impl TrackerBackend for BaselineBackend {
         let o = &self.options;
         ModelInfo {
             name: "baseline".to_string(),
-            version: format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation).to_lowercase(),
-            backend: "baseline".to_string(),
-            sha256: "baseline".to_string(),
+            // The Chamfer baseline keeps its historical version string.
+            version: match o.scorer {
+                crate::tracker::ScorerKind::Chamfer => {
+                    format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation)
+                }
+                crate::tracker::ScorerKind::Siamese => {
+                    format!("{:?}-{}-{:?}-siamese", o.search, o.candidates, o.aggregation)
+                }
+            }
+            .to_lowercase(),
+            backend: if self.models.is_some() {
+                "onnxruntime".to_string()
+            } else {
+                "baseline".to_string()
+            },
+            sha256: self
+                .models
+                .as_ref()
+                .and_then(|m| m.sha256(crate::learned::models::SEARCH))
+                .unwrap_or("baseline")
+                .to_string(),
         }
     }
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut tracker = SingleObjectTracker::new(&self.config, options)?;
+        let mut tracker = SingleObjectTracker::build(&self.config, options, self.models.as_deref())?;
         tracker.start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(tracker))
     }

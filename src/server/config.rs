@@ -1,8 +1,9 @@
 //! The service's settings: every knob is a `bevtrack serve` flag with a `BEVTRACK_*` variable.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::tracker::{Aggregation, SearchKind, TrackerOptions};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 pub const DEFAULT_CANDIDATES: usize = 147;
 pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;
@@ -28,6 +29,13 @@ pub struct ServiceSettings {
     /// Model point cloud aggregation.
     #[arg(long, value_enum, default_value = "all", env = "BEVTRACK_AGGREGATION")]
     pub aggregation: Aggregation,
+    /// Candidate scorer: the learned 3D Siamese PointNet, or the Chamfer distance.
+    #[arg(long, value_enum, default_value = "siamese", env = "BEVTRACK_SCORER")]
+    pub scorer: ScorerKind,
+    /// Exported model directory (manifest.json + graphs), needed by `--search rpn` and
+    /// `--scorer siamese` (default: `models/` of the source tree).
+    #[arg(long, value_name = "DIR", env = "BEVTRACK_MODELS")]
+    pub models: Option<PathBuf>,
     /// Worker threads stepping batches (default: one per CPU core).
     #[arg(long, env = "BEVTRACK_WORKERS")]
     pub workers: Option<usize>,
@@ -76,6 +84,8 @@ impl std::fmt::Debug for ServiceSettings {
             .field("search", &self.search)
             .field("candidates", &self.candidates)
             .field("aggregation", &self.aggregation)
+            .field("scorer", &self.scorer)
+            .field("models", &self.models)
             .field("workers", &self.workers)
             .field("max_batch_size", &self.max_batch_size)
             .field("max_queue_delay_us", &self.max_queue_delay_us)
@@ -98,6 +108,8 @@ impl Default for ServiceSettings {
             search: SearchKind::Kalman,
             candidates: DEFAULT_CANDIDATES,
             aggregation: Aggregation::All,
+            scorer: ScorerKind::Siamese,
+            models: None,
             workers: None,
             max_batch_size: DEFAULT_MAX_BATCH_SIZE,
             max_queue_delay_us: 0,
@@ -120,7 +132,20 @@ impl ServiceSettings {
             search: self.search,
             candidates: self.candidates,
             aggregation: self.aggregation,
+            scorer: self.scorer,
         }
+    }
+
+    /// Whether the tracker needs the learned models.
+    pub fn needs_models(&self) -> bool {
+        self.search == SearchKind::Rpn || self.scorer == ScorerKind::Siamese
+    }
+
+    /// The model directory: `--models`, else [`crate::learned::default_models_dir`].
+    pub fn models_dir(&self) -> PathBuf {
+        self.models
+            .clone()
+            .unwrap_or_else(crate::learned::default_models_dir)
     }
 
     pub fn workers(&self) -> usize {

@@ -61,9 +61,25 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     config.settings.validate()?;
+    let models = if config.settings.needs_models() {
+        let dir = config.settings.models_dir();
+        // One intra-op thread per session: the workers already use every core.
+        let bundle = crate::learned::ModelBundle::open(&dir, &config.app, 1).map_err(|e| {
+            crate::Error::Server(format!(
+                "--search {:?} / --scorer {:?} need the model directory {}: {e}",
+                config.settings.search,
+                config.settings.scorer,
+                dir.display()
+            ))
+        })?;
+        Some(Arc::new(bundle))
+    } else {
+        None
+    };
     let backend = BaselineBackend::new(
         config.app.tracker.clone(),
         config.settings.tracker_options(),
+        models,
     )?;
     run_with_backend(
         config.settings,

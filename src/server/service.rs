@@ -238,6 +238,7 @@ impl Service {
                 search: input.search.unwrap_or(server.search),
                 candidates: input.candidates.unwrap_or(server.candidates),
                 aggregation: input.aggregation.unwrap_or(server.aggregation),
+                scorer: server.scorer,
             }
         });
         let start = SessionStart {

@@ -49,6 +49,21 @@ pub enum SearchKind {
     Kalman,
     /// A particle filter over the frame-to-frame offset.
     Particle,
+    /// The learned BEV Siamese RPN's top-C anchors (needs a model directory).
+    Rpn,
+}
+
+/// Which candidate scorer a [`SingleObjectTracker`] scores with.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, clap::ValueEnum, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScorerKind {
+    /// Chamfer distance between candidate and model shapes (no network).
+    #[default]
+    Chamfer,
+    /// The learned 3D Siamese PointNet's cosine similarity (needs a model directory).
+    Siamese,
 }
 
 /// How the model point cloud is accumulated over a tracklet (see [`ModelAggregator`]).
@@ -75,6 +90,8 @@ pub struct TrackerOptions {
     /// Candidates per frame (C); the exhaustive grid returns about C (see [`ExhaustiveGrid`]).
     pub candidates: usize,
     pub aggregation: Aggregation,
+    #[serde(default)]
+    pub scorer: ScorerKind,
 }
 
 /// What a proposal generator may look at when it proposes candidates for one frame.

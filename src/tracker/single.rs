@@ -5,10 +5,11 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{
     CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
-    ProposalContext, ProposalGenerator, SearchKind, SearchRegion, StepOutput, TrackerConfig,
-    TrackerOptions, crop_canonical, resample_points,
+    ProposalContext, ProposalGenerator, ScorerKind, SearchKind, SearchRegion, StepOutput,
+    TrackerConfig, TrackerOptions, crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
+use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
 use crate::geometry::{Box3, PointCloud};
 
 /// One tracklet at a time: `start` with the first ground-truth box, then `step` per frame.
@@ -39,25 +40,69 @@ fn derive_seed(seed: u64, stream: u64) -> u64 {
 }
 
 impl SingleObjectTracker {
-    /// The tracker with the generator `options.search` picks and the Chamfer scorer.
+    /// The tracker with the generator `options.search` and the scorer `options.scorer` pick,
+    /// for the classical parts only: the learned ones (`rpn`, `siamese`) need
+    /// [`SingleObjectTracker::build`] with a model directory.
     pub fn new(config: &TrackerConfig, options: &TrackerOptions) -> Result<Self> {
+        Self::build(config, options, None)
+    }
+
+    /// The tracker `options` ask for; `models` supplies the learned generator and scorer (each
+    /// tracker opens its own ONNX Runtime sessions from the verified bytes).
+    pub fn build(
+        config: &TrackerConfig,
+        options: &TrackerOptions,
+        models: Option<&ModelBundle>,
+    ) -> Result<Self> {
+        Self::build_timed(config, options, models, None)
+    }
+
+    /// [`SingleObjectTracker::build`] whose learned parts add their stage times to `timings`.
+    pub fn build_timed(
+        config: &TrackerConfig,
+        options: &TrackerOptions,
+        models: Option<&ModelBundle>,
+        timings: Option<SharedTimings>,
+    ) -> Result<Self> {
         config.validate()?;
         if options.candidates == 0 {
             return Err(Error::InvalidArgument(
                 "tracker candidates must be at least 1".to_string(),
             ));
         }
+        let learned = |what: &str| {
+            models.ok_or_else(|| {
+                Error::InvalidArgument(format!(
+                    "{what} needs the learned models: give a model directory (--models DIR, or BEVTRACK_MODELS)"
+                ))
+            })
+        };
         let proposals: Box<dyn ProposalGenerator> = match options.search {
             SearchKind::Exhaustive => Box::new(ExhaustiveGrid::new(config)),
             SearchKind::Kalman => Box::new(KalmanSampler::new(config)),
             SearchKind::Particle => Box::new(ParticleFilter::new(config)),
+            SearchKind::Rpn => {
+                let m = learned("search rpn")?;
+                Box::new(RpnProposals::new(
+                    m.session(models::TEMPLATE)?,
+                    m.session(models::SEARCH)?,
+                    &m.config,
+                    timings.clone(),
+                ))
+            }
         };
-        Ok(Self::with_parts(
-            config,
-            options,
-            proposals,
-            Box::new(ChamferScorer::new(config)),
-        ))
+        let scorer: Box<dyn CandidateScorer> = match options.scorer {
+            ScorerKind::Chamfer => Box::new(ChamferScorer::new(config)),
+            ScorerKind::Siamese => {
+                let m = learned("scorer siamese")?;
+                Box::new(SiameseScorer::new(
+                    m.session(models::POINTNET)?,
+                    m.shape_points,
+                    timings,
+                ))
+            }
+        };
+        Ok(Self::with_parts(config, options, proposals, scorer))
     }
 
     /// The tracker with any generator and scorer (`options.search` is then informational).

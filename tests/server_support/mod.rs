@@ -28,6 +28,8 @@ pub fn test_settings() -> ServiceSettings {
     ServiceSettings {
         workers: Some(2),
         shutdown_grace_ms: 5_000,
+        // The baseline: these tests must run without an exported model.
+        scorer: bevtrack::tracker::ScorerKind::Chamfer,
         ..ServiceSettings::default()
     }
 }

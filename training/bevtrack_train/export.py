@@ -6,7 +6,8 @@ Writes OUT/template.onnx (model raster → correlation kernels), OUT/search_rpn.
 raster + kernels → cls probabilities, reg), OUT/pointnet.onnx (points → embedding), all with a
 dynamic batch (and a dynamic point count for the PointNet); OUT/golden/*.npy (little-endian
 float32, C order) + bev_cases.json (inputs and PyTorch outputs of each graph, and BEV / crop
-cases: points + box in, tensor out);
+cases: points + box in, tensor out; proposals.json: the ranked, decoded top anchors of the
+golden search output);
 OUT/manifest.json (sha256, input/output names and shapes, config snapshot, data and seeds,
 training-code commit, validation metrics, ORT-vs-PyTorch differences when onnxruntime exists).
 """
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .anchors import decode, make_anchors, rank_proposals
 from .bev import model_bev, search_bev, to_canonical
 from .config import Config, load_config
 from .geometry import Box
@@ -147,6 +149,34 @@ def bev_cases(cfg: Config, rng: np.random.Generator) -> list[dict[str, Any]]:
     return cases
 
 
+# The tracked box size of the proposal case (a typical KITTI car, l × w in m).
+PROPOSAL_CASE_SIZE = (3.9, 1.6)
+
+
+def proposal_case(cls_prob: np.ndarray, reg: np.ndarray, cfg: Config, top: int) -> dict[str, Any]:
+    """The inference-time proposals of one search output: anchor indices ranked by windowed
+    score (best first) and their decoded canonical (x, y, yaw), for a box of PROPOSAL_CASE_SIZE.
+    cls_prob (K, S, S), reg (2K, S, S) of batch item 0 of the golden search graph outputs."""
+    length, width = PROPOSAL_CASE_SIZE
+    order = rank_proposals(cls_prob, cfg.rpn)[:top]
+    decoded = decode(make_anchors(cfg.rpn, cfg.bev), reg, length, width)[order]
+    return {
+        "description": "golden/cls_prob.npy[batch_index] and golden/reg.npy[batch_index] "
+        "→ top anchor indices a = k·S² + i·S + j ranked by (1 − w)·prob + w·window (stable, "
+        "best first) and their decoded canonical (x, y, yaw) for a box of length × width; "
+        "indices equal, values within 1e-5",
+        "cls_prob": "golden/cls_prob.npy",
+        "reg": "golden/reg.npy",
+        "batch_index": 0,
+        "length": length,
+        "width": width,
+        "window_influence": cfg.rpn.window_influence,
+        "top": top,
+        "indices": [int(i) for i in order],
+        "proposals": [[float(v) for v in row] for row in decoded],
+    }
+
+
 def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) -> dict[str, Any]:
     model = model.eval().cpu()
     out.mkdir(parents=True, exist_ok=True)
@@ -244,6 +274,12 @@ def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) 
                 "crop_scale": cfg.tracker.crop_scale,
                 "cases": cases,
             },
+            indent=1,
+        )
+    )
+    (gdir / "proposals.json").write_text(
+        json.dumps(
+            proposal_case(tensors["cls_prob"][0], tensors["reg"][0], cfg, cfg.rpn.candidates),
             indent=1,
         )
     )

@@ -1,0 +1,181 @@
+//! `manifest.json` of an exported model directory (training/bevtrack_train/export.py): what each
+//! graph file is, its checksum and signature, its golden vectors, and the configuration the
+//! model was trained with, which must agree with ours where the serving arithmetic depends on it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+
+use super::config::LearnedConfig;
+use crate::error::{Error, Result};
+use crate::infer::TensorSpec;
+
+/// One exported graph.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct GraphEntry {
+    /// File name, relative to the model directory.
+    pub file: String,
+    pub sha256: String,
+    pub inputs: Vec<TensorSpec>,
+    pub outputs: Vec<TensorSpec>,
+    /// `.npy` files (relative to the directory), one per input / output, in signature order.
+    pub golden_inputs: Vec<String>,
+    pub golden_outputs: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Manifest {
+    pub format: u32,
+    pub graphs: BTreeMap<String, GraphEntry>,
+    /// The configuration snapshot of the export (`[siamese3d] points` as trained).
+    pub config: serde_json::Value,
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+/// The keys whose exported value must equal ours: the rasters and anchors the network was
+/// trained on, and the crop of the shapes it learned to compare.
+const AGREEING_KEYS: [(&str, &str); 12] = [
+    ("bev", "vertical_slices"),
+    ("bev", "z_min_m"),
+    ("bev", "z_max_m"),
+    ("bev", "search_size_px"),
+    ("bev", "search_extent_m"),
+    ("bev", "model_size_px"),
+    ("bev", "density_log_norm"),
+    ("rpn", "score_size"),
+    ("rpn", "anchor_count"),
+    ("rpn", "stride_px"),
+    ("rpn", "anchor_yaw_half_range_deg"),
+    ("tracker", "crop_scale"),
+];
+
+fn our_value(config: &LearnedConfig, section: &str, key: &str) -> Option<f64> {
+    let b = &config.bev;
+    let r = &config.rpn;
+    Some(match (section, key) {
+        ("bev", "vertical_slices") => b.vertical_slices as f64,
+        ("bev", "z_min_m") => b.z_min_m,
+        ("bev", "z_max_m") => b.z_max_m,
+        ("bev", "search_size_px") => b.search_size_px as f64,
+        ("bev", "search_extent_m") => b.search_extent_m,
+        ("bev", "model_size_px") => b.model_size_px as f64,
+        ("bev", "density_log_norm") => b.density_log_norm,
+        ("rpn", "score_size") => r.score_size as f64,
+        ("rpn", "anchor_count") => r.anchor_count as f64,
+        ("rpn", "stride_px") => r.stride_px as f64,
+        ("rpn", "anchor_yaw_half_range_deg") => r.anchor_yaw_half_range_deg,
+        ("tracker", "crop_scale") => config.crop_scale,
+        _ => return None,
+    })
+}
+
+/// The lowercase hex sha256 of a file.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+impl Manifest {
+    /// Reads `dir/manifest.json`; every problem names the file and what is wrong.
+    pub fn read(dir: &Path) -> Result<Manifest> {
+        let path = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let mut manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|e| Error::parse(&path, e.line(), format!("not a model manifest: {e}")))?;
+        manifest.path = path;
+        if manifest.format != 1 {
+            return Err(Error::invalid_file(
+                &manifest.path,
+                format!("format {} (this build reads format 1)", manifest.format),
+            ));
+        }
+        Ok(manifest)
+    }
+
+    pub fn dir(&self) -> &Path {
+        self.path.parent().unwrap_or(Path::new("."))
+    }
+
+    pub fn graph(&self, name: &str) -> Result<&GraphEntry> {
+        self.graphs.get(name).ok_or_else(|| {
+            Error::invalid_file(
+                &self.path,
+                format!(
+                    "no graph \"{name}\" (it lists {:?})",
+                    self.graphs.keys().collect::<Vec<_>>()
+                ),
+            )
+        })
+    }
+
+    /// A config value of the export, e.g. `("siamese3d", "points")`.
+    pub fn config_value(&self, section: &str, key: &str) -> Option<&serde_json::Value> {
+        self.config.get(section)?.get(key)
+    }
+
+    /// The PointNet input size the model was trained with (`config.siamese3d.points`).
+    pub fn trained_points(&self) -> Result<usize> {
+        self.config_value("siamese3d", "points")
+            .and_then(serde_json::Value::as_u64)
+            .filter(|&n| n > 0)
+            .map(|n| n as usize)
+            .ok_or_else(|| {
+                Error::invalid_file(
+                    &self.path,
+                    "config.siamese3d.points is missing or not a positive integer",
+                )
+            })
+    }
+
+    /// Rejects an export whose rasters, anchors or crops differ from ours, naming the key and
+    /// both values.
+    pub fn check_config(&self, ours: &LearnedConfig) -> Result<()> {
+        for (section, key) in AGREEING_KEYS {
+            let theirs = self
+                .config_value(section, key)
+                .and_then(serde_json::Value::as_f64)
+                .ok_or_else(|| {
+                    Error::invalid_file(
+                        &self.path,
+                        format!("config.{section}.{key} is missing or not a number"),
+                    )
+                })?;
+            let Some(mine) = our_value(ours, section, key) else {
+                continue;
+            };
+            if theirs != mine {
+                return Err(Error::Config {
+                    origin: self.path.display().to_string(),
+                    message: format!(
+                        "the model was exported with [{section}] {key} = {theirs}, our configuration has {mine}"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads a graph's file and checks it against the manifest's sha256.
+    pub fn read_verified(&self, name: &str) -> Result<(PathBuf, Vec<u8>)> {
+        let entry = self.graph(name)?;
+        let path = self.dir().join(&entry.file);
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let actual = sha256_hex(&bytes);
+        if !actual.eq_ignore_ascii_case(&entry.sha256) {
+            return Err(Error::invalid_file(
+                &path,
+                format!(
+                    "sha256 {actual} differs from {} listed in {} (a modified or partly copied file)",
+                    entry.sha256,
+                    self.path.display()
+                ),
+            ));
+        }
+        Ok((path, bytes))
+    }
+}

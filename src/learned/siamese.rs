@@ -1,0 +1,121 @@
+//! The 3D Siamese scorer: the PointNet embeds every candidate shape and the model shape in one
+//! batch; a candidate's score is the cosine similarity of its embedding to the model's.
+
+use std::time::Instant;
+
+use super::timings::{SharedTimings, Stage, record};
+use crate::error::{Error, Result};
+use crate::geometry::PointCloud;
+use crate::infer::{OnnxModel, Tensor};
+use crate::tracker::CandidateScorer;
+
+pub struct SiameseScorer {
+    pointnet: OnnxModel,
+    points: usize,
+    timings: Option<SharedTimings>,
+}
+
+/// torch's `cosine_similarity` (each norm clamped at 1e-8), finite for zero vectors.
+pub fn cosine_similarity(a: &[f32], b: &[f32]) -> f32 {
+    let (mut dot, mut na, mut nb) = (0.0f64, 0.0f64, 0.0f64);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (x as f64, y as f64);
+        dot += x * y;
+        na += x * x;
+        nb += y * y;
+    }
+    (dot / (na.sqrt().max(1e-8) * nb.sqrt().max(1e-8))) as f32
+}
+
+impl SiameseScorer {
+    /// `points`: the shape size the network was trained with (the manifest's
+    /// `siamese3d.points`).
+    pub fn new(pointnet: OnnxModel, points: usize, timings: Option<SharedTimings>) -> Self {
+        SiameseScorer {
+            pointnet,
+            points,
+            timings,
+        }
+    }
+
+    /// Appends one shape as `points` xyz rows. An empty shape becomes `points` zero points:
+    /// exactly what the trainer's `resample` feeds the network for an empty crop, so its
+    /// embedding (and score) is one the network has seen, and finite.
+    fn push_shape(&self, shape: &PointCloud, out: &mut Vec<f32>) -> Result<()> {
+        if shape.is_empty() {
+            out.resize(out.len() + 3 * self.points, 0.0);
+            return Ok(());
+        }
+        if shape.len() != self.points {
+            return Err(Error::Tracker(format!(
+                "the Siamese scorer takes shapes of {} points, got one of {}",
+                self.points,
+                shape.len()
+            )));
+        }
+        out.extend(shape.points.iter().flat_map(|p| [p[0], p[1], p[2]]));
+        Ok(())
+    }
+}
+
+impl CandidateScorer for SiameseScorer {
+    fn name(&self) -> &str {
+        "siamese"
+    }
+
+    fn shape_points(&self) -> Option<usize> {
+        Some(self.points)
+    }
+
+    fn score(&mut self, model: &PointCloud, candidates: &[PointCloud]) -> Result<Vec<f32>> {
+        if candidates.is_empty() {
+            return Ok(Vec::new());
+        }
+        let t = Instant::now();
+        let batch = candidates.len() + 1;
+        let mut data = Vec::with_capacity(batch * self.points * 3);
+        for c in candidates {
+            self.push_shape(c, &mut data)?;
+        }
+        self.push_shape(model, &mut data)?;
+        let input = Tensor::new(vec![batch as i64, self.points as i64, 3], data)?;
+        let out = self.pointnet.run(&[input])?;
+        record(&self.timings, Stage::PointNet, t);
+        let t = Instant::now();
+        let embedding = out.into_iter().next().ok_or_else(|| {
+            Error::Inference(format!(
+                "{}: no output",
+                self.pointnet.path().display()
+            ))
+        })?;
+        let dim = embedding.data.len() / batch;
+        if dim == 0 || embedding.data.len() != batch * dim {
+            return Err(Error::Inference(format!(
+                "{}: {} values for {batch} embeddings",
+                self.pointnet.path().display(),
+                embedding.data.len()
+            )));
+        }
+        let rows: Vec<&[f32]> = embedding.data.chunks_exact(dim).collect();
+        let model_embedding = rows[candidates.len()];
+        let scores = rows[..candidates.len()]
+            .iter()
+            .map(|c| cosine_similarity(c, model_embedding))
+            .collect();
+        record(&self.timings, Stage::Postprocess, t);
+        Ok(scores)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cosine_similarity;
+
+    #[test]
+    fn cosine_similarity_is_torch_like_and_finite_on_zeros() {
+        assert!((cosine_similarity(&[1.0, 0.0], &[2.0, 0.0]) - 1.0).abs() < 1e-6);
+        assert!((cosine_similarity(&[1.0, 0.0], &[0.0, 3.0])).abs() < 1e-6);
+        assert!((cosine_similarity(&[1.0, 1.0], &[-1.0, -1.0]) + 1.0).abs() < 1e-6);
+        assert_eq!(cosine_similarity(&[0.0, 0.0], &[1.0, 2.0]), 0.0);
+    }
+}
