@@ -119,7 +119,9 @@ impl OnnxModel {
         expected: &Signature,
         intra_threads: usize,
     ) -> Result<OnnxModel> {
-        Self::load_with(path, expected, intra_threads, |b| b.commit_from_memory(bytes))
+        Self::load_with(path, expected, intra_threads, |b| {
+            b.commit_from_memory(bytes)
+        })
     }
 
     fn load_with(

@@ -201,8 +201,8 @@ mod tests {
         for m in [2usize, 5, 17] {
             let h = hanning(m);
             for (i, v) in h.iter().enumerate() {
-                let closed = 0.5
-                    - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (m - 1) as f64).cos();
+                let closed =
+                    0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (m - 1) as f64).cos();
                 assert!((v - closed).abs() < 1e-12, "m {m} i {i}");
             }
             assert!(h[0].abs() < 1e-12 && h[m - 1].abs() < 1e-12);

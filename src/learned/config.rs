@@ -112,7 +112,10 @@ mod tests {
     #[test]
     fn embedded_config_types_the_learned_sections() {
         let c = LearnedConfig::from_config(&Config::load(None).expect("config")).expect("learned");
-        assert_eq!(c.rpn.anchors(), c.rpn.anchor_count * c.rpn.score_size.pow(2));
+        assert_eq!(
+            c.rpn.anchors(),
+            c.rpn.anchor_count * c.rpn.score_size.pow(2)
+        );
         let yaws = c.rpn.anchor_yaws_rad();
         assert_eq!(yaws.len(), c.rpn.anchor_count);
         let h = c.rpn.anchor_yaw_half_range_deg.to_radians();

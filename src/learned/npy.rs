@@ -50,7 +50,10 @@ fn parse_npy(bytes: &[u8]) -> std::result::Result<Tensor, String> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<i64>().map_err(|_| format!("unreadable shape {inner}")))
+        .map(|s| {
+            s.parse::<i64>()
+                .map_err(|_| format!("unreadable shape {inner}"))
+        })
         .collect::<std::result::Result<_, _>>()?;
     let count: i64 = shape.iter().product();
     let data_bytes = &bytes[end..];

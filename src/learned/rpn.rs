@@ -67,10 +67,7 @@ impl RpnProposals {
         let t = Instant::now();
         let bev = &self.config.bev;
         let m = bev.model_size_px as i64;
-        let raster = Tensor::new(
-            vec![1, bev.channels() as i64, m, m],
-            model_bev(model, bev),
-        )?;
+        let raster = Tensor::new(vec![1, bev.channels() as i64, m, m], model_bev(model, bev))?;
         record(&self.timings, Stage::Bev, t);
         let t = Instant::now();
         let mut out = self.template.run(&[raster])?.into_iter();
@@ -147,8 +144,8 @@ impl ProposalGenerator for RpnProposals {
             .ranker
             .top(&cls, &reg, ctx.count, r.l, r.w)
             .into_iter()
-        .map(|(_, [x, y, yaw])| r.offset(x, y, 0.0, yaw))
-        .collect();
+            .map(|(_, [x, y, yaw])| r.offset(x, y, 0.0, yaw))
+            .collect();
         record(&self.timings, Stage::Postprocess, t);
         Ok(boxes)
     }

@@ -83,10 +83,7 @@ impl CandidateScorer for SiameseScorer {
         record(&self.timings, Stage::PointNet, t);
         let t = Instant::now();
         let embedding = out.into_iter().next().ok_or_else(|| {
-            Error::Inference(format!(
-                "{}: no output",
-                self.pointnet.path().display()
-            ))
+            Error::Inference(format!("{}: no output", self.pointnet.path().display()))
         })?;
         let dim = embedding.data.len() / batch;
         if dim == 0 || embedding.data.len() != batch * dim {

@@ -104,7 +104,10 @@ impl TrackerBackend for BaselineBackend {
                     format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation)
                 }
                 crate::tracker::ScorerKind::Siamese => {
-                    format!("{:?}-{}-{:?}-siamese", o.search, o.candidates, o.aggregation)
+                    format!(
+                        "{:?}-{}-{:?}-siamese",
+                        o.search, o.candidates, o.aggregation
+                    )
                 }
             }
             .to_lowercase(),
@@ -124,7 +127,8 @@ impl TrackerBackend for BaselineBackend {
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut tracker = SingleObjectTracker::build(&self.config, options, self.models.as_deref())?;
+        let mut tracker =
+            SingleObjectTracker::build(&self.config, options, self.models.as_deref())?;
         tracker.start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(tracker))
     }

@@ -9,8 +9,8 @@ use super::{
     TrackerConfig, TrackerOptions, crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
-use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
 use crate::geometry::{Box3, PointCloud};
+use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
 
 /// One tracklet at a time: `start` with the first ground-truth box, then `step` per frame.
 ///

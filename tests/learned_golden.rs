@@ -1,0 +1,103 @@
+//! The exported graphs from Rust on their golden inputs against PyTorch's outputs, and the
+//! anchor ranking / decoding against the Python's proposal case (golden/proposals.json).
+//! Skips cleanly without a model directory.
+
+mod learned_support;
+
+use bevtrack::learned::anchors::ProposalRanker;
+use bevtrack::learned::npy::read_npy;
+use bevtrack::learned::{GRAPH_NAMES, LearnedConfig, Manifest};
+use serde::Deserialize;
+
+use learned_support::{bundle, config, models_dir};
+
+#[test]
+fn every_graph_reproduces_its_golden_outputs() {
+    let Some(dir) = models_dir("every_graph_reproduces_its_golden_outputs") else {
+        return;
+    };
+    let bundle = bundle(&dir);
+    let manifest = &bundle.manifest;
+    for name in GRAPH_NAMES {
+        let entry = manifest.graph(name).expect("graph listed");
+        let inputs: Vec<_> = entry
+            .golden_inputs
+            .iter()
+            .map(|f| read_npy(&dir.join(f)).expect("golden input"))
+            .collect();
+        let expected: Vec<_> = entry
+            .golden_outputs
+            .iter()
+            .map(|f| read_npy(&dir.join(f)).expect("golden output"))
+            .collect();
+        let mut session = bundle.session(name).expect("session");
+        let outputs = session.run(&inputs).expect("runs");
+        assert_eq!(outputs.len(), expected.len(), "{name}");
+        for ((got, want), spec) in outputs.iter().zip(&expected).zip(&entry.outputs) {
+            assert_eq!(got.shape, want.shape, "{name}/{}", spec.name);
+            let max_diff = got
+                .data
+                .iter()
+                .zip(&want.data)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            println!("{name}/{}: max abs diff {max_diff:e}", spec.name);
+            assert!(max_diff <= 1e-4, "{name}/{}: {max_diff}", spec.name);
+            // A graph that outputs zeros everywhere would pass trivially against zeros.
+            assert!(want.data.iter().any(|v| *v != 0.0), "{name}/{}", spec.name);
+        }
+    }
+}
+
+#[derive(Deserialize)]
+struct ProposalCase {
+    cls_prob: String,
+    reg: String,
+    batch_index: usize,
+    length: f64,
+    width: f64,
+    window_influence: f64,
+    top: usize,
+    indices: Vec<usize>,
+    proposals: Vec<[f64; 3]>,
+}
+
+#[test]
+fn ranking_and_decoding_match_the_python_proposal_case() {
+    let Some(dir) = models_dir("ranking_and_decoding_match_the_python_proposal_case") else {
+        return;
+    };
+    let path = dir.join("golden/proposals.json");
+    if !path.is_file() {
+        println!(
+            "note: {} has no golden/proposals.json (exported before the proposal case); skipped",
+            dir.display()
+        );
+        return;
+    }
+    let case: ProposalCase =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("parse");
+    let ours = LearnedConfig::from_config(&config()).expect("learned config");
+    Manifest::read(&dir)
+        .expect("manifest")
+        .check_config(&ours)
+        .expect("export agrees with our config");
+    assert_eq!(case.window_influence, ours.rpn.window_influence);
+    let cls = read_npy(&dir.join(&case.cls_prob)).expect("cls_prob");
+    let reg = read_npy(&dir.join(&case.reg)).expect("reg");
+    let a = ours.rpn.anchors();
+    let cls_item = &cls.data[case.batch_index * a..(case.batch_index + 1) * a];
+    let reg_item = &reg.data[case.batch_index * 2 * a..(case.batch_index + 1) * 2 * a];
+    let ranker = ProposalRanker::new(&ours.rpn, &ours.bev);
+    let top = ranker.top(cls_item, reg_item, case.top, case.length, case.width);
+    let indices: Vec<usize> = top.iter().map(|(i, _)| *i).collect();
+    assert_eq!(indices, case.indices);
+    for ((_, got), want) in top.iter().zip(&case.proposals) {
+        for k in 0..3 {
+            assert!(
+                (got[k] - want[k]).abs() <= 1e-5,
+                "{got:?} vs {want:?} (Python)"
+            );
+        }
+    }
+}
