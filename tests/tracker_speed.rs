@@ -77,6 +77,7 @@ fn generator(search: SearchKind, cfg: &TrackerConfig) -> Box<dyn ProposalGenerat
         SearchKind::Exhaustive => Box::new(ExhaustiveGrid::new(cfg)),
         SearchKind::Kalman => Box::new(KalmanSampler::new(cfg)),
         SearchKind::Particle => Box::new(ParticleFilter::new(cfg)),
+        SearchKind::Rpn => unimplemented!("the learned RPN is timed by `bevtrack bench learned`"),
     }
 }
 

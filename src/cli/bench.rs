@@ -214,11 +214,14 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
         scorer: args.scorer,
     };
     println!(
-        "learned tracker latency, {}, split {}: {} tracklets, {steps} steps, search rpn, scorer {:?}, C = {}, models {}",
+        "learned tracker latency, {}, split {}: {} tracklets, {steps} steps, search rpn, scorer {}, C = {}, models {}",
         args.class,
         args.split,
         work.len(),
-        args.scorer,
+        match args.scorer {
+            ScorerKind::Chamfer => "chamfer",
+            ScorerKind::Siamese => "siamese",
+        },
         args.candidates,
         dir.display()
     );
