@@ -66,9 +66,9 @@ pub async fn run(
         // One intra-op thread per session: the workers already use every core.
         let bundle = crate::learned::ModelBundle::open(&dir, &config.app, 1).map_err(|e| {
             crate::Error::Server(format!(
-                "--search {:?} / --scorer {:?} need the model directory {}: {e}",
-                config.settings.search,
-                config.settings.scorer,
+                "--search {} / --scorer {} need the model directory {}: {e}",
+                format!("{:?}", config.settings.search).to_lowercase(),
+                format!("{:?}", config.settings.scorer).to_lowercase(),
                 dir.display()
             ))
         })?;
