@@ -230,13 +230,16 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
         let timings = Arc::new(Mutex::new(StageTimings::default()));
         let mut errors = 0;
+        let mut build_secs = 0.0;
         for (seed, (first_box, clouds)) in work.iter().enumerate() {
+            let built = Instant::now();
             let mut tracker = SingleObjectTracker::build_timed(
                 &config.tracker,
                 &options,
                 Some(&bundle),
                 Some(timings.clone()),
             )?;
+            build_secs += built.elapsed().as_secs_f64();
             tracker.start(first_box, &clouds[0], seed as u64);
             for cloud in &clouds[1..] {
                 let start = Instant::now();
@@ -263,10 +266,11 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ");
         println!(
-            "intra-op threads {intra}: step p50 {:.2} ms, p99 {:.2} ms over {} frames ({errors} failed); stages p50/p99 ms: {stages}",
+            "intra-op threads {intra}: step p50 {:.2} ms, p99 {:.2} ms over {} frames ({errors} failed); stages p50/p99 ms: {stages}; tracker start-up (ONNX sessions) {:.1} ms mean",
             t.total_ms(0.5),
             t.total_ms(0.99),
-            t.frames()
+            t.frames(),
+            build_secs * 1e3 / work.len() as f64
         );
     }
     Ok(())
