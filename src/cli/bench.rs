@@ -174,31 +174,16 @@ struct LearnedBench {
 }
 
 fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
-    use crate::learned::{ModelBundle, Stage, StageTimings, default_models_dir};
-    use std::sync::{Arc, Mutex};
+    use crate::learned::latency::{load_work, measure};
+    use crate::learned::{ModelBundle, Stage, default_models_dir};
 
     anyhow::ensure!(args.frames > 0, "--frames must be positive");
     let dataset = Dataset::open(&args.data, true)
         .with_context(|| format!("cannot open {}", args.data.display()))?;
     let scenes = config.splits.scenes(&args.split, dataset.scenes());
-    // Frames are read before timing so the disk never shows in the figures.
-    let mut work = Vec::new();
-    let mut steps = 0;
-    for t in dataset.tracklets(&scenes, args.class)? {
-        if steps >= args.frames {
-            break;
-        }
-        if t.frames.len() < 2 {
-            continue;
-        }
-        let take = t.frames.len().min(args.frames - steps + 1);
-        let clouds = t.frames[..take]
-            .iter()
-            .map(|f| dataset.load_points(t.scene, f.frame))
-            .collect::<crate::Result<Vec<_>>>()?;
-        steps += take - 1;
-        work.push((t.frames[0].bbox, clouds));
-    }
+    let tracklets = dataset.tracklets(&scenes, args.class)?;
+    let work = load_work(&dataset, &tracklets, args.frames)?;
+    let steps: usize = work.iter().map(|(_, c)| c.len() - 1).sum();
     anyhow::ensure!(
         steps > 0,
         "no {} tracklets of two or more frames in split {} of {}",
@@ -228,31 +213,8 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
     for intra in [1usize, 2] {
         let bundle = ModelBundle::open(&dir, config, intra)
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
-        let timings = Arc::new(Mutex::new(StageTimings::default()));
-        let mut errors = 0;
-        let mut build_secs = 0.0;
-        for (seed, (first_box, clouds)) in work.iter().enumerate() {
-            let built = Instant::now();
-            let mut tracker = SingleObjectTracker::build_timed(
-                &config.tracker,
-                &options,
-                Some(&bundle),
-                Some(timings.clone()),
-            )?;
-            build_secs += built.elapsed().as_secs_f64();
-            tracker.start(first_box, &clouds[0], seed as u64);
-            for cloud in &clouds[1..] {
-                let start = Instant::now();
-                let result = tracker.step(cloud, None);
-                let secs = start.elapsed().as_secs_f64();
-                errors += usize::from(result.is_err());
-                timings
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .end_frame(secs);
-            }
-        }
-        let t = timings.lock().unwrap_or_else(|e| e.into_inner());
+        let run = measure(&config.tracker, &options, &bundle, &work)?;
+        let t = &run.timings;
         let stages = Stage::ALL
             .iter()
             .map(|&s| {
@@ -266,11 +228,12 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ");
         println!(
-            "intra-op threads {intra}: step p50 {:.2} ms, p99 {:.2} ms over {} frames ({errors} failed); stages p50/p99 ms: {stages}; tracker start-up (ONNX sessions) {:.1} ms mean",
+            "intra-op threads {intra}: step p50 {:.2} ms, p99 {:.2} ms over {} frames ({} failed); stages p50/p99 ms: {stages}; tracker start-up (ONNX sessions) {:.1} ms mean",
             t.total_ms(0.5),
             t.total_ms(0.99),
             t.frames(),
-            build_secs * 1e3 / work.len() as f64
+            run.failed_frames,
+            run.startup_ms
         );
     }
     Ok(())

@@ -80,6 +80,20 @@ pub struct Args {
     /// With --server: the servers' API key (sent as `authorization: Bearer <key>`).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
+    /// Run a whole experiment instead of one evaluation: `paper` writes OUTDIR/REPORT.md and
+    /// charts with the seed paper's tables (resumable: finished runs are kept in OUTDIR/runs).
+    #[arg(long, value_enum)]
+    pub experiment: Option<super::experiment::Experiment>,
+    /// With --experiment: evaluate at most this many frames per class (whole tracklets, a seeded
+    /// spread over the split); the report states the subset.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<usize>,
+    /// With --experiment: models trained with λcomp = 0, for the completion ablation.
+    #[arg(long, value_name = "DIR")]
+    pub ablation_models: Option<PathBuf>,
+    /// With --experiment: skip the per-stage latency measurement.
+    #[arg(long)]
+    pub no_latency: bool,
     /// With --server: how long to wait for each server to connect and become ready (seconds).
     #[arg(long, default_value_t = 30.0)]
     pub connect_timeout: f64,
@@ -118,6 +132,13 @@ fn command_line() -> String {
 pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     if args.threads == 0 {
         anyhow::bail!("--threads must be at least 1");
+    }
+    if args.experiment.is_some() {
+        anyhow::ensure!(
+            args.server.is_empty(),
+            "--experiment runs in this process; drop --server"
+        );
+        return super::experiment::run(&args, config, command_line());
     }
     let dataset = Dataset::open(&args.data, args.apply_rect)
         .with_context(|| format!("cannot open --data {}", args.data.display()))?;

@@ -24,6 +24,7 @@
 //! - `summary.md`: the table of classes and the difficulty breakdowns.
 //! - `success.svg`, `precision.svg`: the curves, one line per class, AUC in the legend.
 
+pub mod experiment;
 pub mod metrics;
 pub mod plot;
 pub mod record;

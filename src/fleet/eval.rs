@@ -174,6 +174,7 @@ async fn track_one<S: PointSource + Send + 'static>(
         search: Some(cli_name(&options.tracker.search)),
         candidates: Some(candidates),
         aggregation: Some(cli_name(&options.tracker.aggregation)),
+        scorer: Some(cli_name(&options.tracker.scorer)),
     };
     let (tx, rx) = mpsc::channel(2);
     let started = Instant::now();

@@ -89,13 +89,20 @@ impl StageTimings {
         quantile(self.frames.iter().map(|f| f[stage as usize]).collect(), q) * 1e3
     }
 
+    /// The mean of a stage's per-frame milliseconds.
+    pub fn stage_mean_ms(&self, stage: Stage) -> f64 {
+        let n = self.frames.len().max(1) as f64;
+        self.frames.iter().map(|f| f[stage as usize]).sum::<f64>() / n * 1e3
+    }
+
     /// The q-quantile of the per-frame step milliseconds.
     pub fn total_ms(&self, q: f64) -> f64 {
         quantile(self.totals.clone(), q) * 1e3
     }
 }
 
-fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
+/// The q-quantile (nearest rank) of `v`; NaN when empty.
+pub fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }

@@ -4,12 +4,10 @@
 //! takes `&mut self`), and a batch never holds two frames of one session.
 
 use std::any::Any;
-use std::sync::Arc;
 
 use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
-use crate::learned::ModelBundle;
 use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
 
 /// A session's tracker state, owned by the session and lent to one worker at a time. Its
@@ -68,28 +66,19 @@ pub trait BackendWorker: Send {
     fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>>;
 }
 
-/// One [`SingleObjectTracker`] per session, stepped frame by frame (on a CPU a batch costs the
-/// sum of its frames anyway). With `models`, sessions may use the learned generator and scorer;
-/// each such session then opens its own ONNX Runtime sessions from the verified bytes.
+/// The classical baseline (search space + Chamfer scorer): one [`SingleObjectTracker`] per
+/// session, stepped frame by frame (on a CPU a batch costs the sum of its frames anyway). The
+/// learned tracker is served by [`super::pool::PooledBackend`].
 pub struct BaselineBackend {
     config: TrackerConfig,
     options: TrackerOptions,
-    models: Option<Arc<ModelBundle>>,
 }
 
 impl BaselineBackend {
-    pub fn new(
-        config: TrackerConfig,
-        options: TrackerOptions,
-        models: Option<Arc<ModelBundle>>,
-    ) -> Result<Self, ServiceError> {
+    pub fn new(config: TrackerConfig, options: TrackerOptions) -> Result<Self, ServiceError> {
         // Build one tracker now so a bad configuration fails at startup, not at the first session.
-        SingleObjectTracker::build(&config, &options, models.as_deref())?;
-        Ok(BaselineBackend {
-            config,
-            options,
-            models,
-        })
+        SingleObjectTracker::new(&config, &options)?;
+        Ok(BaselineBackend { config, options })
     }
 }
 
@@ -98,37 +87,15 @@ impl TrackerBackend for BaselineBackend {
         let o = &self.options;
         ModelInfo {
             name: "baseline".to_string(),
-            // The Chamfer baseline keeps its historical version string.
-            version: match o.scorer {
-                crate::tracker::ScorerKind::Chamfer => {
-                    format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation)
-                }
-                crate::tracker::ScorerKind::Siamese => {
-                    format!(
-                        "{:?}-{}-{:?}-siamese",
-                        o.search, o.candidates, o.aggregation
-                    )
-                }
-            }
-            .to_lowercase(),
-            backend: if self.models.is_some() {
-                "onnxruntime".to_string()
-            } else {
-                "baseline".to_string()
-            },
-            sha256: self
-                .models
-                .as_ref()
-                .and_then(|m| m.sha256(crate::learned::models::SEARCH))
-                .unwrap_or("baseline")
-                .to_string(),
+            version: format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation).to_lowercase(),
+            backend: "baseline".to_string(),
+            sha256: "baseline".to_string(),
         }
     }
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut tracker =
-            SingleObjectTracker::build(&self.config, options, self.models.as_deref())?;
+        let mut tracker = SingleObjectTracker::new(&self.config, options)?;
         tracker.start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(tracker))
     }

@@ -5,7 +5,8 @@ use std::time::Duration;
 
 use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
-pub const DEFAULT_CANDIDATES: usize = 147;
+/// The paper's RPN setting: the top 16 proposals go to the 3D Siamese scorer.
+pub const DEFAULT_CANDIDATES: usize = 16;
 pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;
 pub const DEFAULT_MAX_QUEUE_SIZE: usize = 256;
 pub const DEFAULT_FRAME_TIMEOUT_MS: u64 = 5_000;
@@ -21,7 +22,7 @@ pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
 #[derive(Clone, clap::Args)]
 pub struct ServiceSettings {
     /// Proposal generator of the baseline tracker.
-    #[arg(long, value_enum, default_value = "kalman", env = "BEVTRACK_SEARCH")]
+    #[arg(long, value_enum, default_value = "rpn", env = "BEVTRACK_SEARCH")]
     pub search: SearchKind,
     /// Candidates per frame.
     #[arg(long, default_value_t = DEFAULT_CANDIDATES, env = "BEVTRACK_CANDIDATES")]
@@ -105,7 +106,7 @@ impl std::fmt::Debug for ServiceSettings {
 impl Default for ServiceSettings {
     fn default() -> Self {
         ServiceSettings {
-            search: SearchKind::Kalman,
+            search: SearchKind::Rpn,
             candidates: DEFAULT_CANDIDATES,
             aggregation: Aggregation::All,
             scorer: ScorerKind::Siamese,

@@ -13,7 +13,9 @@ use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
 
 use super::error::ServiceError;
-use super::input::{PointLimits, decode_packed, validate_box, validate_session_id};
+use super::input::{
+    PointLimits, decode_packed, parse_choice, session_candidates, validate_box, validate_session_id,
+};
 use super::proto::{self, track_request};
 use super::service::{FrameInput, Service, StartInput};
 use super::session::{Session, TrackReply};
@@ -82,37 +84,7 @@ fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, 
         search: parse_choice("start.search", s.search.as_deref())?,
         candidates: s.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("start.aggregation", s.aggregation.as_deref())?,
-    })
-}
-
-/// The most candidates a session may ask for: each costs a crop and a Chamfer distance per
-/// frame, so an unbounded count would let one client stall a worker.
-pub const MAX_SESSION_CANDIDATES: u32 = 4096;
-
-fn session_candidates(n: u32) -> Result<usize, ServiceError> {
-    if n == 0 || n > MAX_SESSION_CANDIDATES {
-        return Err(ServiceError::InvalidArgument(format!(
-            "start.candidates must be 1 to {MAX_SESSION_CANDIDATES}, got {n}"
-        )));
-    }
-    Ok(n as usize)
-}
-
-/// A tracker setting in its CLI spelling (`kalman`, `first-and-previous`, ...).
-fn parse_choice<T: clap::ValueEnum>(
-    field: &str,
-    text: Option<&str>,
-) -> Result<Option<T>, ServiceError> {
-    let Some(text) = text else { return Ok(None) };
-    T::from_str(text, false).map(Some).map_err(|_| {
-        let names: Vec<String> = T::value_variants()
-            .iter()
-            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
-            .collect();
-        ServiceError::InvalidArgument(format!(
-            "{field} {text:?} is not one of {}",
-            names.join(", ")
-        ))
+        scorer: parse_choice("start.scorer", s.scorer.as_deref())?,
     })
 }
 

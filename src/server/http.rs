@@ -18,7 +18,10 @@ use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
 use super::grpc::{ApiKeyCheck, parse_class};
-use super::input::{PointLimits, decode_packed, decode_rows, validate_box, validate_session_id};
+use super::input::{
+    PointLimits, decode_packed, decode_rows, parse_choice, session_candidates, validate_box,
+    validate_session_id,
+};
 use super::service::{FrameInput, Service, StartInput};
 use super::session::{Session, TrackReply};
 
@@ -92,6 +95,11 @@ pub struct CreateSessionBody {
     pub seed: Option<u64>,
     #[serde(default)]
     pub top_k: u32,
+    /// Per-session tracker settings (CLI spellings); unset ones take the server's.
+    pub search: Option<String>,
+    pub candidates: Option<u32>,
+    pub aggregation: Option<String>,
+    pub scorer: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -217,9 +225,10 @@ async fn create_session(
         points: decode_points("init_points", &body.init_points, svc.limits())?,
         seed: body.seed,
         top_k: body.top_k,
-        search: None,
-        candidates: None,
-        aggregation: None,
+        search: parse_choice("search", body.search.as_deref())?,
+        candidates: body.candidates.map(session_candidates).transpose()?,
+        aggregation: parse_choice("aggregation", body.aggregation.as_deref())?,
+        scorer: parse_choice("scorer", body.scorer.as_deref())?,
     };
     let session = svc.create_session(input).await?;
     Ok((StatusCode::CREATED, Json(JsonSession::from(&*session))))

@@ -154,6 +154,37 @@ pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
     Ok(())
 }
 
+/// The most candidates a session may ask for: each costs a crop and a shape score per
+/// frame, so an unbounded count would let one client stall a worker.
+pub const MAX_SESSION_CANDIDATES: u32 = 4096;
+
+pub fn session_candidates(n: u32) -> Result<usize, ServiceError> {
+    if n == 0 || n > MAX_SESSION_CANDIDATES {
+        return Err(ServiceError::InvalidArgument(format!(
+            "start.candidates must be 1 to {MAX_SESSION_CANDIDATES}, got {n}"
+        )));
+    }
+    Ok(n as usize)
+}
+
+/// A tracker setting in its CLI spelling (`kalman`, `first-and-previous`, ...).
+pub fn parse_choice<T: clap::ValueEnum>(
+    field: &str,
+    text: Option<&str>,
+) -> Result<Option<T>, ServiceError> {
+    let Some(text) = text else { return Ok(None) };
+    T::from_str(text, false).map(Some).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
+            .collect();
+        ServiceError::InvalidArgument(format!(
+            "{field} {text:?} is not one of {}",
+            names.join(", ")
+        ))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

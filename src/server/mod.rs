@@ -19,6 +19,7 @@ pub mod grpc;
 pub mod http;
 pub mod input;
 pub mod metrics;
+pub mod pool;
 pub mod proto;
 pub mod service;
 pub mod session;
@@ -37,6 +38,7 @@ use tonic_health::ServingStatus;
 pub use backend::{BaselineBackend, TrackerBackend};
 pub use config::ServiceSettings;
 pub use error::ServiceError;
+pub use pool::PooledBackend;
 
 /// Everything `run` needs: the service settings and the project configuration (the
 /// `[tracker]` numbers of the baseline tracker).
@@ -61,9 +63,11 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     config.settings.validate()?;
-    let models = if config.settings.needs_models() {
+    let options = config.settings.tracker_options();
+    let tracker = config.app.tracker.clone();
+    let backend: Arc<dyn TrackerBackend> = if config.settings.needs_models() {
         let dir = config.settings.models_dir();
-        // One intra-op thread per session: the workers already use every core.
+        // One intra-op thread per worker session: the workers together already use every core.
         let bundle = crate::learned::ModelBundle::open(&dir, &config.app, 1).map_err(|e| {
             crate::Error::Server(format!(
                 "--search {} / --scorer {} need the model directory {}: {e}",
@@ -72,18 +76,13 @@ pub async fn run(
                 dir.display()
             ))
         })?;
-        Some(Arc::new(bundle))
+        Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?)
     } else {
-        None
+        Arc::new(BaselineBackend::new(tracker, options)?)
     };
-    let backend = BaselineBackend::new(
-        config.app.tracker.clone(),
-        config.settings.tracker_options(),
-        models,
-    )?;
     run_with_backend(
         config.settings,
-        Arc::new(backend),
+        backend,
         grpc_listener,
         http_listener,
         shutdown,

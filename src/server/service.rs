@@ -11,7 +11,7 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::{Aggregation, SearchKind};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind};
 
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
@@ -37,6 +37,7 @@ pub struct StartInput {
     pub search: Option<SearchKind>,
     pub candidates: Option<usize>,
     pub aggregation: Option<Aggregation>,
+    pub scorer: Option<ScorerKind>,
 }
 
 /// A validated frame.
@@ -154,6 +155,7 @@ impl Service {
                 search: None,
                 candidates: None,
                 aggregation: None,
+                scorer: None,
             };
             sessions.push(self.build_session(input).await?);
         }
@@ -230,15 +232,17 @@ impl Service {
     async fn build_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
         let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
-        let overridden =
-            input.search.is_some() || input.candidates.is_some() || input.aggregation.is_some();
+        let overridden = input.search.is_some()
+            || input.candidates.is_some()
+            || input.aggregation.is_some()
+            || input.scorer.is_some();
         let options = overridden.then(|| {
             let server = self.settings.tracker_options();
             crate::tracker::TrackerOptions {
                 search: input.search.unwrap_or(server.search),
                 candidates: input.candidates.unwrap_or(server.candidates),
                 aggregation: input.aggregation.unwrap_or(server.aggregation),
-                scorer: server.scorer,
+                scorer: input.scorer.unwrap_or(server.scorer),
             }
         });
         let start = SessionStart {

@@ -33,7 +33,7 @@ pub use sampling::{Offset, apply_offset, offset_of, score_weights};
 pub use shape::{
     SearchRegion, candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
 };
-pub use single::SingleObjectTracker;
+pub use single::{Parts, SingleObjectTracker};
 
 use serde::{Deserialize, Serialize};
 

@@ -12,6 +12,13 @@ use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
 use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
 
+/// Parts a caller lends to one [`SingleObjectTracker::step_with`]; `None` uses the tracker's own.
+#[derive(Default)]
+pub struct Parts<'a> {
+    pub proposals: Option<&'a mut dyn ProposalGenerator>,
+    pub scorer: Option<&'a mut dyn CandidateScorer>,
+}
+
 /// One tracklet at a time: `start` with the first ground-truth box, then `step` per frame.
 ///
 /// Each step crops every candidate at `crop_scale` in its own frame, resamples it (and the model)
@@ -143,6 +150,26 @@ impl SingleObjectTracker {
         frame: &PointCloud,
         oracle_reference: Option<&Box3>,
     ) -> Result<StepOutput> {
+        self.step_with(frame, oracle_reference, Parts::default())
+    }
+
+    /// [`SingleObjectTracker::step`] with stateless parts lent by the caller in place of the
+    /// tracker's own: a serving worker owns the ONNX Runtime sessions (their `run` takes
+    /// `&mut self`) and lends them to whichever session it steps, so sessions hold only state.
+    pub fn step_with(
+        &mut self,
+        frame: &PointCloud,
+        oracle_reference: Option<&Box3>,
+        lent: Parts<'_>,
+    ) -> Result<StepOutput> {
+        let proposals: &mut dyn ProposalGenerator = match lent.proposals {
+            Some(p) => p,
+            None => self.proposals.as_mut(),
+        };
+        let scorer: &mut dyn CandidateScorer = match lent.scorer {
+            Some(s) => s,
+            None => self.scorer.as_mut(),
+        };
         if !self.started {
             return Err(Error::Tracker("step called before start".to_string()));
         }
@@ -152,7 +179,7 @@ impl SingleObjectTracker {
                 "reference box is not finite: {reference:?}"
             )));
         }
-        let candidates = self.proposals.propose(&ProposalContext {
+        let candidates = proposals.propose(&ProposalContext {
             reference: &reference,
             frame,
             model: self.model.model(),
@@ -161,13 +188,13 @@ impl SingleObjectTracker {
         if candidates.is_empty() {
             return Err(Error::Tracker(format!(
                 "generator {} proposed no candidates",
-                self.proposals.name()
+                proposals.name()
             )));
         }
         if let Some(i) = candidates.iter().position(|c| !c.is_finite()) {
             return Err(Error::Tracker(format!(
                 "generator {} proposed a non-finite candidate {i}: {:?}",
-                self.proposals.name(),
+                proposals.name(),
                 candidates[i]
             )));
         }
@@ -175,21 +202,18 @@ impl SingleObjectTracker {
         // Work on a copy of the RNG, kept only if the frame succeeds.
         let mut rng = self.rng.clone();
         let scale = self.config.crop_scale;
-        let n = self
-            .scorer
-            .shape_points()
-            .unwrap_or(self.config.shape_points);
+        let n = scorer.shape_points().unwrap_or(self.config.shape_points);
         let region = SearchRegion::new(frame, &candidates, scale);
         let shapes: Vec<PointCloud> = candidates
             .iter()
             .map(|c| region.candidate_shape(c, scale, n, &mut rng))
             .collect();
         let model_shape = resample_points(self.model.model(), n, &mut rng);
-        let scores = self.scorer.score(&model_shape, &shapes)?;
+        let scores = scorer.score(&model_shape, &shapes)?;
         if scores.len() != candidates.len() {
             return Err(Error::Tracker(format!(
                 "scorer {} returned {} scores for {} candidates",
-                self.scorer.name(),
+                scorer.name(),
                 scores.len(),
                 candidates.len()
             )));
@@ -197,7 +221,7 @@ impl SingleObjectTracker {
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(Error::Tracker(format!(
                 "scorer {} gave candidate {i} of {} the non-finite score {}",
-                self.scorer.name(),
+                scorer.name(),
                 candidates.len(),
                 scores[i]
             )));
@@ -224,7 +248,7 @@ impl SingleObjectTracker {
             crop_canonical(frame, &pred, scale)
         };
         self.model.update(crop, &mut rng);
-        self.proposals.observe(&reference, &candidates, &scores);
+        proposals.observe(&reference, &candidates, &scores);
         self.rng = rng;
         self.last_box = pred;
         tracing::trace!(
@@ -240,6 +264,11 @@ impl SingleObjectTracker {
             candidates,
             scores,
         })
+    }
+
+    /// The generator and scorer, to rebuild a tracker around some of them.
+    pub fn into_parts(self) -> (Box<dyn ProposalGenerator>, Box<dyn CandidateScorer>) {
+        (self.proposals, self.scorer)
     }
 
     pub fn last_box(&self) -> &Box3 {

@@ -29,6 +29,8 @@ pub fn test_settings() -> ServiceSettings {
         workers: Some(2),
         shutdown_grace_ms: 5_000,
         // The baseline: these tests must run without an exported model.
+        search: bevtrack::tracker::SearchKind::Kalman,
+        candidates: 147,
         scorer: bevtrack::tracker::ScorerKind::Chamfer,
         ..ServiceSettings::default()
     }

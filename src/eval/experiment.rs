@@ -1,0 +1,683 @@
+//! `bevtrack eval --experiment paper`: the seed paper's experiments (BMVC 2019, Tables 1–3 and
+//! Fig. 4) as one resumable job that writes `REPORT.md` and SVG charts.
+//!
+//! Every table cell is one evaluation run ([`RunSpec`]) over the same tracklets. A run's result
+//! is saved in `OUT/runs/<class>/<id>/result.json` as soon as it finishes and reused by a later
+//! invocation with the same settings, so an interrupted job continues where it stopped and the
+//! report can be re-rendered without tracking anything. "3D Siamese" is the tracker's own choice;
+//! "best proposal" is, in the same run, the candidate closest to the ground truth on each frame
+//! (what a perfect scorer would pick), which separates proposal quality from selection.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::plot::{self, Axes, Line, SeriesLabelPosition};
+use super::record::FrameRecord;
+use super::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
+use crate::error::{Error, Result};
+use crate::kitti::{ClassFilter, ObjectClass};
+use crate::learned::timings::quantile;
+use crate::tracker::{Aggregation, SearchKind};
+
+/// Which trained models a run scores with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelVariant {
+    /// The bundled models (trained with shape completion, λcomp as configured).
+    Default,
+    /// The completion ablation: trained with λcomp = 0.
+    NoCompletion,
+}
+
+/// One evaluation run of the experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub search: SearchKind,
+    pub candidates: usize,
+    pub aggregation: Aggregation,
+    /// Search centred on the current ground truth (the exhaustive oracle row).
+    pub oracle: bool,
+    pub models: ModelVariant,
+}
+
+impl RunSpec {
+    pub fn new(search: SearchKind, candidates: usize) -> Self {
+        RunSpec {
+            search,
+            candidates,
+            aggregation: Aggregation::All,
+            oracle: false,
+            models: ModelVariant::Default,
+        }
+    }
+
+    /// A file-name-safe id, e.g. `rpn-16-all`, `exhaustive-147-all-oracle`.
+    pub fn id(&self) -> String {
+        let mut id = format!(
+            "{}-{}-{}",
+            cli_name(&self.search),
+            self.candidates,
+            cli_name(&self.aggregation)
+        );
+        if self.oracle {
+            id.push_str("-oracle");
+        }
+        if self.models == ModelVariant::NoCompletion {
+            id.push_str("-no-completion");
+        }
+        id
+    }
+
+    /// How the paper's tables name the row, e.g. "RPN top-16", "KF-147".
+    pub fn label(&self) -> String {
+        let c = self.candidates;
+        let base = match self.search {
+            SearchKind::Rpn => format!("RPN top-{c}"),
+            SearchKind::Kalman => format!("KF-{c}"),
+            SearchKind::Particle => format!("PF-{c}"),
+            SearchKind::Exhaustive => format!("Exhaustive-{c}"),
+        };
+        if self.oracle {
+            format!("{base}, oracle (search on GT)")
+        } else {
+            base
+        }
+    }
+}
+
+fn cli_name<T: clap::ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
+/// The candidate counts of the sweep (the paper's Fig. 4 spans 1…160).
+pub const SWEEP_CANDIDATES: [usize; 6] = [1, 4, 16, 40, 80, 147];
+/// The counts of the aggregation table.
+pub const AGGREGATION_CANDIDATES: [usize; 3] = [147, 16, 1];
+pub const AGGREGATIONS: [Aggregation; 4] = [
+    Aggregation::Previous,
+    Aggregation::First,
+    Aggregation::FirstAndPrevious,
+    Aggregation::All,
+];
+/// The classes of the main table, in the order papers report them.
+pub const MAIN_CLASSES: [ObjectClass; 4] = [
+    ObjectClass::Car,
+    ObjectClass::Pedestrian,
+    ObjectClass::Van,
+    ObjectClass::Cyclist,
+];
+
+/// The main table's rows: KF-147, PF-147, RPN top-1/16/147, the exhaustive oracle.
+pub fn main_table_runs() -> Vec<RunSpec> {
+    let mut oracle = RunSpec::new(SearchKind::Exhaustive, 147);
+    oracle.oracle = true;
+    vec![
+        RunSpec::new(SearchKind::Kalman, 147),
+        RunSpec::new(SearchKind::Particle, 147),
+        RunSpec::new(SearchKind::Rpn, 1),
+        RunSpec::new(SearchKind::Rpn, 16),
+        RunSpec::new(SearchKind::Rpn, 147),
+        oracle,
+    ]
+}
+
+/// Score vs number of candidates for RPN, KF and PF.
+pub fn sweep_runs() -> Vec<RunSpec> {
+    [SearchKind::Rpn, SearchKind::Kalman, SearchKind::Particle]
+        .into_iter()
+        .flat_map(|s| SWEEP_CANDIDATES.map(|c| RunSpec::new(s, c)))
+        .collect()
+}
+
+/// RPN at 147, 16 and 1 candidates under every aggregation policy.
+pub fn aggregation_runs() -> Vec<RunSpec> {
+    AGGREGATION_CANDIDATES
+        .into_iter()
+        .flat_map(|c| {
+            AGGREGATIONS.map(|a| RunSpec {
+                aggregation: a,
+                ..RunSpec::new(SearchKind::Rpn, c)
+            })
+        })
+        .collect()
+}
+
+/// RPN top-16 with and without the completion-trained models.
+pub fn ablation_runs() -> Vec<RunSpec> {
+    let default = RunSpec::new(SearchKind::Rpn, 16);
+    vec![
+        default,
+        RunSpec {
+            models: ModelVariant::NoCompletion,
+            ..default
+        },
+    ]
+}
+
+/// The saved outcome of one run (`result.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    pub class: ObjectClass,
+    pub spec: RunSpec,
+    /// The evaluation settings and data fingerprint the numbers belong to; a saved result whose
+    /// settings differ from the current job's is recomputed.
+    pub config: EvalConfig,
+    pub data_fingerprint: String,
+    pub models_sha256: String,
+    pub scores: ClassSummary,
+    pub latency_ms: LatencyStats,
+}
+
+/// Per-frame tracker latency over the tracked (non-first) frames of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct LatencyStats {
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub mean: f64,
+}
+
+impl LatencyStats {
+    pub fn of(records: &[FrameRecord]) -> Self {
+        let v: Vec<f64> = records
+            .iter()
+            .filter(|r| r.candidates > 0)
+            .map(|r| r.latency_ms)
+            .collect();
+        if v.is_empty() {
+            return LatencyStats::default();
+        }
+        LatencyStats {
+            p50: quantile(v.clone(), 0.5),
+            p90: quantile(v.clone(), 0.9),
+            p99: quantile(v.clone(), 0.99),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
+}
+
+/// The job's fixed context: what every run shares.
+pub struct ExperimentContext {
+    pub out: PathBuf,
+    /// The settings of the runs apart from search / candidates / aggregation / oracle.
+    pub base: EvalConfig,
+    pub data_fingerprint: String,
+    /// sha256 of the default and the ablation models ("" when absent).
+    pub models_sha256: String,
+    pub ablation_sha256: Option<String>,
+    /// The command line of the job, for the report.
+    pub command: String,
+    /// Per class: frames evaluated and frames in the split, for the report.
+    pub subset: Vec<(ObjectClass, usize, usize)>,
+    /// Tracklets tracked at once.
+    pub threads: usize,
+}
+
+impl ExperimentContext {
+    fn run_dir(&self, class: ObjectClass, spec: &RunSpec) -> PathBuf {
+        self.out.join("runs").join(class.as_str()).join(spec.id())
+    }
+
+    fn config_of(&self, class: ObjectClass, spec: &RunSpec) -> EvalConfig {
+        EvalConfig {
+            class: class.as_str().to_string(),
+            search: cli_name(&spec.search),
+            candidates: spec.candidates,
+            aggregation: cli_name(&spec.aggregation),
+            oracle: spec.oracle,
+            best_proposal: true,
+            ..self.base.clone()
+        }
+    }
+
+    fn sha_of(&self, spec: &RunSpec) -> String {
+        match spec.models {
+            ModelVariant::Default => self.models_sha256.clone(),
+            ModelVariant::NoCompletion => self.ablation_sha256.clone().unwrap_or_default(),
+        }
+    }
+
+    /// The saved result of `spec` on `class`, if it was computed with the current settings.
+    pub fn saved(&self, class: ObjectClass, spec: &RunSpec) -> Option<RunResult> {
+        let path = self.run_dir(class, spec).join("result.json");
+        let text = std::fs::read_to_string(path).ok()?;
+        let r: RunResult = serde_json::from_str(&text).ok()?;
+        let current = r.config == self.config_of(class, spec)
+            && r.data_fingerprint == self.data_fingerprint
+            && r.models_sha256 == self.sha_of(spec);
+        current.then_some(r)
+    }
+
+    /// Summarises the records of a finished run and saves them.
+    pub fn save(
+        &self,
+        class: ObjectClass,
+        spec: &RunSpec,
+        records: &[FrameRecord],
+    ) -> Result<RunResult> {
+        let info = RunInfo {
+            class: ClassFilter::Only(class),
+            command: self.command.clone(),
+            data_fingerprint: self.data_fingerprint.clone(),
+            config: self.config_of(class, spec),
+        };
+        let summary = summarise(records, &info);
+        let scores = summary
+            .classes
+            .get(class.as_str())
+            .cloned()
+            .ok_or_else(|| Error::Tracker(format!("run {} has no {class} frames", spec.id())))?;
+        let result = RunResult {
+            class,
+            spec: *spec,
+            config: info.config,
+            data_fingerprint: self.data_fingerprint.clone(),
+            models_sha256: self.sha_of(spec),
+            scores,
+            latency_ms: LatencyStats::of(records),
+        };
+        let dir = self.run_dir(class, spec);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let path = dir.join("result.json");
+        let text = serde_json::to_string_pretty(&result)
+            .map_err(|e| Error::invalid_file(&path, format!("cannot encode the result: {e}")))?;
+        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
+        Ok(result)
+    }
+}
+
+/// Every run of the experiment, each once, in the order they are computed: the Car main table
+/// first (the paper's headline), then the other classes, the sweep, aggregation and ablation.
+pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, RunSpec)> {
+    let mut plan: Vec<(ObjectClass, RunSpec)> = Vec::new();
+    let mut push = |class: ObjectClass, spec: RunSpec| {
+        if !plan.contains(&(class, spec)) {
+            plan.push((class, spec));
+        }
+    };
+    for &class in classes {
+        for spec in main_table_runs() {
+            push(class, spec);
+        }
+    }
+    let car = ObjectClass::Car;
+    if classes.contains(&car) {
+        for spec in sweep_runs().into_iter().chain(aggregation_runs()) {
+            push(car, spec);
+        }
+        if with_ablation {
+            for spec in ablation_runs() {
+                push(car, spec);
+            }
+        }
+    }
+    plan
+}
+
+/// Stage timings of the learned tracker at top-16, for the report's latency table.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LatencyBreakdown {
+    /// (stage, p50 ms, p99 ms, mean ms); the last row is the whole step.
+    pub stages: Vec<(String, f64, f64, f64)>,
+    pub frames: usize,
+    pub tracklets: usize,
+    /// ONNX Runtime intra-op threads of the one tracker.
+    pub intra_threads: usize,
+}
+
+fn fmt(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".to_string(), |v| format!("{v:.1}"))
+}
+
+fn bp(s: &ClassSummary) -> (Option<f64>, Option<f64>) {
+    s.best_proposal
+        .as_ref()
+        .map_or((None, None), |b| (b.success, b.precision))
+}
+
+fn find<'a>(results: &'a [RunResult], class: ObjectClass, spec: &RunSpec) -> Option<&'a RunResult> {
+    results.iter().find(|r| r.class == class && r.spec == *spec)
+}
+
+/// Writes `REPORT.md` and the charts from whatever results exist (missing cells show "–").
+pub fn write_report(
+    ctx: &ExperimentContext,
+    results: &[RunResult],
+    latency: &[LatencyBreakdown],
+) -> Result<()> {
+    let mut md = String::new();
+    // `write!` into a String cannot fail; its results are ignored for that reason.
+    let _ = writeln!(
+        md,
+        "# bevtrack — the paper's experiments on the simulated bench test split\n"
+    );
+    let _ = writeln!(md, "Produced by `{}`.\n", ctx.command);
+    let _ = writeln!(
+        md,
+        "Split `{}`, R_rect {}, seed {}; data fingerprint `{}`; models sha256 (template) `{}`{}.\n",
+        ctx.base.split,
+        if ctx.base.apply_rect {
+            "applied"
+        } else {
+            "dropped"
+        },
+        ctx.base.seed,
+        ctx.data_fingerprint,
+        ctx.models_sha256,
+        ctx.ablation_sha256
+            .as_ref()
+            .map(|s| format!(", ablation models `{s}`"))
+            .unwrap_or_default()
+    );
+    let _ = writeln!(md, "| Class | frames evaluated | of | tracklets |");
+    let _ = writeln!(md, "|---|---:|---:|---:|");
+    for (class, frames, total) in &ctx.subset {
+        let tracklets = results
+            .iter()
+            .find(|r| r.class == *class)
+            .map_or(0, |r| r.scores.tracklets);
+        let _ = writeln!(md, "| {class} | {frames} | {total} | {tracklets} |");
+    }
+    let _ = writeln!(
+        md,
+        "\nSuccess / Precision are the OPE AUCs in percent (sot-protocol.md). \"3D Siamese\" is the \
+         tracker's own pick (the learned PointNet score); \"best proposal\" is, in the same run, \
+         the candidate closest to the ground truth on each frame.\n"
+    );
+
+    let _ = writeln!(md, "## Main table (paper Table 1)\n");
+    for &class in &MAIN_CLASSES {
+        if !ctx.subset.iter().any(|(c, _, _)| *c == class) {
+            continue;
+        }
+        let _ = writeln!(md, "### {class}\n");
+        let _ = writeln!(
+            md,
+            "| Search | 3D Siamese Success | 3D Siamese Precision | Best proposal Success | Best proposal Precision | p50 ms | failed frames |"
+        );
+        let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|");
+        for spec in main_table_runs() {
+            let Some(r) = find(results, class, &spec) else {
+                let _ = writeln!(md, "| {} | – | – | – | – | – | – |", spec.label());
+                continue;
+            };
+            let (bs, bpr) = bp(&r.scores);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {:.1} | {} |",
+                spec.label(),
+                fmt(r.scores.success),
+                fmt(r.scores.precision),
+                fmt(bs),
+                fmt(bpr),
+                r.latency_ms.p50,
+                r.scores.failed_frames
+            );
+        }
+        let _ = writeln!(md);
+    }
+
+    let car = ObjectClass::Car;
+    let _ = writeln!(
+        md,
+        "## Car: score vs number of candidates (paper Fig. 4)\n\n\
+         ![Success](success_vs_candidates.svg) ![Precision](precision_vs_candidates.svg)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| Search | C | 3D Siamese Success | 3D Siamese Precision | Best proposal Success | Best proposal Precision |"
+    );
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|");
+    for spec in sweep_runs() {
+        if let Some(r) = find(results, car, &spec) {
+            let (bs, bpr) = bp(&r.scores);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {} |",
+                cli_name(&spec.search),
+                spec.candidates,
+                fmt(r.scores.success),
+                fmt(r.scores.precision),
+                fmt(bs),
+                fmt(bpr)
+            );
+        }
+    }
+    write_sweep_charts(&ctx.out, results)?;
+
+    let _ = writeln!(
+        md,
+        "\n## Car: model aggregation (paper Table 2), RPN, Success / Precision\n"
+    );
+    let _ = writeln!(md, "| Aggregation | top-147 | top-16 | top-1 |");
+    let _ = writeln!(md, "|---|---:|---:|---:|");
+    for a in AGGREGATIONS {
+        let cells: Vec<String> = AGGREGATION_CANDIDATES
+            .iter()
+            .map(|&c| {
+                let spec = RunSpec {
+                    aggregation: a,
+                    ..RunSpec::new(SearchKind::Rpn, c)
+                };
+                find(results, car, &spec).map_or_else(
+                    || "–".to_string(),
+                    |r| format!("{} / {}", fmt(r.scores.success), fmt(r.scores.precision)),
+                )
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", cli_name(&a), cells.join(" | "));
+    }
+
+    let _ = writeln!(
+        md,
+        "\n## Car: shape-completion ablation (paper Table 3), RPN top-16\n"
+    );
+    let _ = writeln!(
+        md,
+        "| Models | 3D Siamese Success | 3D Siamese Precision |\n|---|---:|---:|"
+    );
+    for spec in ablation_runs() {
+        let name = match spec.models {
+            ModelVariant::Default => "λcomp as configured (default)",
+            ModelVariant::NoCompletion => "λcomp = 0",
+        };
+        match find(results, car, &spec) {
+            Some(r) => {
+                let _ = writeln!(
+                    md,
+                    "| {name} | {} | {} |",
+                    fmt(r.scores.success),
+                    fmt(r.scores.precision)
+                );
+            }
+            None => {
+                let _ = writeln!(md, "| {name} | not run | not run |");
+            }
+        }
+    }
+
+    let _ = writeln!(md, "\n## Per-frame latency at top-16 (Car)\n");
+    if let Some(r) = find(results, car, &RunSpec::new(SearchKind::Rpn, 16)) {
+        let l = r.latency_ms;
+        let _ = writeln!(
+            md,
+            "Whole step during the experiment (tracklets run on {} threads, so cores are shared): \
+             p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, mean {:.1} ms.\n",
+            ctx.threads, l.p50, l.p90, l.p99, l.mean
+        );
+    }
+    if latency.is_empty() {
+        let _ = writeln!(md, "Stage breakdown not measured in this job.");
+    }
+    for b in latency {
+        let _ = writeln!(
+            md,
+            "Stages, RPN top-16 + 3D Siamese, one tracker on an otherwise idle process, {} intra-op \
+             thread(s), {} frames of {} Car tracklets (`bench learned` measures the same):\n",
+            b.intra_threads, b.frames, b.tracklets
+        );
+        let _ = writeln!(
+            md,
+            "| Stage | p50 ms | p99 ms | mean ms |\n|---|---:|---:|---:|"
+        );
+        for (name, p50, p99, mean) in &b.stages {
+            let _ = writeln!(md, "| {name} | {p50:.2} | {p99:.2} | {mean:.2} |");
+        }
+        let _ = writeln!(md);
+    }
+    let path = ctx.out.join("REPORT.md");
+    std::fs::write(&path, md).map_err(|e| Error::io(&path, e))
+}
+
+fn write_sweep_charts(out: &Path, results: &[RunResult]) -> Result<()> {
+    let car = ObjectClass::Car;
+    for (file, title, pick) in [
+        (
+            "success_vs_candidates.svg",
+            "Car Success vs candidates",
+            0usize,
+        ),
+        (
+            "precision_vs_candidates.svg",
+            "Car Precision vs candidates",
+            1,
+        ),
+    ] {
+        let mut lines = Vec::new();
+        for (colour, search) in [SearchKind::Rpn, SearchKind::Kalman, SearchKind::Particle]
+            .into_iter()
+            .enumerate()
+        {
+            let mut chosen = Vec::new();
+            let mut best = Vec::new();
+            for c in SWEEP_CANDIDATES {
+                let Some(r) = find(results, car, &RunSpec::new(search, c)) else {
+                    continue;
+                };
+                let (bs, bpr) = bp(&r.scores);
+                let (own, upper) = if pick == 0 {
+                    (r.scores.success, bs)
+                } else {
+                    (r.scores.precision, bpr)
+                };
+                if let Some(v) = own {
+                    chosen.push((c as f64, v));
+                }
+                if let Some(v) = upper {
+                    best.push((c as f64, v));
+                }
+            }
+            let name = RunSpec::new(search, 0).label();
+            let name = name.trim_end_matches("-0").trim_end_matches(" top");
+            lines.push(Line {
+                name: format!("{name} + 3D Siamese"),
+                points: chosen,
+                dashed: false,
+                colour,
+            });
+            lines.push(Line {
+                name: format!("{name} best proposal"),
+                points: best,
+                dashed: true,
+                colour,
+            });
+        }
+        let axes = Axes {
+            title,
+            x_label: "candidates per frame",
+            y_label: if pick == 0 {
+                "Success (%)"
+            } else {
+                "Precision (%)"
+            },
+            x_range: (0.0, 150.0),
+            y_range: (0.0, 100.0),
+            legend: SeriesLabelPosition::UpperRight,
+        };
+        plot::write_lines(&out.join(file), &axes, &lines)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_holds_each_run_once_and_the_car_headline_first() {
+        let classes = MAIN_CLASSES;
+        let p = plan(&classes, true);
+        for (i, a) in p.iter().enumerate() {
+            assert!(!p[i + 1..].contains(a), "duplicate run {a:?}");
+        }
+        assert_eq!(
+            p[0],
+            (ObjectClass::Car, RunSpec::new(SearchKind::Kalman, 147))
+        );
+        // RPN top-16 / all is in the main table, the sweep, the aggregation table and the
+        // ablation, but runs once.
+        let rpn16 = RunSpec::new(SearchKind::Rpn, 16);
+        assert_eq!(
+            p.iter()
+                .filter(|(c, s)| *c == ObjectClass::Car && *s == rpn16)
+                .count(),
+            1
+        );
+        let without = plan(&classes, false);
+        assert_eq!(p.len(), without.len() + 1);
+        assert!(plan(&[ObjectClass::Van], true).len() == main_table_runs().len());
+    }
+
+    #[test]
+    fn ids_are_distinct_and_file_name_safe() {
+        let mut ids: Vec<String> = plan(&MAIN_CLASSES, true)
+            .iter()
+            .filter(|(c, _)| *c == ObjectClass::Car)
+            .map(|(_, s)| s.id())
+            .collect();
+        assert!(
+            ids.iter()
+                .all(|id| id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'))
+        );
+        let n = ids.len();
+        ids.sort();
+        ids.dedup();
+        assert_eq!(ids.len(), n);
+    }
+
+    #[test]
+    fn latency_quantiles_skip_first_frames() {
+        let mk = |candidates: usize, latency_ms: f64| {
+            let b = crate::geometry::Box3::new([0.0; 3], [1.0; 3], 0.0);
+            FrameRecord {
+                scene: 0,
+                track_id: 0,
+                class: ObjectClass::Car,
+                frame: 0,
+                gt: b.to_array(),
+                pred: b.to_array(),
+                iou3d: 1.0,
+                distance: 0.0,
+                score: None,
+                candidates,
+                latency_ms,
+                best_proposal: None,
+                num_points: 0,
+                occluded: 0,
+                range: 0.0,
+                error: None,
+            }
+        };
+        let mut records = vec![mk(0, 1000.0)];
+        records.extend((1..=100).map(|i| mk(16, i as f64)));
+        let l = LatencyStats::of(&records);
+        // Nearest rank over 100 values: index round(99 · 0.5) = 50 → 51 ms.
+        assert_eq!(l.p50, 51.0);
+        assert_eq!(l.p99, 99.0);
+        assert!((l.mean - 50.5).abs() < 1e-9);
+    }
+}

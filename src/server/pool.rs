@@ -1,0 +1,217 @@
+//! The learned tracker behind a shared ONNX Runtime pool: every worker owns one set of
+//! sessions (template, search + RPN, PointNet — `Session::run` takes `&mut self`) and lends
+//! them to whichever tracking session it steps, so N workers serve any number of clients with
+//! N sessions per model, as Triton's instance groups do. A session holds only its tracker state
+//! (model point cloud, last box, RNG, and a classical sampler's own state when it uses one).
+
+use std::sync::Arc;
+
+use super::backend::{
+    BackendWorker, BatchItem, ModelInfo, SessionStart, SessionState, StepResult, TrackerBackend,
+};
+use super::error::ServiceError;
+use crate::error::{Error, Result};
+use crate::geometry::Box3;
+use crate::learned::{ModelBundle, RpnProposals, SiameseScorer, models};
+use crate::tracker::{
+    CandidateScorer, Parts, ProposalContext, ProposalGenerator, ScorerKind, SearchKind,
+    SingleObjectTracker, TrackerConfig, TrackerOptions,
+};
+
+/// Stands in a session's tracker for a part its worker lends at every step; it never runs, and
+/// says so if it ever does.
+struct LentByWorker;
+
+impl ProposalGenerator for LentByWorker {
+    fn name(&self) -> &str {
+        "lent-rpn"
+    }
+    fn reset(&mut self, _first: &Box3) {}
+    fn propose(&mut self, _ctx: &ProposalContext<'_>) -> Result<Vec<Box3>> {
+        Err(Error::Tracker(
+            "the RPN of a pooled session runs only on a worker".to_string(),
+        ))
+    }
+}
+
+impl CandidateScorer for LentByWorker {
+    fn name(&self) -> &str {
+        "lent-siamese"
+    }
+    fn score(
+        &mut self,
+        _model: &crate::geometry::PointCloud,
+        _candidates: &[crate::geometry::PointCloud],
+    ) -> Result<Vec<f32>> {
+        Err(Error::Tracker(
+            "the PointNet of a pooled session runs only on a worker".to_string(),
+        ))
+    }
+}
+
+/// A session of the pool: its tracker and which parts the worker lends it.
+struct PooledSession {
+    tracker: SingleObjectTracker,
+    lend_rpn: bool,
+    lend_scorer: bool,
+}
+
+pub struct PooledBackend {
+    config: TrackerConfig,
+    options: TrackerOptions,
+    models: Arc<ModelBundle>,
+}
+
+impl PooledBackend {
+    /// Fails at startup when the default options cannot run (e.g. a bad candidate count).
+    pub fn new(
+        config: TrackerConfig,
+        options: TrackerOptions,
+        models: Arc<ModelBundle>,
+    ) -> Result<Self> {
+        let backend = PooledBackend {
+            config,
+            options,
+            models,
+        };
+        backend.session_tracker(&options)?;
+        Ok(backend)
+    }
+
+    fn session_tracker(&self, options: &TrackerOptions) -> Result<PooledSession> {
+        config_check(options)?;
+        let lend_rpn = options.search == SearchKind::Rpn;
+        let lend_scorer = options.scorer == ScorerKind::Siamese;
+        // The classical parts are built as usual (they carry per-session state); the learned
+        // ones are placeholders filled by the worker at each step.
+        let classical = TrackerOptions {
+            search: if lend_rpn {
+                SearchKind::Kalman
+            } else {
+                options.search
+            },
+            scorer: ScorerKind::Chamfer,
+            ..*options
+        };
+        let own = SingleObjectTracker::build(&self.config, &classical, None)?;
+        let tracker = if lend_rpn || lend_scorer {
+            let (proposals, scorer) = own.into_parts();
+            let proposals: Box<dyn ProposalGenerator> = if lend_rpn {
+                Box::new(LentByWorker)
+            } else {
+                proposals
+            };
+            let scorer: Box<dyn CandidateScorer> = if lend_scorer {
+                Box::new(LentByWorker)
+            } else {
+                scorer
+            };
+            SingleObjectTracker::with_parts(&self.config, options, proposals, scorer)
+        } else {
+            own
+        };
+        Ok(PooledSession {
+            tracker,
+            lend_rpn,
+            lend_scorer,
+        })
+    }
+}
+
+fn config_check(options: &TrackerOptions) -> Result<()> {
+    if options.candidates == 0 {
+        return Err(Error::InvalidArgument(
+            "tracker candidates must be at least 1".to_string(),
+        ));
+    }
+    Ok(())
+}
+
+impl TrackerBackend for PooledBackend {
+    fn model_info(&self) -> ModelInfo {
+        let o = &self.options;
+        ModelInfo {
+            name: "bevtrack-learned".to_string(),
+            version: format!(
+                "{:?}-{}-{:?}-{:?}",
+                o.search, o.candidates, o.aggregation, o.scorer
+            )
+            .to_lowercase(),
+            backend: "onnxruntime".to_string(),
+            sha256: self
+                .models
+                .sha256(models::SEARCH)
+                .unwrap_or("unknown")
+                .to_string(),
+        }
+    }
+
+    fn start_session(
+        &self,
+        start: &SessionStart,
+    ) -> std::result::Result<SessionState, ServiceError> {
+        let options = start.options.as_ref().unwrap_or(&self.options);
+        let mut session = self.session_tracker(options)?;
+        session
+            .tracker
+            .start(&start.init_box, &start.points, start.seed);
+        Ok(Box::new(session))
+    }
+
+    fn new_worker(
+        &self,
+        _index: usize,
+    ) -> std::result::Result<Box<dyn BackendWorker>, ServiceError> {
+        let m = &self.models;
+        Ok(Box::new(PoolWorker {
+            rpn: RpnProposals::new(
+                m.session(models::TEMPLATE)?,
+                m.session(models::SEARCH)?,
+                &m.config,
+                None,
+            ),
+            scorer: SiameseScorer::new(m.session(models::POINTNET)?, m.shape_points, None),
+        }))
+    }
+}
+
+/// One worker's ONNX Runtime sessions.
+struct PoolWorker {
+    rpn: RpnProposals,
+    scorer: SiameseScorer,
+}
+
+impl BackendWorker for PoolWorker {
+    fn step_batch(
+        &mut self,
+        batch: &mut [BatchItem<'_>],
+    ) -> Vec<std::result::Result<StepResult, ServiceError>> {
+        // On a CPU a batch costs the sum of its frames (the graphs keep a dynamic batch axis for
+        // GPU execution providers), so frames are stepped one after the other.
+        batch
+            .iter_mut()
+            .map(|item| {
+                let session = item.state.downcast_mut::<PooledSession>().ok_or_else(|| {
+                    ServiceError::Internal(format!(
+                        "session {} holds state of another backend",
+                        item.session_id
+                    ))
+                })?;
+                let parts = Parts {
+                    proposals: session
+                        .lend_rpn
+                        .then_some(&mut self.rpn as &mut dyn ProposalGenerator),
+                    scorer: session
+                        .lend_scorer
+                        .then_some(&mut self.scorer as &mut dyn CandidateScorer),
+                };
+                let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
+                Ok(StepResult {
+                    pred: out.pred,
+                    score: out.score,
+                    candidates: out.candidates.into_iter().zip(out.scores).collect(),
+                })
+            })
+            .collect()
+    }
+}
