@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: simulate a small KITTI-format data set, start the tracking
-# service on loopback, stream every test-split tracklet through it with the fleet-evaluation
-# client, and print the Success/Precision table. No external services.
+# service on loopback with the bundled learned models (models/: BEV Siamese RPN top-16 + 3D
+# Siamese PointNet through ONNX Runtime), stream every test-split tracklet through it with the
+# fleet-evaluation client, and print the Success/Precision table. No external services.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 out=${BEVTRACK_DEMO_OUT:-out/demo}
 grpc_port=${BEVTRACK_DEMO_GRPC_PORT:-50151}
 http_port=${BEVTRACK_DEMO_HTTP_PORT:-8180}
+bash scripts/fetch-ort.sh
 cargo build --release --quiet
 bin=target/release/bevtrack
 
@@ -25,5 +27,5 @@ for _ in $(seq 1 100); do
 done
 
 "$bin" eval --server "http://127.0.0.1:$grpc_port" --concurrency 4 --data "$out/data" --split test \
-    --class All --search kalman --candidates 147 --best-proposal --out "$out/eval-kalman"
-cat "$out/eval-kalman/summary.md"
+    --class All --search rpn --candidates 16 --scorer siamese --best-proposal --out "$out/eval-learned"
+cat "$out/eval-learned/summary.md"

@@ -103,10 +103,16 @@ pub struct LoadArgs {
     #[arg(long)]
     pub workers: Option<usize>,
     /// With --spawn: the servers' tracker (and the in-process comparison's).
-    #[arg(long, value_enum, default_value = "kalman")]
+    #[arg(long, value_enum, default_value = "rpn")]
     pub search: SearchKind,
-    #[arg(long, default_value_t = 147)]
+    #[arg(long, default_value_t = crate::server::config::DEFAULT_CANDIDATES)]
     pub candidates: usize,
+    /// With --spawn: the candidate scorer (the learned PointNet by default, as `serve`).
+    #[arg(long, value_enum, default_value = "siamese")]
+    pub scorer: crate::tracker::ScorerKind,
+    /// With --spawn: the exported model directory (default: BEVTRACK_MODELS, else `models/`).
+    #[arg(long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
     /// Stream the first tracklet of this KITTI-format data set instead of a synthetic car.
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
@@ -465,8 +471,8 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let settings = crate::server::ServiceSettings {
                 search: args.search,
                 candidates: args.candidates,
-                // The in-process comparison below steps the Chamfer baseline too.
-                scorer: crate::tracker::ScorerKind::Chamfer,
+                scorer: args.scorer,
+                models: args.models.clone(),
                 workers: args.workers,
                 max_batch_size: if on { args.max_batch_size } else { 1 },
                 max_sessions: 4096,
@@ -496,13 +502,35 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         search: args.search,
         candidates: args.candidates,
         aggregation: Aggregation::All,
-        scorer: crate::tracker::ScorerKind::Chamfer,
+        scorer: args.scorer,
     };
-    let (p50, p99, n) =
-        load::in_process_latency(&config.tracker, &options, &sequence, args.in_process_frames)?;
+    // One intra-op thread, as each of the server's worker sessions has.
+    let bundle =
+        if args.search == SearchKind::Rpn || args.scorer == crate::tracker::ScorerKind::Siamese {
+            let dir = args
+                .models
+                .clone()
+                .unwrap_or_else(crate::learned::default_models_dir);
+            Some(
+                crate::learned::ModelBundle::open(&dir, config, 1)
+                    .with_context(|| format!("cannot use the model directory {}", dir.display()))?,
+            )
+        } else {
+            None
+        };
+    let (p50, p99, n) = load::in_process_latency(
+        &config.tracker,
+        &options,
+        bundle.as_ref(),
+        &sequence,
+        args.in_process_frames,
+    )?;
     println!(
-        "in-process step ({:?}, C = {}, 1 thread): p50 {p50:.2} ms, p99 {p99:.2} ms over {n} frames",
-        args.search, args.candidates
+        "in-process step ({:?}, C = {}, scorer {:?}, 1 thread): p50 {p50:.2} ms, p99 {p99:.2} ms, {:.1} frames/s over {n} frames",
+        args.search,
+        args.candidates,
+        args.scorer,
+        1000.0 / p50
     );
     if let Some(grpc) = one_session_p50 {
         println!(

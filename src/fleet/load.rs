@@ -225,13 +225,14 @@ async fn session_loop(
 pub fn in_process_latency(
     config: &crate::tracker::TrackerConfig,
     options: &crate::tracker::TrackerOptions,
+    models: Option<&crate::learned::ModelBundle>,
     sequence: &LoadSequence,
     min_frames: usize,
 ) -> Result<(f64, f64, usize)> {
     let mut times = Vec::new();
     let mut round = 0u64;
     while times.len() < min_frames.max(1) {
-        let mut tracker = crate::tracker::SingleObjectTracker::new(config, options)?;
+        let mut tracker = crate::tracker::SingleObjectTracker::build(config, options, models)?;
         tracker.start(&sequence.first_box, &sequence.frames[0], round);
         round += 1;
         for f in &sequence.frames[1..] {
