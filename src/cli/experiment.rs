@@ -173,6 +173,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         command,
         subset: sizes,
         threads: args.threads,
+        max_frames: args.max_frames,
     };
     std::fs::create_dir_all(&ctx.out)
         .with_context(|| format!("cannot create {}", ctx.out.display()))?;

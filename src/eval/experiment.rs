@@ -167,6 +167,8 @@ pub struct RunResult {
     /// settings differ from the current job's is recomputed.
     pub config: EvalConfig,
     pub data_fingerprint: String,
+    /// `--max-frames` of the job (None: every frame); a different subset is recomputed.
+    pub max_frames: Option<usize>,
     pub models_sha256: String,
     pub scores: ClassSummary,
     pub latency_ms: LatencyStats,
@@ -215,6 +217,7 @@ pub struct ExperimentContext {
     pub subset: Vec<(ObjectClass, usize, usize)>,
     /// Tracklets tracked at once.
     pub threads: usize,
+    pub max_frames: Option<usize>,
 }
 
 impl ExperimentContext {
@@ -248,6 +251,7 @@ impl ExperimentContext {
         let r: RunResult = serde_json::from_str(&text).ok()?;
         let current = r.config == self.config_of(class, spec)
             && r.data_fingerprint == self.data_fingerprint
+            && r.max_frames == self.max_frames
             && r.models_sha256 == self.sha_of(spec);
         current.then_some(r)
     }
@@ -276,6 +280,7 @@ impl ExperimentContext {
             spec: *spec,
             config: info.config,
             data_fingerprint: self.data_fingerprint.clone(),
+            max_frames: self.max_frames,
             models_sha256: self.sha_of(spec),
             scores,
             latency_ms: LatencyStats::of(records),
@@ -358,7 +363,7 @@ pub fn write_report(
     let _ = writeln!(md, "Produced by `{}`.\n", ctx.command);
     let _ = writeln!(
         md,
-        "Split `{}`, R_rect {}, seed {}; data fingerprint `{}`; models sha256 (template) `{}`{}.\n",
+        "Split `{}`, R_rect {}, seed {}; data fingerprint `{}`; models fingerprint (sha256 over the graphs' sha256) `{}`{}.\n",
         ctx.base.split,
         if ctx.base.apply_rect {
             "applied"
@@ -505,7 +510,7 @@ pub fn write_report(
         let l = r.latency_ms;
         let _ = writeln!(
             md,
-            "Whole step during the experiment (tracklets run on {} threads, so cores are shared): \
+            "Whole step during the experiment ({} tracklet(s) at a time on the 2 cores): \
              p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, mean {:.1} ms.\n",
             ctx.threads, l.p50, l.p90, l.p99, l.mean
         );
@@ -516,7 +521,7 @@ pub fn write_report(
     for b in latency {
         let _ = writeln!(
             md,
-            "Stages, RPN top-16 + 3D Siamese, one tracker on an otherwise idle process, {} intra-op \
+            "Stages, RPN top-16 + 3D Siamese, one tracker alone in the process, {} intra-op \
              thread(s), {} frames of {} Car tracklets (`bench learned` measures the same):\n",
             b.intra_threads, b.frames, b.tracklets
         );

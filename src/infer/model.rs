@@ -141,6 +141,10 @@ impl OnnxModel {
                 b.with_intra_threads(intra_threads.max(1))
                     .map_err(ort::Error::from)
             })
+            // A tracker runs three sessions one after another, each with its own intra-op pool;
+            // spinning pool threads of the idle ones would steal the cores of the busy one
+            // (measured: RPN 46.6 ms with spinning vs 31.5 ms single-threaded at 2 threads).
+            .and_then(|b| b.with_intra_op_spinning(false).map_err(ort::Error::from))
             .and_then(|mut b| commit(&mut b))
             .map_err(|e| fail(format!("ONNX Runtime cannot load it: {e}")))?;
         let actual = Signature {
