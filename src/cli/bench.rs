@@ -406,6 +406,14 @@ async fn spawn_server(
     })
 }
 
+/// This process's resident set (VmRSS), MiB; None where /proc is not there.
+fn resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
 fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
     println!(
         "{label:<28} sessions {:>3}: {:>7.1} frames/s, round trip p50 {:>7.2} ms, p99 {:>7.2} ms, mean batch {:.2}, {} frames in {:.1} s, {} in-band errors",
@@ -483,9 +491,14 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let url = format!("http://{}", server.grpc);
             let fleet = Fleet::connect(&[url], None, connect_timeout).await?;
             for &n in &args.sessions {
+                let before = resident_mib();
                 let r =
                     load::run(&fleet, &sequence, n, duration, &format!("{run_id}-{on}")).await?;
                 print_report(&label, &r);
+                // The spawned server lives in this process: its memory is ours (a soak's check).
+                if let (Some(b), Some(a)) = (before, resident_mib()) {
+                    println!("{:<28} resident memory {b:.1} MiB before, {a:.1} MiB after", "");
+                }
                 if n == 1 && one_session_p50.is_none() {
                     one_session_p50 = Some(r.p50_ms);
                 }

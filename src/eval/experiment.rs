@@ -94,7 +94,7 @@ fn cli_name<T: clap::ValueEnum>(v: &T) -> String {
 }
 
 /// The candidate counts of the sweep (the paper's Fig. 4 spans 1…160).
-pub const SWEEP_CANDIDATES: [usize; 6] = [1, 4, 16, 40, 80, 147];
+pub const SWEEP_CANDIDATES: [usize; 5] = [1, 4, 16, 64, 147];
 /// The counts of the aggregation table.
 pub const AGGREGATION_CANDIDATES: [usize; 3] = [147, 16, 1];
 pub const AGGREGATIONS: [Aggregation; 4] = [
