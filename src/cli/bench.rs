@@ -492,12 +492,34 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let fleet = Fleet::connect(&[url], None, connect_timeout).await?;
             for &n in &args.sessions {
                 let before = resident_mib();
+                // The spawned server lives in this process, so its memory is ours: sampled every
+                // tenth of the measurement, a leak shows as a climb, a warm-up as a plateau.
+                let every = (duration / 10).max(std::time::Duration::from_millis(100));
+                let samples = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+                let sampled = samples.clone();
+                let sampler = tokio::spawn(async move {
+                    let mut tick = tokio::time::interval(every);
+                    tick.tick().await;
+                    loop {
+                        tick.tick().await;
+                        if let Some(m) = resident_mib() {
+                            sampled.lock().unwrap_or_else(|e| e.into_inner()).push(m);
+                        }
+                    }
+                });
                 let r =
                     load::run(&fleet, &sequence, n, duration, &format!("{run_id}-{on}")).await?;
+                sampler.abort();
                 print_report(&label, &r);
-                // The spawned server lives in this process: its memory is ours (a soak's check).
+                let samples = samples.lock().unwrap_or_else(|e| e.into_inner()).clone();
                 if let (Some(b), Some(a)) = (before, resident_mib()) {
-                    println!("{:<28} resident memory {b:.1} MiB before, {a:.1} MiB after", "");
+                    let series: Vec<String> = samples.iter().map(|m| format!("{m:.0}")).collect();
+                    println!(
+                        "{:<28} resident memory {b:.1} MiB before, {a:.1} MiB after; every {:.0} s: [{}] MiB",
+                        "",
+                        every.as_secs_f64(),
+                        series.join(", ")
+                    );
                 }
                 if n == 1 && one_session_p50.is_none() {
                     one_session_p50 = Some(r.p50_ms);
