@@ -55,6 +55,14 @@ async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
     let text = models.to_string();
     assert!(text.contains("onnxruntime"), "{text}");
     assert!(text.contains("rpn-16-all-siamese"), "{text}");
+    let manifest = bevtrack::learned::Manifest::read(&dir).unwrap();
+    for name in bevtrack::learned::GRAPH_NAMES {
+        let g = manifest.graph(name).unwrap();
+        assert!(
+            text.contains(&g.file) && text.contains(&g.sha256),
+            "{name}: {text}"
+        );
+    }
 
     let bundle = learned_support::bundle(&dir);
     let sessions: Vec<(u64, Vec<Box3>, bevtrack::tracker::synthetic::Sequence)> = (0..6u64)

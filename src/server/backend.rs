@@ -50,6 +50,17 @@ pub struct ModelInfo {
     pub backend: String,
     /// The model file's sha256; "baseline" for backends without a model file.
     pub sha256: String,
+    /// Every graph of the model directory, as its manifest lists it (empty for the baseline).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub graphs: Vec<GraphInfo>,
+}
+
+/// One ONNX graph behind a model.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GraphInfo {
+    pub name: String,
+    pub file: String,
+    pub sha256: String,
 }
 
 pub trait TrackerBackend: Send + Sync + 'static {
@@ -90,6 +101,7 @@ impl TrackerBackend for BaselineBackend {
             version: format!("{:?}-{}-{:?}", o.search, o.candidates, o.aggregation).to_lowercase(),
             backend: "baseline".to_string(),
             sha256: "baseline".to_string(),
+            graphs: Vec::new(),
         }
     }
 

@@ -7,7 +7,8 @@
 use std::sync::Arc;
 
 use super::backend::{
-    BackendWorker, BatchItem, ModelInfo, SessionStart, SessionState, StepResult, TrackerBackend,
+    BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionStart, SessionState, StepResult,
+    TrackerBackend,
 };
 use super::error::ServiceError;
 use crate::error::{Error, Result};
@@ -143,6 +144,19 @@ impl TrackerBackend for PooledBackend {
                 .sha256(models::SEARCH)
                 .unwrap_or("unknown")
                 .to_string(),
+            graphs: models::GRAPH_NAMES
+                .iter()
+                .map(|&name| GraphInfo {
+                    name: name.to_string(),
+                    file: self
+                        .models
+                        .manifest
+                        .graph(name)
+                        .map(|g| g.file.clone())
+                        .unwrap_or_default(),
+                    sha256: self.models.sha256(name).unwrap_or("unknown").to_string(),
+                })
+                .collect(),
         }
     }
 

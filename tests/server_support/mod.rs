@@ -277,6 +277,7 @@ pub fn open_gate(gate: &(Mutex<bool>, Condvar)) {
 impl TrackerBackend for SlowBackend {
     fn model_info(&self) -> ModelInfo {
         ModelInfo {
+            graphs: Vec::new(),
             name: "slow-fake".into(),
             version: "test".into(),
             backend: "fake".into(),
