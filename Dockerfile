@@ -36,6 +36,7 @@ COPY --from=builder /out/configs /opt/bevtrack/configs
 # Which library file is the real one depends on the wheel's version; one glob picks it.
 RUN ln -s "$(ls /opt/bevtrack/lib/libonnxruntime.so.* | head -n 1)" /opt/bevtrack/lib/libonnxruntime.so
 ENV BEVTRACK_ORT_LIB=/opt/bevtrack/lib/libonnxruntime.so \
+    BEVTRACK_MODELS=/opt/bevtrack/models \
     BEVTRACK_GRPC_ADDR=0.0.0.0:50051 \
     BEVTRACK_HTTP_ADDR=0.0.0.0:8080 \
     BEVTRACK_LOG_FORMAT=json \

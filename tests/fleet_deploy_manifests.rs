@@ -133,7 +133,8 @@ fn dockerfile_is_multi_stage_non_root_with_a_health_check() {
             .any(|l| l.starts_with("USER ") && !l.contains("root"))
     );
     assert!(text.contains("HEALTHCHECK") && text.contains("/livez"));
-    assert!(text.contains("/opt/bevtrack/models"));
+    // The learned tracker (the default) finds the baked-in models through BEVTRACK_MODELS.
+    assert!(text.contains("BEVTRACK_MODELS=/opt/bevtrack/models"));
     let ignore = std::fs::read_to_string(repo().join(".dockerignore")).unwrap();
     assert!(ignore.lines().any(|l| l.trim() == "target/"));
 }
