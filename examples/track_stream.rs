@@ -6,34 +6,19 @@
 //! The frames are a synthetic car driving past (`bevtrack::tracker::synthetic`), so the example
 //! needs nothing but a running `bevtrack serve`.
 
-use bevtrack::geometry::{Box3, PointCloud};
+use bevtrack::geometry::PointCloud;
+use bevtrack::server::grpc::box_to_proto;
+use bevtrack::server::input::encode_packed;
 use bevtrack::server::proto::{
-    Box3D, End, Frame, PointCloud as WirePoints, Start, TrackRequest, track_request::Kind,
+    End, Frame, PointCloud as WirePoints, Start, TrackRequest, track_request::Kind,
     tracker_client::TrackerClient,
 };
 use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
 
-fn wire_box(b: &Box3) -> Box3D {
-    Box3D {
-        x: b.x,
-        y: b.y,
-        z: b.z,
-        l: b.l,
-        w: b.w,
-        h: b.h,
-        yaw: b.yaw,
-    }
-}
-
 /// Packed little-endian f32 rows of x, y, z, intensity: the wire format of every frame.
 fn wire_points(cloud: &PointCloud) -> WirePoints {
-    let data: Vec<u8> = cloud
-        .points
-        .iter()
-        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
-        .collect();
     WirePoints {
-        data,
+        data: encode_packed(&cloud.points, 4),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }
@@ -57,7 +42,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut requests = vec![TrackRequest {
         kind: Some(Kind::Start(Start {
             object_class: "Car".to_string(),
-            init_box: Some(wire_box(&seq.boxes[0])),
+            init_box: Some(box_to_proto(&seq.boxes[0])),
             init_points: Some(wire_points(&seq.frames[0])),
             top_k: 3,
             ..Start::default()

@@ -4,34 +4,19 @@
 //!
 //!     cargo run --release --example track_unary -- [http://127.0.0.1:50051] [frames]
 
-use bevtrack::geometry::{Box3, PointCloud};
+use bevtrack::geometry::PointCloud;
+use bevtrack::server::grpc::box_to_proto;
+use bevtrack::server::input::encode_packed;
 use bevtrack::server::proto::{
-    Box3D, CloseSessionRequest, CreateSessionRequest, Frame, GetSessionRequest,
-    PointCloud as WirePoints, Start, TrackFrameRequest, tracker_client::TrackerClient,
+    CloseSessionRequest, CreateSessionRequest, Frame, GetSessionRequest, PointCloud as WirePoints,
+    Start, TrackFrameRequest, tracker_client::TrackerClient,
 };
 use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
 use tonic::Request;
 
-fn wire_box(b: &Box3) -> Box3D {
-    Box3D {
-        x: b.x,
-        y: b.y,
-        z: b.z,
-        l: b.l,
-        w: b.w,
-        h: b.h,
-        yaw: b.yaw,
-    }
-}
-
 fn wire_points(cloud: &PointCloud) -> WirePoints {
-    let data: Vec<u8> = cloud
-        .points
-        .iter()
-        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
-        .collect();
     WirePoints {
-        data,
+        data: encode_packed(&cloud.points, 4),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }
@@ -73,7 +58,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                 start: Some(Start {
                     session_id: session_id.clone(),
                     object_class: "Car".to_string(),
-                    init_box: Some(wire_box(&seq.boxes[0])),
+                    init_box: Some(box_to_proto(&seq.boxes[0])),
                     init_points: Some(wire_points(&seq.frames[0])),
                     ..Start::default()
                 }),

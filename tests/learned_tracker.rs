@@ -110,8 +110,7 @@ impl CandidateScorer for Poisoned {
     ) -> bevtrack::Result<Vec<f32>> {
         if self.poison.swap(false, std::sync::atomic::Ordering::SeqCst) {
             let nan = PointCloud::new(vec![[f32::NAN; 4]; model.len().max(1)]);
-            let mut all: Vec<PointCloud> = candidates.iter().map(|_| nan.clone()).collect();
-            all[0] = nan.clone();
+            let all: Vec<PointCloud> = candidates.iter().map(|_| nan.clone()).collect();
             return self.inner.score(&nan, &all);
         }
         self.inner.score(model, candidates)

@@ -55,24 +55,7 @@ pub enum Bench {
     /// Per-frame latency of the learned tracker (RPN proposals + a scorer) on a KITTI-format
     /// data set, p50/p99 of the step and of each stage, with 1 and 2 ONNX Runtime intra-op
     /// threads (one tracker, one thread of its own).
-    Learned {
-        #[arg(long, value_name = "DIR")]
-        data: PathBuf,
-        #[arg(long, default_value = "test")]
-        split: String,
-        #[arg(long, default_value = "Car")]
-        class: ClassFilter,
-        /// Tracked frames (steps) to time, over as many tracklets as it takes.
-        #[arg(long, default_value_t = 200)]
-        frames: usize,
-        #[arg(long, default_value_t = 16)]
-        candidates: usize,
-        #[arg(long, value_enum, default_value = "siamese")]
-        scorer: ScorerKind,
-        /// Exported model directory (default: BEVTRACK_MODELS, else `models/`).
-        #[arg(long, value_name = "DIR")]
-        models: Option<PathBuf>,
-    },
+    Learned(LearnedArgs),
     /// Load on the tracking service over gRPC: N sessions streaming frames for a fixed time;
     /// frames/s, round-trip p50/p99, mean batch size; batching on vs off (with --spawn); the
     /// 1-session gRPC latency against the in-process step.
@@ -145,41 +128,32 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             candidates,
             frames,
         } => bench_eval(config, &data, &split, class, candidates, frames),
-        Bench::Learned {
-            data,
-            split,
-            class,
-            frames,
-            candidates,
-            scorer,
-            models,
-        } => bench_learned(
-            config,
-            &LearnedBench {
-                data,
-                split,
-                class,
-                frames,
-                candidates,
-                scorer,
-                models,
-            },
-        ),
+        Bench::Learned(args) => bench_learned(config, &args),
         Bench::Load(args) => bench_load(&args, config),
     }
 }
 
-struct LearnedBench {
-    data: PathBuf,
-    split: String,
-    class: ClassFilter,
-    frames: usize,
-    candidates: usize,
-    scorer: ScorerKind,
-    models: Option<PathBuf>,
+#[derive(Debug, clap::Args)]
+pub struct LearnedArgs {
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    #[arg(long, default_value = "Car")]
+    pub class: ClassFilter,
+    /// Tracked frames (steps) to time, over as many tracklets as it takes.
+    #[arg(long, default_value_t = 200)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 16)]
+    pub candidates: usize,
+    #[arg(long, value_enum, default_value = "siamese")]
+    pub scorer: ScorerKind,
+    /// Exported model directory (default: BEVTRACK_MODELS, else `models/`).
+    #[arg(long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
 }
 
-fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
+fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     use crate::learned::latency::{load_work, measure};
     use crate::learned::{ModelBundle, Stage, default_models_dir};
 
@@ -209,10 +183,7 @@ fn bench_learned(config: &Config, args: &LearnedBench) -> anyhow::Result<()> {
         args.class,
         args.split,
         work.len(),
-        match args.scorer {
-            ScorerKind::Chamfer => "chamfer",
-            ScorerKind::Siamese => "siamese",
-        },
+        crate::config::cli_name(&args.scorer),
         args.candidates,
         dir.display()
     );

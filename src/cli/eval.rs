@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::ValueEnum;
 
 use crate::config::Config;
+use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset};
 use crate::learned::{ModelBundle, default_models_dir};
@@ -107,12 +107,6 @@ fn parse_class(s: &str) -> Result<ClassFilter, String> {
         ));
     }
     s.parse()
-}
-
-fn cli_name<T: ValueEnum>(v: &T) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
 }
 
 /// The command line as typed, each argument quoted when it needs it.

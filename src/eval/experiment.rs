@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::plot::{self, Axes, Line, SeriesLabelPosition};
 use super::record::FrameRecord;
 use super::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
+use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::kitti::{ClassFilter, ObjectClass};
 use crate::learned::timings::quantile;
@@ -73,11 +74,10 @@ impl RunSpec {
     /// How the paper's tables name the row, e.g. "RPN top-16", "KF-147".
     pub fn label(&self) -> String {
         let c = self.candidates;
+        let name = search_name(self.search);
         let base = match self.search {
-            SearchKind::Rpn => format!("RPN top-{c}"),
-            SearchKind::Kalman => format!("KF-{c}"),
-            SearchKind::Particle => format!("PF-{c}"),
-            SearchKind::Exhaustive => format!("Exhaustive-{c}"),
+            SearchKind::Rpn => format!("{name} top-{c}"),
+            _ => format!("{name}-{c}"),
         };
         if self.oracle {
             format!("{base}, oracle (search on GT)")
@@ -87,10 +87,14 @@ impl RunSpec {
     }
 }
 
-fn cli_name<T: clap::ValueEnum>(v: &T) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
+/// The paper's short name of a search space.
+fn search_name(search: SearchKind) -> &'static str {
+    match search {
+        SearchKind::Rpn => "RPN",
+        SearchKind::Kalman => "KF",
+        SearchKind::Particle => "PF",
+        SearchKind::Exhaustive => "Exhaustive",
+    }
 }
 
 /// The candidate counts of the sweep (the paper's Fig. 4 spans 1…160).
@@ -576,8 +580,7 @@ fn write_sweep_charts(out: &Path, results: &[RunResult]) -> Result<()> {
                     best.push((c as f64, v));
                 }
             }
-            let name = RunSpec::new(search, 0).label();
-            let name = name.trim_end_matches("-0").trim_end_matches(" top");
+            let name = search_name(search);
             lines.push(Line {
                 name: format!("{name} + 3D Siamese"),
                 points: chosen,

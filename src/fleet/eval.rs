@@ -10,13 +10,13 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use clap::ValueEnum;
 use futures_util::{StreamExt, TryStreamExt};
 use indicatif::ProgressBar;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 
 use super::connect::Fleet;
+use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::eval::record::record_order;
 use crate::eval::runner::{checked, failed_record, record, tracked_record};
@@ -48,12 +48,6 @@ const CODE_RESOURCE_EXHAUSTED: i32 = 8;
 const CODE_INTERNAL: i32 = 13;
 /// Overloaded or stale frames are retried this many times, backing off 50 ms more each time.
 const MAX_RETRIES: u32 = 40;
-
-fn cli_name<T: ValueEnum>(v: &T) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
-}
 
 fn packed(cloud: &PointCloud) -> proto::PointCloud {
     proto::PointCloud {

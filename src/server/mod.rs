@@ -71,8 +71,8 @@ pub async fn run(
         let bundle = crate::learned::ModelBundle::open(&dir, &config.app, 1).map_err(|e| {
             crate::Error::Server(format!(
                 "--search {} / --scorer {} need the model directory {}: {e}",
-                format!("{:?}", config.settings.search).to_lowercase(),
-                format!("{:?}", config.settings.scorer).to_lowercase(),
+                crate::config::cli_name(&config.settings.search),
+                crate::config::cli_name(&config.settings.scorer),
                 dir.display()
             ))
         })?;

@@ -80,7 +80,6 @@ impl PooledBackend {
     }
 
     fn session_tracker(&self, options: &TrackerOptions) -> Result<PooledSession> {
-        config_check(options)?;
         let lend_rpn = options.search == SearchKind::Rpn;
         let lend_scorer = options.scorer == ScorerKind::Siamese;
         // The classical parts are built as usual (they carry per-session state); the learned
@@ -117,15 +116,6 @@ impl PooledBackend {
             lend_scorer,
         })
     }
-}
-
-fn config_check(options: &TrackerOptions) -> Result<()> {
-    if options.candidates == 0 {
-        return Err(Error::InvalidArgument(
-            "tracker candidates must be at least 1".to_string(),
-        ));
-    }
-    Ok(())
 }
 
 impl TrackerBackend for PooledBackend {
