@@ -112,6 +112,8 @@ class OptimConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     search_offset_std: tuple[float, float, float]
+    jitter_candidates: int
+    jitter_std: tuple[float, float, float]
     min_points: int
     template_frames: int
     apply_rect: bool

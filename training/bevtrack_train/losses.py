@@ -25,9 +25,10 @@ def chamfer_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d.min(dim=2).values.sum(dim=1) + d.min(dim=1).values.sum(dim=1)
 
 
-def total_loss(
+def rpn_loss(
     out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], opt: OptimConfig
 ) -> dict[str, torch.Tensor]:
+    """Eq. 1: BCE over the sampled anchors, Smooth-L1 over the positives."""
     logits, reg = gather_anchors(out["cls"], out["reg"], batch["anchor_index"])
     l_cls = F.binary_cross_entropy_with_logits(logits, batch["cls_label"])
     pos = batch["positive"]
@@ -35,12 +36,24 @@ def total_loss(
         l_reg = F.smooth_l1_loss(reg[pos], batch["reg_target"][pos], beta=1.0)
     else:
         l_reg = reg.sum() * 0.0
+    total = opt.lambda_cls * l_cls + opt.lambda_reg * l_reg
+    return {"loss": total, "cls": l_cls, "reg": l_reg}
+
+
+def siamese3d_loss(
+    out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], opt: OptimConfig
+) -> dict[str, torch.Tensor]:
+    """Eq. 2 + Eq. 3: similarity regression and shape completion."""
     l_tr = F.mse_loss(out["sim"], batch["sim_target"])
     l_comp = chamfer_sum(out["completion"], batch["model_points"]).mean()
-    total = (
-        opt.lambda_cls * l_cls
-        + opt.lambda_reg * l_reg
-        + opt.lambda_tr * l_tr
-        + opt.lambda_comp * l_comp
-    )
-    return {"loss": total, "cls": l_cls, "reg": l_reg, "tr": l_tr, "comp": l_comp}
+    total = opt.lambda_tr * l_tr + opt.lambda_comp * l_comp
+    return {"loss": total, "tr": l_tr, "comp": l_comp}
+
+
+def total_loss(
+    out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], opt: OptimConfig
+) -> dict[str, torch.Tensor]:
+    """Eq. 4. Φ2D and Φ3D share no weights, so each term only trains its own branch."""
+    rpn = rpn_loss(out, batch, opt)
+    s3d = siamese3d_loss(out, batch, opt)
+    return rpn | s3d | {"loss": rpn["loss"] + s3d["loss"]}

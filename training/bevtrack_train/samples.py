@@ -9,6 +9,10 @@ A sample is a pure function of (seed, sample key): the trainer can resume exactl
   [train] template_frames earlier frames, concatenated (aggregation "all" over the known past),
   capped at [tracker] model_max_points.
 - 3D model shape: the concatenation of all GT shapes of the tracklet (paper §3.3).
+- 3D candidates: the boxes of the 48 sampled anchors, plus [train] jitter_candidates boxes drawn
+  around the GT with Gaussian offsets ([train] jitter_std: m, m, deg). The anchors alone sit on
+  the RPN's coarse grid; the jittered ones teach the scorer the sub-cell offsets that regressed
+  proposals and dense samplers present at test time.
 - Current frames whose GT shape holds fewer than [train] min_points points are not drawn.
 """
 
@@ -42,9 +46,17 @@ class SampleSource:
     """Tracklets of some scenes with their GT shapes, and the drawable (tracklet, frame) pairs."""
 
     def __init__(
-        self, ds: Dataset, scenes: list[int], cls: str, cfg: Config, progress: bool = True
+        self,
+        ds: Dataset,
+        scenes: list[int],
+        cls: str,
+        cfg: Config,
+        progress: bool = True,
+        rasters: bool = True,
     ):
+        """`rasters=False` leaves out the BEV rasters (training the 3D branch alone)."""
         self.ds = ds
+        self.rasters = rasters
         self.cfg = cfg
         self.anchors: Anchors = make_anchors(cfg.rpn, cfg.bev)
         tracklets = [t for t in ds.tracklets(scenes, cls) if len(t.frames) >= 2]
@@ -90,41 +102,58 @@ class SampleSource:
             0.0,
             math.radians(rng.normal(0, syaw)),
         )
-        search = search_bev(pts, ref, cfg.bev)
         past = item.shapes[max(0, fi - cfg.train.template_frames) : fi]
         model_pc = np.concatenate(past)
         cap = cfg.tracker.model_max_points
+        # Drawn with or without rasters, so that both kinds of run see the same random stream.
         if model_pc.shape[0] > cap:
             model_pc = model_pc[rng.choice(model_pc.shape[0], cap, replace=False)]
-        template = model_bev(model_pc, cfg.bev)
+        rasters: dict[str, np.ndarray] = {}
+        if self.rasters:
+            rasters["search_bev"] = search_bev(pts, ref, cfg.bev)
+            rasters["model_bev"] = model_bev(model_pc, cfg.bev)
         gx, gy, _, gyaw = ref.offset_to(gt)
         gt_local = (gx, gy, gyaw)
         ious = anchor_ious(self.anchors, gt_local, gt.l, gt.w)
         s = sample_anchors(ious, self.anchors, gt_local, gt.l, gt.w, cfg.rpn, rng)
+        boxes = [
+            ref.offset(
+                float(self.anchors.x[a]), float(self.anchors.y[a]), 0.0, float(self.anchors.yaw[a])
+            )
+            for a in s.index
+        ]
+        jx, jy, jyaw = cfg.train.jitter_std
+        boxes += [
+            gt.offset(
+                float(rng.normal(0, jx)),
+                float(rng.normal(0, jy)),
+                0.0,
+                math.radians(rng.normal(0, jyaw)),
+            )
+            for _ in range(cfg.train.jitter_candidates)
+        ]
         # Pre-crop the frame to the candidates' reach before the per-candidate crops.
-        reach = math.hypot(self.anchors.x.max(), self.anchors.y.max())
+        reach = max(math.hypot(b.x - ref.x, b.y - ref.y) for b in boxes)
         reach += 0.5 * cfg.tracker.crop_scale * math.hypot(gt.l, gt.w, gt.h)
         near = pts[np.hypot(pts[:, 0] - ref.x, pts[:, 1] - ref.y) <= reach + 0.1]
         n = cfg.siamese3d.points
-        cands = np.zeros((s.index.size, n, 3), dtype=np.float32)
-        target = np.zeros(s.index.size, dtype=np.float32)
-        for k, a in enumerate(s.index):
-            cand = ref.offset(
-                float(self.anchors.x[a]), float(self.anchors.y[a]), 0.0, float(self.anchors.yaw[a])
-            )
+        cands = np.zeros((len(boxes), n, 3), dtype=np.float32)
+        target = np.zeros(len(boxes), dtype=np.float32)
+        dist = np.zeros(len(boxes), dtype=np.float64)
+        for k, cand in enumerate(boxes):
             cands[k] = resample(crop_canonical(near, cand, cfg.tracker.crop_scale), n, rng)
             target[k] = similarity_target(
                 gt, cand, cfg.siamese3d.target_sigma, cfg.siamese3d.target_yaw_scale_deg
             )
-        return {
-            "search_bev": search,
-            "model_bev": template,
+            dist[k] = math.hypot(cand.x - gt.x, cand.y - gt.y)
+        return rasters | {
             "anchor_index": s.index,
             "cls_label": s.label,
             "positive": s.positive,
             "reg_target": s.reg_target,
             "cand_points": cands,
             "sim_target": target,
+            "cand_dist_m": dist,
             "model_points": resample(item.full, n, rng),
             "gt_local": np.array(gt_local, dtype=np.float64),
             "size_lw": np.array([gt.l, gt.w], dtype=np.float64),

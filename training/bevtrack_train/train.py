@@ -2,6 +2,13 @@
 
     python -m bevtrack_train.train --data DIR --out runs/NAME [--config-name adam] [--width 0.5]
         [--max-steps N] [--resume] [--device auto|cpu|cuda]
+    python -m bevtrack_train.train --stage siamese3d --init runs/A/best.pt --data DIR --out runs/B
+
+`--stage siamese3d` trains the 3D Siamese branch alone, on a fresh seeded initialisation, keeping
+the BEV RPN of `--init`. Φ2D and Φ3D share no weights, Eq. 4 is a sum of per-branch terms and
+Adam's update of a weight only sees that weight's gradient, so this is the joint run's 3D branch
+(same samples, same steps) without rasters or AlexNet. It is how 3D-branch variants (the λcomp
+ablation, candidate sampling) are compared on one RPN.
 
 Batches are pure functions of (seed, stream, index), so a resumed run draws what the
 uninterrupted one would have. Checkpoints: OUT/last.pt (every --checkpoint-every steps and each
@@ -26,7 +33,7 @@ from .anchors import decode, rank_proposals
 from .config import Config, OptimConfig, load_config
 from .geometry import bev_iou_many
 from .kitti import Dataset
-from .losses import total_loss
+from .losses import siamese3d_loss, total_loss
 from .model import DoubleSiamese
 from .samples import SampleSource
 
@@ -35,10 +42,34 @@ def to_device(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, t
     return {k: torch.from_numpy(v).to(device) for k, v in batch.items() if v.dtype != np.float64}
 
 
-def forward(model: DoubleSiamese, t: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    cls, reg = model.rpn(t["model_bev"], t["search_bev"])
+STAGES = ("joint", "siamese3d")
+
+
+def forward(
+    model: DoubleSiamese, t: dict[str, torch.Tensor], stage: str = "joint"
+) -> dict[str, torch.Tensor]:
     sim, completion = model.siamese3d(t["cand_points"], t["model_points"])
-    return {"cls": cls, "reg": reg, "sim": sim, "completion": completion}
+    out = {"sim": sim, "completion": completion}
+    if stage == "joint":
+        out["cls"], out["reg"] = model.rpn(t["model_bev"], t["search_bev"])
+    return out
+
+
+def stage_loss(
+    out: dict[str, torch.Tensor], t: dict[str, torch.Tensor], opt: OptimConfig, stage: str
+) -> dict[str, torch.Tensor]:
+    return total_loss(out, t, opt) if stage == "joint" else siamese3d_loss(out, t, opt)
+
+
+def selection_metrics(
+    out: dict[str, torch.Tensor], batch: dict[str, np.ndarray]
+) -> dict[str, float]:
+    """The 3D Siamese pick among a sample's candidates: its distance to the GT centre, and the
+    best any candidate reaches."""
+    sim = out["sim"].detach().cpu().numpy()
+    dist = batch["cand_dist_m"]
+    picked = dist[np.arange(dist.shape[0]), sim.argmax(axis=1)]
+    return {"sim_pick_dist_m": float(picked.mean()), "sim_best_dist_m": float(dist.min(1).mean())}
 
 
 def make_optimizer(model: torch.nn.Module, opt: OptimConfig) -> torch.optim.Optimizer:
@@ -84,6 +115,7 @@ def evaluate(
     device: torch.device,
     steps: int,
     seed: int,
+    stage: str = "joint",
 ) -> dict[str, float]:
     model.eval()
     acc: dict[str, list[float]] = {}
@@ -91,9 +123,11 @@ def evaluate(
         for i in range(steps):
             batch = src.batch(seed, 1, i, cfg.train.batch_size)
             t = to_device(batch, device)
-            out = forward(model, t)
-            parts = {k: float(v) for k, v in total_loss(out, t, opt).items()}
-            parts |= proposal_metrics(out, batch, cfg, src)
+            out = forward(model, t, stage)
+            parts = {k: float(v) for k, v in stage_loss(out, t, opt, stage).items()}
+            parts |= selection_metrics(out, batch)
+            if stage == "joint":
+                parts |= proposal_metrics(out, batch, cfg, src)
             for k, v in parts.items():
                 acc.setdefault(k, []).append(v)
     model.train()
@@ -129,6 +163,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint-every", type=int, default=100)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--stage", choices=STAGES, default="joint", help="what to train")
+    ap.add_argument(
+        "--init", type=Path, default=None, help="checkpoint whose RPN stage siamese3d keeps"
+    )
+    ap.add_argument(
+        "--jitter-candidates", type=int, default=None, help="override [train] jitter_candidates"
+    )
+    ap.add_argument(
+        "--target-sigma", type=float, default=None, help="override [siamese3d] target_sigma"
+    )
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
 
@@ -142,6 +186,12 @@ def main(argv: list[str] | None = None) -> int:
     val_steps = a.val_steps if a.val_steps is not None else tc.val_steps
     if a.points is not None:
         cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, points=a.points))
+    if a.target_sigma is not None:
+        cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, target_sigma=a.target_sigma))
+    if a.jitter_candidates is not None:
+        cfg = replace(cfg, train=replace(cfg.train, jitter_candidates=a.jitter_candidates))
+    if (a.stage == "siamese3d") != (a.init is not None):
+        ap.error("--init goes with --stage siamese3d (the RPN it keeps), and only with it")
     device = torch.device(
         "cuda"
         if a.device == "auto" and torch.cuda.is_available()
@@ -152,18 +202,30 @@ def main(argv: list[str] | None = None) -> int:
     random.seed(seed)
 
     ds = Dataset(a.data, apply_rect=tc.apply_rect)
+    rasters = a.stage == "joint"
     train_src = SampleSource(
-        ds, cfg.splits.scenes(a.train_split, ds.scenes), a.cls, cfg, not a.no_progress
+        ds, cfg.splits.scenes(a.train_split, ds.scenes), a.cls, cfg, not a.no_progress, rasters
     )
     val_scenes = [s for s in cfg.splits.scenes(a.val_split, ds.scenes) if s in ds.scenes]
     val_src = (
-        SampleSource(ds, val_scenes, a.cls, cfg, not a.no_progress)
+        SampleSource(ds, val_scenes, a.cls, cfg, not a.no_progress, rasters)
         if val_scenes and val_steps > 0
         else None
     )
 
+    init_meta: dict[str, Any] | None = None
+    if a.init is not None:
+        init = torch.load(a.init, map_location="cpu", weights_only=False)
+        init_meta = init["meta"]
+        width = init_meta["width"]
     model = DoubleSiamese(cfg, width).to(device)
-    optimizer = make_optimizer(model, opt)
+    trained: torch.nn.Module = model
+    if init_meta is not None:
+        rpn = {k[4:]: v for k, v in init["model"].items() if k.startswith("rpn.")}
+        model.rpn.load_state_dict(rpn)
+        model.rpn.requires_grad_(False)
+        trained = model.siamese3d
+    optimizer = make_optimizer(trained, opt)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, factor=opt.plateau_factor, patience=opt.plateau_patience
     )
@@ -189,6 +251,11 @@ def main(argv: list[str] | None = None) -> int:
         "points": cfg.siamese3d.points,
         "device": str(device),
         "train_frames": len(train_src),
+        "stage": a.stage,
+        "rpn_from": None if a.init is None else {"checkpoint": str(a.init), "meta": init_meta},
+        "jitter_candidates": cfg.train.jitter_candidates,
+        "jitter_std": list(cfg.train.jitter_std),
+        "target_sigma": cfg.siamese3d.target_sigma,
     }
     (a.out / "run.json").write_text(json.dumps(meta, indent=2))
     total_steps = epochs * spe
@@ -216,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             batch = train_src.batch(seed, 0, step, batch_size)
             t1 = time.perf_counter()
             tb = to_device(batch, device)
-            parts = total_loss(forward(model, tb), tb, opt)
+            parts = stage_loss(forward(model, tb, a.stage), tb, opt, a.stage)
             optimizer.zero_grad(set_to_none=True)
             parts["loss"].backward()
             optimizer.step()
@@ -237,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
             bar.update(1)
             end_epoch = step % spe == 0 or step == stop
             if end_epoch and val_src is not None:
-                val = evaluate(model, val_src, cfg, opt, device, val_steps, seed)
+                val = evaluate(model, val_src, cfg, opt, device, val_steps, seed, a.stage)
                 sched.step(val["loss"])
                 epochs_log.write(
                     json.dumps(

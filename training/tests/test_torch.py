@@ -158,3 +158,46 @@ def test_rpn_is_batch_independent_so_eval_matches_training(config):
         cls_train, _ = m.train().rpn(mb, sb)
         cls_eval, _ = m.eval().rpn(mb[:1], sb[:1])
     assert torch.allclose(cls_train[:1], cls_eval, atol=1e-5)
+
+
+def test_samples_without_rasters_draw_the_same_3d_fields(tiny_root: Path, small_cfg):
+    ds = Dataset(tiny_root)
+    full = SampleSource(ds, [0, 1], "Car", small_cfg, progress=False).batch(2, 0, 1, 3)
+    bare = SampleSource(ds, [0, 1], "Car", small_cfg, progress=False, rasters=False)
+    b = bare.batch(2, 0, 1, 3)
+    assert "search_bev" not in b and "model_bev" not in b
+    assert set(b) == set(full) - {"search_bev", "model_bev"}
+    assert all(np.array_equal(b[k], full[k]) for k in b)
+
+
+def test_jittered_candidates_sit_around_the_ground_truth(tiny_root: Path, small_cfg):
+    cfg = replace(
+        small_cfg, train=replace(small_cfg.train, jitter_candidates=5, jitter_std=(0.01, 0.01, 0.1))
+    )
+    b = SampleSource(Dataset(tiny_root), [0, 1], "Car", cfg, progress=False).batch(1, 0, 0, 2)
+    n_anchor = cfg.rpn.samples_per_frame
+    assert b["cand_points"].shape == (2, n_anchor + 5, 64, 3)
+    assert b["cand_dist_m"][:, n_anchor:].max() < 0.1
+    assert b["sim_target"][:, n_anchor:].min() > 0.99
+
+
+def test_stage_siamese3d_trains_the_3d_branch_only(tiny_root: Path, tmp_path: Path):
+    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
+    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
+    joint = tmp_path / "joint"
+    assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    with pytest.raises(SystemExit):
+        main([*common, "--out", str(tmp_path / "bad"), "--stage", "siamese3d"])
+    s3d = tmp_path / "s3d"
+    args = [*common, "--out", str(s3d), "--stage", "siamese3d", "--init", str(joint / "best.pt")]
+    assert main([*args, "--max-steps", "2", "--jitter-candidates", "3"]) == 0
+    init = torch.load(joint / "best.pt", weights_only=False)["model"]
+    got = torch.load(s3d / "last.pt", weights_only=False)
+    rpn = [k for k in init if k.startswith("rpn.")]
+    s3 = [k for k in init if k.startswith("siamese3d.") and init[k].dtype.is_floating_point]
+    assert rpn and all(torch.equal(init[k], got["model"][k]) for k in rpn)
+    assert any(not torch.equal(init[k], got["model"][k]) for k in s3)
+    assert got["meta"]["stage"] == "siamese3d" and got["meta"]["width"] == 0.125
+    assert got["meta"]["jitter_candidates"] == 3
+    epoch = json.loads((s3d / "epochs.jsonl").read_text().splitlines()[0])
+    assert "val_sim_pick_dist_m" in epoch and "val_top16_recall50" not in epoch
