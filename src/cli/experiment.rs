@@ -16,7 +16,7 @@ use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
 use crate::learned::latency::{load_work, measure};
 use crate::learned::manifest::sha256_hex;
 use crate::learned::{GRAPH_NAMES, ModelBundle, Stage, default_models_dir};
-use crate::tracker::{ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
+use crate::tracker::{SearchKind, SingleObjectTracker, TrackerOptions};
 
 /// Steps timed per thread count for the report's latency breakdown.
 const LATENCY_FRAMES: usize = 300;
@@ -30,13 +30,12 @@ fn models_fingerprint(bundle: &ModelBundle) -> String {
     sha256_hex(joined.join(",").as_bytes())
 }
 
-/// Every run scores with the learned 3D Siamese PointNet ("3D Siamese" in the paper).
 fn tracker_options(spec: &RunSpec) -> TrackerOptions {
     TrackerOptions {
         search: spec.search,
         candidates: spec.candidates,
         aggregation: spec.aggregation,
-        scorer: ScorerKind::Siamese,
+        scorer: spec.scorer,
     }
 }
 

@@ -20,7 +20,7 @@ use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::kitti::{ClassFilter, ObjectClass};
 use crate::learned::timings::quantile;
-use crate::tracker::{Aggregation, SearchKind};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind};
 
 /// Which trained models a run scores with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,6 +41,13 @@ pub struct RunSpec {
     /// Search centred on the current ground truth (the exhaustive oracle row).
     pub oracle: bool,
     pub models: ModelVariant,
+    /// How candidates are chosen; results saved before this field existed were all 3D Siamese.
+    #[serde(default = "learned_scorer")]
+    pub scorer: ScorerKind,
+}
+
+fn learned_scorer() -> ScorerKind {
+    ScorerKind::Siamese
 }
 
 impl RunSpec {
@@ -51,7 +58,21 @@ impl RunSpec {
             aggregation: Aggregation::All,
             oracle: false,
             models: ModelVariant::Default,
+            scorer: ScorerKind::Siamese,
         }
+    }
+
+    /// The same run with the Chamfer scorer instead of the learned one.
+    pub fn with_chamfer(self) -> Self {
+        RunSpec {
+            scorer: ScorerKind::Chamfer,
+            ..self
+        }
+    }
+
+    /// Whether the run reads the trained graphs at all (Chamfer over a classical search does not).
+    fn uses_models(&self) -> bool {
+        self.search == SearchKind::Rpn || self.scorer == ScorerKind::Siamese
     }
 
     /// A file-name-safe id, e.g. `rpn-16-all`, `exhaustive-147-all-oracle`.
@@ -67,6 +88,9 @@ impl RunSpec {
         }
         if self.models == ModelVariant::NoCompletion {
             id.push_str("-no-completion");
+        }
+        if self.scorer == ScorerKind::Chamfer {
+            id.push_str("-chamfer");
         }
         id
     }
@@ -148,6 +172,20 @@ pub fn aggregation_runs() -> Vec<RunSpec> {
             })
         })
         .collect()
+}
+
+/// Car runs scored by the Chamfer distance (SC3D's classical scorer) on the same frames as the
+/// learned scorer's: KF-147 (SC3D's tracker), RPN top-16 and the exhaustive oracle.
+pub fn chamfer_runs() -> Vec<RunSpec> {
+    let mut oracle = RunSpec::new(SearchKind::Exhaustive, 147);
+    oracle.oracle = true;
+    [
+        RunSpec::new(SearchKind::Kalman, 147),
+        RunSpec::new(SearchKind::Rpn, 16),
+        oracle,
+    ]
+    .map(RunSpec::with_chamfer)
+    .to_vec()
 }
 
 /// RPN top-16 with and without the completion-trained models.
@@ -237,11 +275,15 @@ impl ExperimentContext {
             aggregation: cli_name(&spec.aggregation),
             oracle: spec.oracle,
             best_proposal: true,
+            scorer: cli_name(&spec.scorer),
             ..self.base.clone()
         }
     }
 
     fn sha_of(&self, spec: &RunSpec) -> String {
+        if !spec.uses_models() {
+            return String::new();
+        }
         match spec.models {
             ModelVariant::Default => self.models_sha256.clone(),
             ModelVariant::NoCompletion => self.ablation_sha256.clone().unwrap_or_default(),
@@ -315,7 +357,11 @@ pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, R
     }
     let car = ObjectClass::Car;
     if classes.contains(&car) {
-        for spec in sweep_runs().into_iter().chain(aggregation_runs()) {
+        for spec in sweep_runs()
+            .into_iter()
+            .chain(aggregation_runs())
+            .chain(chamfer_runs())
+        {
             push(car, spec);
         }
         if with_ablation {
@@ -483,6 +529,44 @@ pub fn write_report(
 
     let _ = writeln!(
         md,
+        "\n## Car: learned 3D Siamese vs Chamfer scorer, same frames\n\n\
+         The Chamfer distance to the model shape is SC3D's scorer without a network. \
+         Success / Precision:\n"
+    );
+    let _ = writeln!(
+        md,
+        "| Search | 3D Siamese | Chamfer | Best proposal (Chamfer run) |\n|---|---:|---:|---:|"
+    );
+    for chamfer in chamfer_runs() {
+        let learned = RunSpec {
+            scorer: ScorerKind::Siamese,
+            ..chamfer
+        };
+        let pair = |r: Option<&RunResult>| {
+            r.map_or_else(
+                || "–".to_string(),
+                |r| format!("{} / {}", fmt(r.scores.success), fmt(r.scores.precision)),
+            )
+        };
+        let c = find(results, car, &chamfer);
+        let best = c.map_or_else(
+            || "–".to_string(),
+            |r| {
+                let (s, p) = bp(&r.scores);
+                format!("{} / {}", fmt(s), fmt(p))
+            },
+        );
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {best} |",
+            chamfer.label(),
+            pair(find(results, car, &learned)),
+            pair(c)
+        );
+    }
+
+    let _ = writeln!(
+        md,
         "\n## Car: shape-completion ablation (paper Table 3), RPN top-16\n"
     );
     let _ = writeln!(
@@ -638,6 +722,18 @@ mod tests {
         let without = plan(&classes, false);
         assert_eq!(p.len(), without.len() + 1);
         assert!(plan(&[ObjectClass::Van], true).len() == main_table_runs().len());
+    }
+
+    #[test]
+    fn results_saved_without_a_scorer_read_as_3d_siamese() {
+        let spec = RunSpec::new(SearchKind::Kalman, 147);
+        let mut json = serde_json::to_value(spec).expect("encodes");
+        json.as_object_mut().expect("object").remove("scorer");
+        let back: RunSpec = serde_json::from_value(json).expect("decodes");
+        assert_eq!(back, spec);
+        let chamfer = spec.with_chamfer();
+        assert_ne!(chamfer.id(), spec.id());
+        assert!(!chamfer.uses_models() && chamfer_runs()[1].uses_models());
     }
 
     #[test]

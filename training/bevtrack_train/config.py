@@ -107,6 +107,9 @@ class OptimConfig:
     lambda_comp: float
     plateau_factor: float
     plateau_patience: int
+    lambda_rank: float
+    rank_temperature: float
+    rank_sharpen: float
 
 
 @dataclass(frozen=True)

@@ -43,11 +43,19 @@ def rpn_loss(
 def siamese3d_loss(
     out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], opt: OptimConfig
 ) -> dict[str, torch.Tensor]:
-    """Eq. 2 + Eq. 3: similarity regression and shape completion."""
+    """Eq. 2 + Eq. 3: similarity regression and shape completion, plus the optional ranking term."""
     l_tr = F.mse_loss(out["sim"], batch["sim_target"])
     l_comp = chamfer_sum(out["completion"], batch["model_points"]).mean()
-    total = opt.lambda_tr * l_tr + opt.lambda_comp * l_comp
-    return {"loss": total, "tr": l_tr, "comp": l_comp}
+    l_rank = rank_loss(out["sim"], batch["sim_target"], opt)
+    total = opt.lambda_tr * l_tr + opt.lambda_comp * l_comp + opt.lambda_rank * l_rank
+    return {"loss": total, "tr": l_tr, "comp": l_comp, "rank": l_rank}
+
+
+def rank_loss(sim: torch.Tensor, sim_target: torch.Tensor, opt: OptimConfig) -> torch.Tensor:
+    """Cross-entropy between softmax(sim / T) over a frame's candidates and q ∝ ρ^k, Eq. 2's
+    Gaussian target narrowed √k times: (B, M) → ()."""
+    q = F.softmax(opt.rank_sharpen * sim_target.clamp_min(1e-30).log(), dim=1)
+    return -(q * F.log_softmax(sim / opt.rank_temperature, dim=1)).sum(dim=1).mean()
 
 
 def total_loss(

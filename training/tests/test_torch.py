@@ -12,7 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from bevtrack_train.kitti import Dataset  # noqa: E402
-from bevtrack_train.losses import chamfer_sum, gather_anchors, total_loss  # noqa: E402
+from bevtrack_train.losses import chamfer_sum, gather_anchors, rank_loss, total_loss  # noqa: E402
 from bevtrack_train.model import DoubleSiamese  # noqa: E402
 from bevtrack_train.samples import SampleSource  # noqa: E402
 from bevtrack_train.train import forward, main, to_device  # noqa: E402
@@ -65,7 +65,7 @@ def test_losses_shapes_and_chamfer(config, tiny_root: Path, small_cfg):
     m = DoubleSiamese(small_cfg, 0.25)
     t = to_device(batch, torch.device("cpu"))
     parts = total_loss(forward(m, t), t, config.train.optim("paper"))
-    assert set(parts) == {"loss", "cls", "reg", "tr", "comp"}
+    assert set(parts) == {"loss", "cls", "reg", "tr", "comp", "rank"}
     assert all(v.dim() == 0 and torch.isfinite(v) for v in parts.values())
     parts["loss"].backward()
     assert m.rpn.backbone.features[0].weight.grad is not None
@@ -201,3 +201,17 @@ def test_stage_siamese3d_trains_the_3d_branch_only(tiny_root: Path, tmp_path: Pa
     assert got["meta"]["jitter_candidates"] == 3
     epoch = json.loads((s3d / "epochs.jsonl").read_text().splitlines()[0])
     assert "val_sim_pick_dist_m" in epoch and "val_top16_recall50" not in epoch
+
+
+def test_rank_loss_prefers_the_order_of_the_targets(config):
+    opt = config.train.optim("adam_rank")
+    target = torch.tensor([[1.0, 0.9, 0.1, 1e-12]])
+    right = rank_loss(torch.tensor([[0.9, 0.5, -0.5, -0.9]]), target, opt)
+    swapped = rank_loss(torch.tensor([[0.5, 0.9, -0.5, -0.9]]), target, opt)
+    assert float(right) < float(swapped)
+    # Sharpened targets q ∝ ρ^k: the exact candidate takes most of the mass (1 : 0.9^16 ≈ 0.19)
+    # and the loss is lowest where the prediction equals q.
+    q = torch.softmax(opt.rank_sharpen * target.log(), dim=1)
+    at_q = rank_loss(opt.rank_temperature * q.clamp_min(1e-12).log(), target, opt)
+    assert q[0, 0] > 0.8 and float(at_q) <= float(right) and float(at_q) < float(swapped)
+    assert config.train.optim("adam").lambda_rank == 0.0
