@@ -91,7 +91,8 @@ pub struct Args {
     /// With --experiment: models trained with λcomp = 0, for the completion ablation.
     #[arg(long, value_name = "DIR")]
     pub ablation_models: Option<PathBuf>,
-    /// With --experiment: skip the per-stage latency measurement.
+    /// With --experiment: skip the per-stage latency measurement (the report keeps the last one
+    /// saved for the same models).
     #[arg(long)]
     pub no_latency: bool,
     /// With --server: how long to wait for each server to connect and become ready (seconds).

@@ -193,8 +193,12 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         "experiment plan"
     );
     let latency = match per_class.iter().find(|(c, _)| *c == ObjectClass::Car) {
-        Some((_, car)) if !args.no_latency => latency_breakdown(config, &dataset, &dir, car)?,
-        _ => Vec::new(),
+        Some((_, car)) if !args.no_latency => {
+            let measured = latency_breakdown(config, &dataset, &dir, car)?;
+            ctx.save_latency(&measured)?;
+            measured
+        }
+        _ => ctx.saved_latency().unwrap_or_default(),
     };
     experiment::write_report(&ctx, &results, &latency)?;
     for (i, (class, spec)) in todo.iter().enumerate() {

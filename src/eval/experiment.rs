@@ -302,6 +302,31 @@ impl ExperimentContext {
         current.then_some(r)
     }
 
+    fn latency_path(&self) -> PathBuf {
+        self.out.join("runs").join("latency.json")
+    }
+
+    /// The stage timings last measured for the current default models, if any.
+    pub fn saved_latency(&self) -> Option<Vec<LatencyBreakdown>> {
+        let text = std::fs::read_to_string(self.latency_path()).ok()?;
+        let saved: SavedLatency = serde_json::from_str(&text).ok()?;
+        (saved.models_sha256 == self.models_sha256).then_some(saved.breakdown)
+    }
+
+    pub fn save_latency(&self, breakdown: &[LatencyBreakdown]) -> Result<()> {
+        let path = self.latency_path();
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        let saved = SavedLatency {
+            models_sha256: self.models_sha256.clone(),
+            breakdown: breakdown.to_vec(),
+        };
+        let text = serde_json::to_string_pretty(&saved)
+            .map_err(|e| Error::invalid_file(&path, format!("cannot encode the timings: {e}")))?;
+        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))
+    }
+
     /// Summarises the records of a finished run and saves them.
     pub fn save(
         &self,
@@ -371,6 +396,13 @@ pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, R
         }
     }
     plan
+}
+
+/// `runs/latency.json`: the stage timings with the models they were measured on.
+#[derive(Debug, Serialize, Deserialize)]
+struct SavedLatency {
+    models_sha256: String,
+    breakdown: Vec<LatencyBreakdown>,
 }
 
 /// Stage timings of the learned tracker at top-16, for the report's latency table.
@@ -734,6 +766,48 @@ mod tests {
         let chamfer = spec.with_chamfer();
         assert_ne!(chamfer.id(), spec.id());
         assert!(!chamfer.uses_models() && chamfer_runs()[1].uses_models());
+    }
+
+    #[test]
+    fn saved_latency_belongs_to_its_models() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut ctx = ExperimentContext {
+            out: dir.path().to_path_buf(),
+            base: EvalConfig {
+                split: "test".into(),
+                class: String::new(),
+                search: String::new(),
+                scorer: String::new(),
+                candidates: 0,
+                aggregation: String::new(),
+                oracle: false,
+                seed: 0,
+                apply_rect: true,
+                best_proposal: true,
+            },
+            data_fingerprint: "d".into(),
+            models_sha256: "a".into(),
+            ablation_sha256: None,
+            command: String::new(),
+            subset: Vec::new(),
+            threads: 1,
+            max_frames: None,
+        };
+        assert!(ctx.saved_latency().is_none());
+        let measured = vec![LatencyBreakdown {
+            stages: vec![("whole step".into(), 20.0, 30.0, 21.0)],
+            frames: 10,
+            tracklets: 1,
+            intra_threads: 2,
+        }];
+        ctx.save_latency(&measured).expect("saves");
+        let back = ctx.saved_latency().expect("read back");
+        assert_eq!(back[0].stages, measured[0].stages);
+        ctx.models_sha256 = "b".into();
+        assert!(
+            ctx.saved_latency().is_none(),
+            "timings of other models are not reused"
+        );
     }
 
     #[test]
