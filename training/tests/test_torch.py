@@ -61,7 +61,8 @@ def test_losses_shapes_and_chamfer(config, tiny_root: Path, small_cfg):
     assert float(chamfer_sum(a, b)[0]) == pytest.approx(4.0)  # (0, 2, 0) → (0, 0, 0)
     src = SampleSource(Dataset(tiny_root), [0, 1], "Car", small_cfg, progress=False)
     batch = src.batch(1, 0, 0, 2)
-    assert batch["cand_points"].shape == (2, config.rpn.samples_per_frame, 64, 3)
+    m_cand = config.rpn.samples_per_frame + config.train.jitter_candidates
+    assert batch["cand_points"].shape == (2, m_cand, 64, 3)
     m = DoubleSiamese(small_cfg, 0.25)
     t = to_device(batch, torch.device("cpu"))
     parts = total_loss(forward(m, t), t, config.train.optim("paper"))
