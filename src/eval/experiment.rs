@@ -366,8 +366,9 @@ impl ExperimentContext {
     }
 }
 
-/// Every run of the experiment, each once, in the order they are computed: the Car main table
-/// first (the paper's headline), then the other classes, the sweep, aggregation and ablation.
+/// Every run of the experiment, each once, in the order they are computed: the Car headline
+/// first (main table, the Chamfer comparison, the completion ablation), then the other classes'
+/// main tables, then the Car sweep and aggregation tables.
 pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, RunSpec)> {
     let mut plan: Vec<(ObjectClass, RunSpec)> = Vec::new();
     let mut push = |class: ObjectClass, spec: RunSpec| {
@@ -375,24 +376,26 @@ pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, R
             plan.push((class, spec));
         }
     };
-    for &class in classes {
-        for spec in main_table_runs() {
-            push(class, spec);
-        }
-    }
     let car = ObjectClass::Car;
-    if classes.contains(&car) {
-        for spec in sweep_runs()
-            .into_iter()
-            .chain(aggregation_runs())
-            .chain(chamfer_runs())
-        {
+    let has_car = classes.contains(&car);
+    if has_car {
+        for spec in main_table_runs().into_iter().chain(chamfer_runs()) {
             push(car, spec);
         }
         if with_ablation {
             for spec in ablation_runs() {
                 push(car, spec);
             }
+        }
+    }
+    for &class in classes {
+        for spec in main_table_runs() {
+            push(class, spec);
+        }
+    }
+    if has_car {
+        for spec in sweep_runs().into_iter().chain(aggregation_runs()) {
+            push(car, spec);
         }
     }
     plan
