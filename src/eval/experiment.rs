@@ -423,6 +423,14 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or_else(|| "–".to_string(), |v| format!("{v:.1}"))
 }
 
+/// "Success / Precision" of a run's own picks, "–" where the run is missing.
+fn own_pair(r: Option<&RunResult>) -> String {
+    r.map_or_else(
+        || "–".to_string(),
+        |r| format!("{} / {}", fmt(r.scores.success), fmt(r.scores.precision)),
+    )
+}
+
 fn bp(s: &ClassSummary) -> (Option<f64>, Option<f64>) {
     s.best_proposal
         .as_ref()
@@ -553,10 +561,7 @@ pub fn write_report(
                     aggregation: a,
                     ..RunSpec::new(SearchKind::Rpn, c)
                 };
-                find(results, car, &spec).map_or_else(
-                    || "–".to_string(),
-                    |r| format!("{} / {}", fmt(r.scores.success), fmt(r.scores.precision)),
-                )
+                own_pair(find(results, car, &spec))
             })
             .collect();
         let _ = writeln!(md, "| {} | {} |", cli_name(&a), cells.join(" | "));
@@ -577,12 +582,6 @@ pub fn write_report(
             scorer: ScorerKind::Siamese,
             ..chamfer
         };
-        let pair = |r: Option<&RunResult>| {
-            r.map_or_else(
-                || "–".to_string(),
-                |r| format!("{} / {}", fmt(r.scores.success), fmt(r.scores.precision)),
-            )
-        };
         let c = find(results, car, &chamfer);
         let best = c.map_or_else(
             || "–".to_string(),
@@ -595,8 +594,8 @@ pub fn write_report(
             md,
             "| {} | {} | {} | {best} |",
             chamfer.label(),
-            pair(find(results, car, &learned)),
-            pair(c)
+            own_pair(find(results, car, &learned)),
+            own_pair(c)
         );
     }
 
