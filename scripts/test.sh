@@ -5,6 +5,8 @@
 # tests (numpy-only here: the torch tests skip unless torch is installed in .venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# One build from scratch: incremental caches would only add ~1 GB to target/.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 
 echo "== ONNX Runtime library (PyPI wheel)"
 bash scripts/fetch-ort.sh
