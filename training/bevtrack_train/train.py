@@ -3,12 +3,17 @@
     python -m bevtrack_train.train --data DIR --out runs/NAME [--config-name adam] [--width 0.5]
         [--max-steps N] [--resume] [--device auto|cpu|cuda]
     python -m bevtrack_train.train --stage siamese3d --init runs/A/best.pt --data DIR --out runs/B
+    python -m bevtrack_train.train --stage rpn --init runs/B/best.pt --data DIR --out runs/C
 
 `--stage siamese3d` trains the 3D Siamese branch alone, on a fresh seeded initialisation, keeping
 the BEV RPN of `--init`. Φ2D and Φ3D share no weights, Eq. 4 is a sum of per-branch terms and
 Adam's update of a weight only sees that weight's gradient, so this is the joint run's 3D branch
 (same samples, same steps) without rasters or AlexNet. It is how 3D-branch variants (the λcomp
 ablation, candidate sampling) are compared on one RPN.
+
+`--stage rpn` goes on training the BEV RPN of `--init` (Φ2D and the RPN head, from its weights)
+and keeps its 3D Siamese branch bit-equal: a longer RPN schedule without the 3D branch's cost.
+It draws its batches from a stream of its own, so it does not repeat the samples `--init` saw.
 
 Batches are pure functions of (seed, stream, index), so a resumed run draws what the
 uninterrupted one would have. Checkpoints: OUT/last.pt (every --checkpoint-every steps and each
@@ -33,7 +38,7 @@ from .anchors import decode, rank_proposals
 from .config import Config, OptimConfig, load_config
 from .geometry import bev_iou_many
 from .kitti import Dataset
-from .losses import siamese3d_loss, total_loss
+from .losses import rpn_loss, siamese3d_loss, total_loss
 from .model import DoubleSiamese
 from .samples import SampleSource
 
@@ -42,15 +47,19 @@ def to_device(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, t
     return {k: torch.from_numpy(v).to(device) for k, v in batch.items() if v.dtype != np.float64}
 
 
-STAGES = ("joint", "siamese3d")
+STAGES = ("joint", "siamese3d", "rpn")
+# Sample streams: a joint or siamese3d run trains on stream 0; the RPN continuation on a fresh one.
+TRAIN_STREAM = {"joint": 0, "siamese3d": 0, "rpn": 2}
+VAL_STREAM = 1
 
 
 def forward(
     model: DoubleSiamese, t: dict[str, torch.Tensor], stage: str = "joint"
 ) -> dict[str, torch.Tensor]:
-    sim, completion = model.siamese3d(t["cand_points"], t["model_points"])
-    out = {"sim": sim, "completion": completion}
-    if stage == "joint":
+    out: dict[str, torch.Tensor] = {}
+    if stage != "rpn":
+        out["sim"], out["completion"] = model.siamese3d(t["cand_points"], t["model_points"])
+    if stage != "siamese3d":
         out["cls"], out["reg"] = model.rpn(t["model_bev"], t["search_bev"])
     return out
 
@@ -58,7 +67,8 @@ def forward(
 def stage_loss(
     out: dict[str, torch.Tensor], t: dict[str, torch.Tensor], opt: OptimConfig, stage: str
 ) -> dict[str, torch.Tensor]:
-    return total_loss(out, t, opt) if stage == "joint" else siamese3d_loss(out, t, opt)
+    losses = {"joint": total_loss, "siamese3d": siamese3d_loss, "rpn": rpn_loss}
+    return losses[stage](out, t, opt)
 
 
 def selection_metrics(
@@ -121,12 +131,13 @@ def evaluate(
     acc: dict[str, list[float]] = {}
     with torch.no_grad():
         for i in range(steps):
-            batch = src.batch(seed, 1, i, cfg.train.batch_size)
+            batch = src.batch(seed, VAL_STREAM, i, cfg.train.batch_size)
             t = to_device(batch, device)
             out = forward(model, t, stage)
             parts = {k: float(v) for k, v in stage_loss(out, t, opt, stage).items()}
-            parts |= selection_metrics(out, batch)
-            if stage == "joint":
+            if stage != "rpn":
+                parts |= selection_metrics(out, batch)
+            if stage != "siamese3d":
                 parts |= proposal_metrics(out, batch, cfg, src)
             for k, v in parts.items():
                 acc.setdefault(k, []).append(v)
@@ -165,8 +176,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--stage", choices=STAGES, default="joint", help="what to train")
     ap.add_argument(
-        "--init", type=Path, default=None, help="checkpoint whose RPN stage siamese3d keeps"
+        "--init",
+        type=Path,
+        default=None,
+        help="checkpoint whose RPN stage siamese3d keeps, or whose RPN stage rpn trains on",
     )
+    ap.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
     ap.add_argument(
         "--jitter-candidates", type=int, default=None, help="override [train] jitter_candidates"
     )
@@ -179,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(a.config)
     tc = cfg.train
     opt = tc.optim(a.config_name)
+    if a.lr is not None:
+        opt = replace(opt, lr=a.lr)
     width = a.width if a.width is not None else tc.width
     batch_size = a.batch_size or tc.batch_size
     epochs = a.epochs or tc.epochs
@@ -190,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, target_sigma=a.target_sigma))
     if a.jitter_candidates is not None:
         cfg = replace(cfg, train=replace(cfg.train, jitter_candidates=a.jitter_candidates))
-    if (a.stage == "siamese3d") != (a.init is not None):
-        ap.error("--init goes with --stage siamese3d (the RPN it keeps), and only with it")
+    if (a.stage != "joint") != (a.init is not None):
+        ap.error("--init goes with --stage siamese3d or rpn (the checkpoint they build on), only")
     device = torch.device(
         "cuda"
         if a.device == "auto" and torch.cuda.is_available()
@@ -202,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     random.seed(seed)
 
     ds = Dataset(a.data, apply_rect=tc.apply_rect)
-    rasters = a.stage == "joint"
+    rasters = a.stage != "siamese3d"
     train_src = SampleSource(
         ds, cfg.splits.scenes(a.train_split, ds.scenes), a.cls, cfg, not a.no_progress, rasters
     )
@@ -220,11 +237,15 @@ def main(argv: list[str] | None = None) -> int:
         width = init_meta["width"]
     model = DoubleSiamese(cfg, width).to(device)
     trained: torch.nn.Module = model
-    if init_meta is not None:
+    if a.stage == "siamese3d":
         rpn = {k[4:]: v for k, v in init["model"].items() if k.startswith("rpn.")}
         model.rpn.load_state_dict(rpn)
         model.rpn.requires_grad_(False)
         trained = model.siamese3d
+    elif a.stage == "rpn":
+        model.load_state_dict(init["model"])
+        model.siamese3d.requires_grad_(False)
+        trained = model.rpn
     optimizer = make_optimizer(trained, opt)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, factor=opt.plateau_factor, patience=opt.plateau_patience
@@ -252,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         "device": str(device),
         "train_frames": len(train_src),
         "stage": a.stage,
-        "rpn_from": None if a.init is None else {"checkpoint": str(a.init), "meta": init_meta},
+        "init_from": None if a.init is None else {"checkpoint": str(a.init), "meta": init_meta},
+        "lr": opt.lr,
         "jitter_candidates": cfg.train.jitter_candidates,
         "jitter_std": list(cfg.train.jitter_std),
         "target_sigma": cfg.siamese3d.target_sigma,
@@ -280,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     ):
         while step < stop:
             t0 = time.perf_counter()
-            batch = train_src.batch(seed, 0, step, batch_size)
+            batch = train_src.batch(seed, TRAIN_STREAM[a.stage], step, batch_size)
             t1 = time.perf_counter()
             tb = to_device(batch, device)
             parts = stage_loss(forward(model, tb, a.stage), tb, opt, a.stage)

@@ -216,3 +216,25 @@ def test_rank_loss_prefers_the_order_of_the_targets(config):
     at_q = rank_loss(opt.rank_temperature * q.clamp_min(1e-12).log(), target, opt)
     assert q[0, 0] > 0.8 and float(at_q) <= float(right) and float(at_q) < float(swapped)
     assert config.train.optim("adam").lambda_rank == 0.0
+
+
+def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_path: Path):
+    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
+    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
+    joint = tmp_path / "joint"
+    assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    with pytest.raises(SystemExit):
+        main([*common, "--out", str(tmp_path / "bad"), "--stage", "rpn"])
+    cont = tmp_path / "rpn"
+    args = [*common, "--out", str(cont), "--stage", "rpn", "--init", str(joint / "best.pt")]
+    assert main([*args, "--max-steps", "2", "--lr", "5e-4"]) == 0
+    init = torch.load(joint / "best.pt", weights_only=False)["model"]
+    got = torch.load(cont / "last.pt", weights_only=False)
+    rpn = [k for k in init if k.startswith("rpn.") and init[k].dtype.is_floating_point]
+    s3 = [k for k in init if k.startswith("siamese3d.")]
+    assert s3 and all(torch.equal(init[k], got["model"][k]) for k in s3)
+    assert any(not torch.equal(init[k], got["model"][k]) for k in rpn)
+    assert got["meta"]["stage"] == "rpn" and got["meta"]["lr"] == 5e-4
+    assert got["meta"]["init_from"]["meta"]["stage"] == "joint"
+    epoch = json.loads((cont / "epochs.jsonl").read_text().splitlines()[0])
+    assert "val_top16_recall50" in epoch and "val_sim_pick_dist_m" not in epoch
