@@ -15,6 +15,10 @@ ablation, candidate sampling) are compared on one RPN.
 and keeps its 3D Siamese branch bit-equal: a longer RPN schedule without the 3D branch's cost.
 It draws its batches from a stream of its own, so it does not repeat the samples `--init` saw.
 
+`--evaluate-only --init CKPT` trains nothing: it scores the checkpoint on the validation batches
+(the stage picks which branches) and writes OUT/eval.json, e.g. a 3D branch's pick error on
+candidates it was not trained with (`--stage siamese3d --jitter-candidates 16`).
+
 Batches are pure functions of (seed, stream, index), so a resumed run draws what the
 uninterrupted one would have. Checkpoints: OUT/last.pt (every --checkpoint-every steps and each
 epoch) and OUT/best.pt (lowest validation loss). Logs: OUT/steps.jsonl, OUT/epochs.jsonl.
@@ -145,6 +149,36 @@ def evaluate(
     return {k: float(np.mean(v)) for k, v in acc.items()}
 
 
+def evaluate_only(
+    a: argparse.Namespace,
+    model: DoubleSiamese,
+    val_src: SampleSource | None,
+    cfg: Config,
+    opt: OptimConfig,
+    device: torch.device,
+    val_steps: int,
+    seed: int,
+) -> int:
+    if val_src is None:
+        raise SystemExit(
+            f"--evaluate-only: no validation scenes of split '{a.val_split}' in {a.data}"
+        )
+    val = evaluate(model, val_src, cfg, opt, device, val_steps, seed, a.stage)
+    report = {
+        "checkpoint": str(a.init),
+        "stage": a.stage,
+        "config_name": opt.name,
+        "val_steps": val_steps,
+        "jitter_candidates": cfg.train.jitter_candidates,
+        "target_sigma": cfg.siamese3d.target_sigma,
+        **{f"val_{k}": v for k, v in val.items()},
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "eval.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report))
+    return 0
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
@@ -183,6 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
     ap.add_argument(
+        "--evaluate-only",
+        action="store_true",
+        help="score --init on the validation batches into OUT/eval.json; no training",
+    )
+    ap.add_argument(
         "--jitter-candidates", type=int, default=None, help="override [train] jitter_candidates"
     )
     ap.add_argument(
@@ -207,8 +246,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, target_sigma=a.target_sigma))
     if a.jitter_candidates is not None:
         cfg = replace(cfg, train=replace(cfg.train, jitter_candidates=a.jitter_candidates))
-    if (a.stage != "joint") != (a.init is not None):
-        ap.error("--init goes with --stage siamese3d or rpn (the checkpoint they build on), only")
+    if a.init is None and (a.stage != "joint" or a.evaluate_only):
+        ap.error("--stage siamese3d, --stage rpn and --evaluate-only need --init (a checkpoint)")
+    if a.init is not None and a.stage == "joint" and not a.evaluate_only:
+        ap.error("--init goes with --stage siamese3d or rpn, or with --evaluate-only")
     device = torch.device(
         "cuda"
         if a.device == "auto" and torch.cuda.is_available()
@@ -237,6 +278,9 @@ def main(argv: list[str] | None = None) -> int:
         width = init_meta["width"]
     model = DoubleSiamese(cfg, width).to(device)
     trained: torch.nn.Module = model
+    if a.evaluate_only:
+        model.load_state_dict(init["model"])
+        return evaluate_only(a, model, val_src, cfg, opt, device, val_steps, seed)
     if a.stage == "siamese3d":
         rpn = {k[4:]: v for k, v in init["model"].items() if k.startswith("rpn.")}
         model.rpn.load_state_dict(rpn)

@@ -238,3 +238,21 @@ def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_p
     assert got["meta"]["init_from"]["meta"]["stage"] == "joint"
     epoch = json.loads((cont / "epochs.jsonl").read_text().splitlines()[0])
     assert "val_top16_recall50" in epoch and "val_sim_pick_dist_m" not in epoch
+
+
+def test_evaluate_only_scores_a_checkpoint_without_training(tiny_root: Path, tmp_path: Path):
+    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
+    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
+    joint = tmp_path / "joint"
+    assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    with pytest.raises(SystemExit):
+        main([*common, "--out", str(tmp_path / "bad"), "--evaluate-only"])
+    ev = tmp_path / "ev"
+    ckpt = joint / "best.pt"
+    args = [*common, "--out", str(ev), "--evaluate-only", "--init", str(ckpt)]
+    assert main(args) == 0
+    report = json.loads((ev / "eval.json").read_text())
+    trained = json.loads((joint / "epochs.jsonl").read_text().splitlines()[0])
+    # The same validation batches as the training run's own epoch-end evaluation.
+    assert report["val_loss"] == pytest.approx(trained["val_loss"], rel=1e-5)
+    assert not (ev / "last.pt").exists()
