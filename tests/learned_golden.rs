@@ -57,6 +57,9 @@ struct ProposalCase {
     length: f64,
     width: f64,
     window_influence: f64,
+    /// Absent from cases exported before NMS (which had none).
+    #[serde(default)]
+    nms_radius_m: f64,
     top: usize,
     indices: Vec<usize>,
     proposals: Vec<[f64; 3]>,
@@ -64,13 +67,26 @@ struct ProposalCase {
 
 #[test]
 fn ranking_and_decoding_match_the_python_proposal_case() {
-    let Some(dir) = models_dir("ranking_and_decoding_match_the_python_proposal_case") else {
+    replay_proposal_case("proposals.json", true);
+}
+
+/// The same search output thinned by NMS at the case's own radius (1 m at export), so the
+/// suppression is checked even while the configuration keeps it off.
+#[test]
+fn nms_matches_the_python_proposal_case() {
+    replay_proposal_case("proposals_nms.json", false);
+}
+
+/// Replays golden/`name` through our ranker; `configured`: the case must use our `[rpn]`
+/// settings (else only its window influence must, and its own NMS radius is applied).
+fn replay_proposal_case(name: &str, configured: bool) {
+    let Some(dir) = models_dir(name) else {
         return;
     };
-    let path = dir.join("golden/proposals.json");
+    let path = dir.join("golden").join(name);
     if !path.is_file() {
         println!(
-            "note: {} has no golden/proposals.json (exported before the proposal case); skipped",
+            "note: {} has no golden/{name} (exported before that case); skipped",
             dir.display()
         );
         return;
@@ -83,20 +99,26 @@ fn ranking_and_decoding_match_the_python_proposal_case() {
         .check_config(&ours)
         .expect("export agrees with our config");
     assert_eq!(case.window_influence, ours.rpn.window_influence);
+    if configured {
+        assert_eq!(case.nms_radius_m, ours.rpn.nms_radius_m);
+    } else {
+        assert!(case.nms_radius_m > 0.0, "{name}: no suppression to check");
+    }
     let cls = read_npy(&dir.join(&case.cls_prob)).expect("cls_prob");
     let reg = read_npy(&dir.join(&case.reg)).expect("reg");
     let a = ours.rpn.anchors();
     let cls_item = &cls.data[case.batch_index * a..(case.batch_index + 1) * a];
     let reg_item = &reg.data[case.batch_index * 2 * a..(case.batch_index + 1) * 2 * a];
-    let ranker = ProposalRanker::new(&ours.rpn, &ours.bev);
+    let mut ranker = ProposalRanker::new(&ours.rpn, &ours.bev);
+    ranker.nms_radius_m = case.nms_radius_m;
     let top = ranker.top(cls_item, reg_item, case.top, case.length, case.width);
     let indices: Vec<usize> = top.iter().map(|(i, _)| *i).collect();
-    assert_eq!(indices, case.indices);
+    assert_eq!(indices, case.indices, "{name}");
     for ((_, got), want) in top.iter().zip(&case.proposals) {
         for k in 0..3 {
             assert!(
                 (got[k] - want[k]).abs() <= 1e-5,
-                "{got:?} vs {want:?} (Python)"
+                "{name}: {got:?} vs {want:?} (Python)"
             );
         }
     }

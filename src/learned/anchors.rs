@@ -121,6 +121,7 @@ pub struct ProposalRanker {
     pub anchors: Anchors,
     pub window: Vec<f64>,
     pub window_influence: f64,
+    pub nms_radius_m: f64,
 }
 
 impl ProposalRanker {
@@ -129,11 +130,14 @@ impl ProposalRanker {
             anchors: make_anchors(rpn, bev),
             window: cosine_window(rpn),
             window_influence: rpn.window_influence,
+            nms_radius_m: rpn.nms_radius_m,
         }
     }
 
     /// The top `count` anchors of one score map (cls_prob (K, S, S), reg (2K, S, S), row-major)
-    /// with their decoded canonical (x, y, yaw) for a box of `length` × `width`, best first.
+    /// with their decoded canonical (x, y, yaw) for a box of `length` × `width`, best first,
+    /// skipping any whose centre lies within `nms_radius_m` of a better kept one (the mirror of
+    /// `anchors.top_proposals` in Python).
     pub fn top(
         &self,
         cls_prob: &[f32],
@@ -142,11 +146,23 @@ impl ProposalRanker {
         length: f64,
         width: f64,
     ) -> Vec<(usize, [f64; 3])> {
-        rank(cls_prob, &self.window, self.window_influence)
-            .into_iter()
-            .take(count)
-            .map(|a| (a, self.anchors.decode(reg, a, length, width)))
-            .collect()
+        let r2 = self.nms_radius_m * self.nms_radius_m;
+        let mut kept: Vec<(usize, [f64; 3])> = Vec::with_capacity(count);
+        for a in rank(cls_prob, &self.window, self.window_influence) {
+            if kept.len() == count {
+                break;
+            }
+            let p = self.anchors.decode(reg, a, length, width);
+            let suppressed = r2 > 0.0
+                && kept.iter().any(|(_, q)| {
+                    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+                    dx * dx + dy * dy <= r2
+                });
+            if !suppressed {
+                kept.push((a, p));
+            }
+        }
+        kept
     }
 }
 
@@ -217,6 +233,36 @@ mod tests {
         assert!((w[(s / 2) * s + s / 2] - 1.0).abs() < 1e-12);
         assert_eq!(w[3 * s + 4], w[s * s + 3 * s + 4]);
         assert!((w[3 * s + 4] - h[3] * h[4]).abs() < 1e-15);
+    }
+
+    #[test]
+    fn nms_keeps_proposals_apart_and_reaches_the_count() {
+        let (mut rpn, bev) = configs();
+        rpn.window_influence = 0.0;
+        let s = rpn.score_size;
+        let s2 = s * s;
+        let mut cls = vec![0.1f32; rpn.anchors()];
+        let centre = (s / 2) * s + s / 2;
+        for k in 0..rpn.anchor_count {
+            cls[k * s2 + centre] = 0.9 - 0.01 * k as f32;
+        }
+        let far = 2 * s + 2;
+        cls[far] = 0.5;
+        let reg = vec![0.0f32; 2 * rpn.anchors()];
+        let plain = ProposalRanker::new(&rpn, &bev);
+        let top = plain.top(&cls, &reg, 5, 4.0, 1.6);
+        // Without suppression the top 5 are one place at its five angles.
+        assert!(top.iter().all(|(a, _)| a % s2 == centre));
+        rpn.nms_radius_m = 1.0;
+        let nms = ProposalRanker::new(&rpn, &bev);
+        let top = nms.top(&cls, &reg, 16, 4.0, 1.6);
+        assert_eq!(top.len(), 16);
+        assert_eq!((top[0].0, top[1].0), (centre, far));
+        for (i, (_, p)) in top.iter().enumerate() {
+            for (_, q) in &top[..i] {
+                assert!((p[0] - q[0]).hypot(p[1] - q[1]) > 1.0, "{p:?} near {q:?}");
+            }
+        }
     }
 
     #[test]

@@ -16,6 +16,8 @@ pub struct RpnConfig {
     pub anchor_yaw_half_range_deg: f64,
     pub window_influence: f64,
     pub candidates: usize,
+    /// Greedy NMS radius over the decoded proposal centres (m); 0 keeps the plain top C.
+    pub nms_radius_m: f64,
 }
 
 impl RpnConfig {
@@ -84,6 +86,9 @@ impl LearnedConfig {
         }
         if !(0.0..=1.0).contains(&rpn.window_influence) {
             return Err(bad("[rpn]", "window_influence must be in [0, 1]"));
+        }
+        if !(rpn.nms_radius_m >= 0.0 && rpn.nms_radius_m.is_finite()) {
+            return Err(bad("[rpn]", "nms_radius_m must be a finite number ≥ 0"));
         }
         if siamese3d.points == 0 || siamese3d.encoder_widths.is_empty() {
             return Err(bad(

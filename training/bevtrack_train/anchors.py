@@ -107,6 +107,35 @@ def cosine_window(rpn: RpnConfig) -> F64:
     return np.tile(np.outer(h, h).ravel(), rpn.anchor_count)
 
 
+def top_proposals(
+    cls_prob: npt.NDArray[np.floating],
+    reg: npt.NDArray[np.floating],
+    anchors: Anchors,
+    rpn: RpnConfig,
+    length: float,
+    width: float,
+    count: int,
+) -> tuple[npt.NDArray[np.int64], F64]:
+    """The inference-time proposals: anchors by windowed score, decoded, greedily thinned so no
+    kept centre lies within rpn.nms_radius_m of a better one, the first `count` → (indices (C,),
+    canonical (x, y, yaw) (C, 3)). Mirrored by `ProposalRanker::top` in Rust."""
+    order = rank_proposals(cls_prob, rpn)
+    decoded = decode(anchors, reg, length, width)
+    r2 = rpn.nms_radius_m * rpn.nms_radius_m
+    kept: list[int] = []
+    for a in order:
+        if len(kept) == count:
+            break
+        if r2 > 0.0 and kept:
+            dx = decoded[kept, 0] - decoded[a, 0]
+            dy = decoded[kept, 1] - decoded[a, 1]
+            if np.any(dx * dx + dy * dy <= r2):
+                continue
+        kept.append(int(a))
+    index = np.array(kept, dtype=np.int64)
+    return index, decoded[index]
+
+
 def rank_proposals(cls_prob: npt.NDArray[np.floating], rpn: RpnConfig) -> npt.NDArray[np.int64]:
     """Anchor indices by windowed score, best first. cls_prob: (K, S, S) probabilities."""
     w = rpn.window_influence

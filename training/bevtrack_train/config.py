@@ -76,6 +76,7 @@ class RpnConfig:
     positive_iou: float
     window_influence: float
     candidates: int
+    nms_radius_m: float
 
     def anchor_yaws_rad(self) -> list[float]:
         k = self.anchor_count

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .anchors import decode, make_anchors, rank_proposals
+from .anchors import make_anchors, top_proposals
 from .bev import model_bev, search_bev, to_canonical
 from .config import Config, load_config
 from .geometry import Box
@@ -151,6 +151,8 @@ def bev_cases(cfg: Config, rng: np.random.Generator) -> list[dict[str, Any]]:
 
 # The tracked box size of the proposal case (a typical KITTI car, l × w in m).
 PROPOSAL_CASE_SIZE = (3.9, 1.6)
+# The suppression radius of golden/proposals_nms.json.
+NMS_CASE_RADIUS_M = 1.0
 
 
 def proposal_case(cls_prob: np.ndarray, reg: np.ndarray, cfg: Config, top: int) -> dict[str, Any]:
@@ -158,12 +160,13 @@ def proposal_case(cls_prob: np.ndarray, reg: np.ndarray, cfg: Config, top: int) 
     score (best first) and their decoded canonical (x, y, yaw), for a box of PROPOSAL_CASE_SIZE.
     cls_prob (K, S, S), reg (2K, S, S) of batch item 0 of the golden search graph outputs."""
     length, width = PROPOSAL_CASE_SIZE
-    order = rank_proposals(cls_prob, cfg.rpn)[:top]
-    decoded = decode(make_anchors(cfg.rpn, cfg.bev), reg, length, width)[order]
+    anchors = make_anchors(cfg.rpn, cfg.bev)
+    order, decoded = top_proposals(cls_prob, reg, anchors, cfg.rpn, length, width, top)
     return {
         "description": "golden/cls_prob.npy[batch_index] and golden/reg.npy[batch_index] "
         "→ top anchor indices a = k·S² + i·S + j ranked by (1 − w)·prob + w·window (stable, "
-        "best first) and their decoded canonical (x, y, yaw) for a box of length × width; "
+        "best first), decoded to canonical (x, y, yaw) for a box of length × width, none within "
+        "nms_radius_m of a better kept centre; "
         "indices equal, values within 1e-5",
         "cls_prob": "golden/cls_prob.npy",
         "reg": "golden/reg.npy",
@@ -171,6 +174,7 @@ def proposal_case(cls_prob: np.ndarray, reg: np.ndarray, cfg: Config, top: int) 
         "length": length,
         "width": width,
         "window_influence": cfg.rpn.window_influence,
+        "nms_radius_m": cfg.rpn.nms_radius_m,
         "top": top,
         "indices": [int(i) for i in order],
         "proposals": [[float(v) for v in row] for row in decoded],
@@ -277,12 +281,14 @@ def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) 
             indent=1,
         )
     )
-    (gdir / "proposals.json").write_text(
-        json.dumps(
-            proposal_case(tensors["cls_prob"][0], tensors["reg"][0], cfg, cfg.rpn.candidates),
-            indent=1,
+    # The configured proposals, and the same output thinned by NMS whatever the configuration
+    # says, so the Rust mirror of the suppression is held to the Python's either way.
+    nms = replace(cfg, rpn=replace(cfg.rpn, nms_radius_m=NMS_CASE_RADIUS_M))
+    for name, case_cfg in (("proposals.json", cfg), ("proposals_nms.json", nms)):
+        case = proposal_case(
+            tensors["cls_prob"][0], tensors["reg"][0], case_cfg, cfg.rpn.candidates
         )
-    )
+        (gdir / name).write_text(json.dumps(case, indent=1))
     manifest["ort_vs_torch_max_abs_diff"] = ort_check(out, manifest, tensors)
     manifest["config"] = cfg.snapshot()
     # Overrides of the run (e.g. --points) live in the dataclasses, not in the TOML text.

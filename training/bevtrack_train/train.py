@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .anchors import decode, rank_proposals
+from .anchors import top_proposals
 from .config import Config, OptimConfig, load_config
 from .geometry import bev_iou_many
 from .kitti import Dataset
@@ -107,8 +107,7 @@ def proposal_metrics(
     for b in range(prob.shape[0]):
         length, width = batch["size_lw"][b]
         gx, gy, gyaw = batch["gt_local"][b]
-        order = rank_proposals(prob[b], cfg.rpn)[:c]
-        props = decode(src.anchors, reg[b], length, width)[order]
+        _, props = top_proposals(prob[b], reg[b], src.anchors, cfg.rpn, length, width, c)
         dist = np.hypot(props[:, 0] - gx, props[:, 1] - gy)
         iou = bev_iou_many(props[:, 0], props[:, 1], props[:, 2], length, width, (gx, gy, gyaw))
         d1.append(dist[0])

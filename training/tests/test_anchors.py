@@ -11,6 +11,7 @@ from bevtrack_train.anchors import (
     make_anchors,
     rank_proposals,
     sample_anchors,
+    top_proposals,
 )
 
 
@@ -63,3 +64,22 @@ def test_decode_and_window_ranking(config):
     assert w.argmax() == 8 * 17 + 8
     flat = np.full((rpn.anchor_count, rpn.score_size, rpn.score_size), 0.5)
     assert rank_proposals(flat, rpn)[0] % (17 * 17) == 8 * 17 + 8
+
+
+def test_nms_keeps_proposals_apart_and_reaches_the_count(config):
+    from dataclasses import replace
+
+    rpn = replace(config.rpn, window_influence=0.0)
+    k, s = rpn.anchor_count, rpn.score_size
+    cls = np.full((k, s, s), 0.1, dtype=np.float32)
+    cls[:, s // 2, s // 2] = 0.9 - 0.01 * np.arange(k)
+    cls[0, 2, 2] = 0.5
+    reg = np.zeros((2 * k, s, s), dtype=np.float32)
+    a = make_anchors(rpn, config.bev)
+    centre, far = (s // 2) * s + s // 2, 2 * s + 2
+    plain, _ = top_proposals(cls, reg, a, replace(rpn, nms_radius_m=0.0), 4.0, 1.6, 5)
+    assert all(i % (s * s) == centre for i in plain)
+    idx, props = top_proposals(cls, reg, a, replace(rpn, nms_radius_m=1.0), 4.0, 1.6, 16)
+    assert len(idx) == 16 and (idx[0], idx[1]) == (centre, far)
+    d = np.hypot(props[:, None, 0] - props[None, :, 0], props[:, None, 1] - props[None, :, 1])
+    assert d[~np.eye(16, dtype=bool)].min() > 1.0
