@@ -340,6 +340,28 @@ def dataset_fingerprint(root: Path, scenes: list[int]) -> str:
     return h.hexdigest()
 
 
+def take_siamese3d(model: DoubleSiamese, path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """Loads the 3D Siamese branch of checkpoint `path` into `model` (Φ2D and Φ3D share no
+    weights); its provenance for the manifest."""
+    st = torch.load(path, map_location="cpu", weights_only=False)
+    theirs = st["meta"]
+    if theirs.get("points") != meta.get("points"):
+        raise SystemExit(
+            f"{path}: trained with {theirs.get('points')} points per shape, the checkpoint "
+            f"with {meta.get('points')}"
+        )
+    branch = {
+        k[len("siamese3d.") :]: v for k, v in st["model"].items() if k.startswith("siamese3d.")
+    }
+    model.siamese3d.load_state_dict(branch)
+    return {
+        "checkpoint": str(path),
+        "step": st["step"],
+        "meta": theirs,
+        "validation": st.get("val"),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -350,6 +372,13 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=None,
         help="export a seeded untrained model (pipeline checks)",
+    )
+    ap.add_argument(
+        "--siamese3d-from",
+        type=Path,
+        default=None,
+        help="take the 3D Siamese branch from this checkpoint instead (e.g. an ablation's "
+        "PointNet beside --checkpoint's RPN)",
     )
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--out", type=Path, required=True)
@@ -364,8 +393,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         model = DoubleSiamese(cfg, meta["width"])
         model.load_state_dict(st["model"])
+        if a.siamese3d_from is not None:
+            extra["siamese3d_from"] = take_siamese3d(model, a.siamese3d_from, meta)
         root = Path(meta["data"])
-        extra = {
+        extra |= {
             "training": meta,
             "step": st["step"],
             "validation": st.get("val"),
@@ -379,6 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         extra = {"training": None, "note": "untrained: pipeline check only"}
     else:
         ap.error("give --checkpoint or --untrained-width")
+    if a.siamese3d_from is not None and a.checkpoint is None:
+        ap.error("--siamese3d-from goes with --checkpoint")
     m = export(model, cfg, a.out, extra)
     print(
         json.dumps(

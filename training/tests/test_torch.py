@@ -256,3 +256,27 @@ def test_evaluate_only_scores_a_checkpoint_without_training(tiny_root: Path, tmp
     # The same validation batches as the training run's own epoch-end evaluation.
     assert report["val_loss"] == pytest.approx(trained["val_loss"], rel=1e-5)
     assert not (ev / "last.pt").exists()
+
+
+def test_export_takes_the_3d_branch_of_another_checkpoint(tiny_root: Path, tmp_path: Path):
+    pytest.importorskip("onnx")
+    from bevtrack_train.export import main as export_main
+
+    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
+    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress", "--max-steps", "2"]
+    joint, s3d = tmp_path / "joint", tmp_path / "s3d"
+    assert main([*common, "--out", str(joint), "--width", "0.125"]) == 0
+    args = [*common, "--out", str(s3d), "--stage", "siamese3d", "--init", str(joint / "last.pt")]
+    # Other candidates than the joint run's, else its 3D branch would train to the same weights.
+    assert main([*args, "--jitter-candidates", "3"]) == 0
+    # s3d keeps joint's RPN, so joint's RPN + s3d's 3D branch is s3d itself.
+    merged, direct, plain = tmp_path / "merged", tmp_path / "direct", tmp_path / "plain"
+    ckpt = ["--checkpoint", str(joint / "last.pt")]
+    assert export_main([*ckpt, "--siamese3d-from", str(s3d / "last.pt"), "--out", str(merged)]) == 0
+    assert export_main(["--checkpoint", str(s3d / "last.pt"), "--out", str(direct)]) == 0
+    assert export_main([*ckpt, "--out", str(plain)]) == 0
+    graph = "pointnet.onnx"
+    assert (merged / graph).read_bytes() == (direct / graph).read_bytes()
+    assert (merged / graph).read_bytes() != (plain / graph).read_bytes()
+    man = json.loads((merged / "manifest.json").read_text())
+    assert man["siamese3d_from"]["meta"]["stage"] == "siamese3d"
