@@ -30,7 +30,7 @@ from .anchors import make_anchors, top_proposals
 from .bev import model_bev, search_bev, to_canonical
 from .config import Config, load_config
 from .geometry import Box
-from .model import DoubleSiamese
+from .model import DoubleSiamese, branch_state
 from .shapes import crop_canonical
 
 OPSET = 17
@@ -350,10 +350,7 @@ def take_siamese3d(model: DoubleSiamese, path: Path, meta: dict[str, Any]) -> di
             f"{path}: trained with {theirs.get('points')} points per shape, the checkpoint "
             f"with {meta.get('points')}"
         )
-    branch = {
-        k[len("siamese3d.") :]: v for k, v in st["model"].items() if k.startswith("siamese3d.")
-    }
-    model.siamese3d.load_state_dict(branch)
+    model.siamese3d.load_state_dict(branch_state(st["model"], "siamese3d"))
     return {
         "checkpoint": str(path),
         "step": st["step"],

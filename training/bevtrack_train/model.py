@@ -158,6 +158,13 @@ class Siamese3d(nn.Module):
         return sim, self.decoder(zm)
 
 
+def branch_state(state: dict[str, torch.Tensor], branch: str) -> dict[str, torch.Tensor]:
+    """The weights of one branch ("rpn", "siamese3d") of a DoubleSiamese state dict, keyed as
+    the branch module itself names them."""
+    prefix = branch + "."
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+
+
 class DoubleSiamese(nn.Module):
     def __init__(self, cfg: Config, width: float):
         super().__init__()

@@ -43,7 +43,7 @@ from .config import Config, OptimConfig, load_config
 from .geometry import bev_iou_many
 from .kitti import Dataset
 from .losses import rpn_loss, siamese3d_loss, total_loss
-from .model import DoubleSiamese
+from .model import DoubleSiamese, branch_state
 from .samples import SampleSource
 
 
@@ -281,8 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         model.load_state_dict(init["model"])
         return evaluate_only(a, model, val_src, cfg, opt, device, val_steps, seed)
     if a.stage == "siamese3d":
-        rpn = {k[4:]: v for k, v in init["model"].items() if k.startswith("rpn.")}
-        model.rpn.load_state_dict(rpn)
+        model.rpn.load_state_dict(branch_state(init["model"], "rpn"))
         model.rpn.requires_grad_(False)
         trained = model.siamese3d
     elif a.stage == "rpn":

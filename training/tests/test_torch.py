@@ -182,11 +182,18 @@ def test_jittered_candidates_sit_around_the_ground_truth(tiny_root: Path, small_
     assert b["sim_target"][:, n_anchor:].min() > 0.99
 
 
-def test_stage_siamese3d_trains_the_3d_branch_only(tiny_root: Path, tmp_path: Path):
+def tiny_joint_run(tiny_root: Path, tmp_path: Path) -> tuple[list[str], Path]:
+    """The arguments of a tiny run on the synthetic data set, and a 2-step joint run made with
+    them (width 0.125) in tmp_path/joint."""
     common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
     common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
     joint = tmp_path / "joint"
     assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    return common, joint
+
+
+def test_stage_siamese3d_trains_the_3d_branch_only(tiny_root: Path, tmp_path: Path):
+    common, joint = tiny_joint_run(tiny_root, tmp_path)
     with pytest.raises(SystemExit):
         main([*common, "--out", str(tmp_path / "bad"), "--stage", "siamese3d"])
     s3d = tmp_path / "s3d"
@@ -219,10 +226,7 @@ def test_rank_loss_prefers_the_order_of_the_targets(config):
 
 
 def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_path: Path):
-    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
-    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
-    joint = tmp_path / "joint"
-    assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    common, joint = tiny_joint_run(tiny_root, tmp_path)
     with pytest.raises(SystemExit):
         main([*common, "--out", str(tmp_path / "bad"), "--stage", "rpn"])
     cont = tmp_path / "rpn"
@@ -241,10 +245,7 @@ def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_p
 
 
 def test_evaluate_only_scores_a_checkpoint_without_training(tiny_root: Path, tmp_path: Path):
-    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
-    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress"]
-    joint = tmp_path / "joint"
-    assert main([*common, "--out", str(joint), "--width", "0.125", "--max-steps", "2"]) == 0
+    common, joint = tiny_joint_run(tiny_root, tmp_path)
     with pytest.raises(SystemExit):
         main([*common, "--out", str(tmp_path / "bad"), "--evaluate-only"])
     ev = tmp_path / "ev"
@@ -262,11 +263,10 @@ def test_export_takes_the_3d_branch_of_another_checkpoint(tiny_root: Path, tmp_p
     pytest.importorskip("onnx")
     from bevtrack_train.export import main as export_main
 
-    common = ["--data", str(tiny_root), "--points", "32", "--batch-size", "2"]
-    common += ["--steps-per-epoch", "2", "--val-steps", "1", "--no-progress", "--max-steps", "2"]
-    joint, s3d = tmp_path / "joint", tmp_path / "s3d"
-    assert main([*common, "--out", str(joint), "--width", "0.125"]) == 0
+    common, joint = tiny_joint_run(tiny_root, tmp_path)
+    s3d = tmp_path / "s3d"
     args = [*common, "--out", str(s3d), "--stage", "siamese3d", "--init", str(joint / "last.pt")]
+    args += ["--max-steps", "2"]
     # Other candidates than the joint run's, else its 3D branch would train to the same weights.
     assert main([*args, "--jitter-candidates", "3"]) == 0
     # s3d keeps joint's RPN, so joint's RPN + s3d's 3D branch is s3d itself.
