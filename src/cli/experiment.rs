@@ -9,25 +9,25 @@ use anyhow::Context;
 use super::eval::Args;
 use crate::config::Config;
 use crate::eval::experiment::{
-    self, ExperimentContext, LatencyBreakdown, MAIN_CLASSES, ModelVariant, RunSpec,
+    self, ExperimentContext, GraphShas, LatencyBreakdown, MAIN_CLASSES, ModelVariant, RunSpec,
 };
 use crate::eval::{self, EvalConfig, RunOptions, tracklet_seed};
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
 use crate::learned::latency::{load_work, measure};
-use crate::learned::manifest::sha256_hex;
 use crate::learned::{GRAPH_NAMES, ModelBundle, Stage, default_models_dir};
 use crate::tracker::{SearchKind, SingleObjectTracker, TrackerOptions};
 
 /// Steps timed per thread count for the report's latency breakdown.
 const LATENCY_FRAMES: usize = 300;
 
-/// One hash over the sha256 of every graph of a model directory.
-fn models_fingerprint(bundle: &ModelBundle) -> String {
-    let joined: Vec<&str> = GRAPH_NAMES
-        .iter()
-        .map(|g| bundle.sha256(g).unwrap_or(""))
-        .collect();
-    sha256_hex(joined.join(",").as_bytes())
+/// The sha256 of every graph of a model directory.
+fn graph_shas(bundle: &ModelBundle) -> GraphShas {
+    GraphShas(
+        GRAPH_NAMES
+            .iter()
+            .filter_map(|g| Some((g.to_string(), bundle.sha256(g)?.to_string())))
+            .collect(),
+    )
 }
 
 fn tracker_options(spec: &RunSpec) -> TrackerOptions {
@@ -167,8 +167,8 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
             best_proposal: true,
         },
         data_fingerprint: dataset.fingerprint(&scenes)?,
-        models_sha256: models_fingerprint(&models),
-        ablation_sha256: ablation.as_ref().map(models_fingerprint),
+        models: graph_shas(&models),
+        ablation: ablation.as_ref().map(graph_shas),
         command,
         subset: sizes,
         threads: args.threads,

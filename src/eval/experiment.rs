@@ -8,6 +8,7 @@
 //! "best proposal" is, in the same run, the candidate closest to the ground truth on each frame
 //! (what a perfect scorer would pick), which separates proposal quality from selection.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -19,6 +20,8 @@ use super::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
 use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::kitti::{ClassFilter, ObjectClass};
+use crate::learned::manifest::sha256_hex;
+use crate::learned::models::{GRAPH_NAMES, POINTNET, SEARCH, TEMPLATE};
 use crate::learned::timings::quantile;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind};
 
@@ -30,6 +33,27 @@ pub enum ModelVariant {
     Default,
     /// The completion ablation: trained with λcomp = 0.
     NoCompletion,
+}
+
+/// The sha256 of each graph of one model directory. A run is keyed by the graphs it reads only,
+/// so retraining the RPN keeps the Kalman / particle runs, which never call it.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct GraphShas(pub BTreeMap<String, String>);
+
+impl GraphShas {
+    /// One sha256 over the listed graphs' sha256 (a graph the directory lacks counts as "").
+    pub fn fingerprint(&self, graphs: &[&str]) -> String {
+        let joined: Vec<&str> = graphs
+            .iter()
+            .map(|g| self.0.get(*g).map_or("", String::as_str))
+            .collect();
+        sha256_hex(joined.join(",").as_bytes())
+    }
+
+    /// The fingerprint of the whole directory, as the report prints it.
+    pub fn whole(&self) -> String {
+        self.fingerprint(&GRAPH_NAMES)
+    }
 }
 
 /// One evaluation run of the experiment.
@@ -70,9 +94,16 @@ impl RunSpec {
         }
     }
 
-    /// Whether the run reads the trained graphs at all (Chamfer over a classical search does not).
-    fn uses_models(&self) -> bool {
-        self.search == SearchKind::Rpn || self.scorer == ScorerKind::Siamese
+    /// The trained graphs the run reads (none for Chamfer over a classical search).
+    fn graphs(&self) -> Vec<&'static str> {
+        let mut graphs = Vec::new();
+        if self.search == SearchKind::Rpn {
+            graphs.extend([TEMPLATE, SEARCH]);
+        }
+        if self.scorer == ScorerKind::Siamese {
+            graphs.push(POINTNET);
+        }
+        graphs
     }
 
     /// A file-name-safe id, e.g. `rpn-16-all`, `exhaustive-147-all-oracle`.
@@ -250,9 +281,9 @@ pub struct ExperimentContext {
     /// The settings of the runs apart from search / candidates / aggregation / oracle.
     pub base: EvalConfig,
     pub data_fingerprint: String,
-    /// sha256 of the default and the ablation models ("" when absent).
-    pub models_sha256: String,
-    pub ablation_sha256: Option<String>,
+    /// The graphs of the default and of the ablation models.
+    pub models: GraphShas,
+    pub ablation: Option<GraphShas>,
     /// The command line of the job, for the report.
     pub command: String,
     /// Per class: frames evaluated and frames in the split, for the report.
@@ -280,13 +311,19 @@ impl ExperimentContext {
         }
     }
 
+    /// The fingerprint of the graphs `spec` reads, from the model directory it reads them from.
     fn sha_of(&self, spec: &RunSpec) -> String {
-        if !spec.uses_models() {
+        let graphs = spec.graphs();
+        if graphs.is_empty() {
             return String::new();
         }
         match spec.models {
-            ModelVariant::Default => self.models_sha256.clone(),
-            ModelVariant::NoCompletion => self.ablation_sha256.clone().unwrap_or_default(),
+            ModelVariant::Default => self.models.fingerprint(&graphs),
+            ModelVariant::NoCompletion => self
+                .ablation
+                .as_ref()
+                .map(|a| a.fingerprint(&graphs))
+                .unwrap_or_default(),
         }
     }
 
@@ -310,7 +347,7 @@ impl ExperimentContext {
     pub fn saved_latency(&self) -> Option<Vec<LatencyBreakdown>> {
         let text = std::fs::read_to_string(self.latency_path()).ok()?;
         let saved: SavedLatency = serde_json::from_str(&text).ok()?;
-        (saved.models_sha256 == self.models_sha256).then_some(saved.breakdown)
+        (saved.models_sha256 == self.models.whole()).then_some(saved.breakdown)
     }
 
     pub fn save_latency(&self, breakdown: &[LatencyBreakdown]) -> Result<()> {
@@ -319,7 +356,7 @@ impl ExperimentContext {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
         let saved = SavedLatency {
-            models_sha256: self.models_sha256.clone(),
+            models_sha256: self.models.whole(),
             breakdown: breakdown.to_vec(),
         };
         let text = serde_json::to_string_pretty(&saved)
@@ -465,10 +502,10 @@ pub fn write_report(
         },
         ctx.base.seed,
         ctx.data_fingerprint,
-        ctx.models_sha256,
-        ctx.ablation_sha256
+        ctx.models.whole(),
+        ctx.ablation
             .as_ref()
-            .map(|s| format!(", ablation models `{s}`"))
+            .map(|a| format!(", ablation models `{}`", a.whole()))
             .unwrap_or_default()
     );
     let _ = writeln!(md, "| Class | frames evaluated | of | tracklets |");
@@ -767,14 +804,12 @@ mod tests {
         assert_eq!(back, spec);
         let chamfer = spec.with_chamfer();
         assert_ne!(chamfer.id(), spec.id());
-        assert!(!chamfer.uses_models() && chamfer_runs()[1].uses_models());
+        assert!(chamfer.graphs().is_empty() && !chamfer_runs()[1].graphs().is_empty());
     }
 
-    #[test]
-    fn saved_latency_belongs_to_its_models() {
-        let dir = tempfile::tempdir().expect("temp dir");
-        let mut ctx = ExperimentContext {
-            out: dir.path().to_path_buf(),
+    fn context(out: &Path) -> ExperimentContext {
+        ExperimentContext {
+            out: out.to_path_buf(),
             base: EvalConfig {
                 split: "test".into(),
                 class: String::new(),
@@ -788,13 +823,53 @@ mod tests {
                 best_proposal: true,
             },
             data_fingerprint: "d".into(),
-            models_sha256: "a".into(),
-            ablation_sha256: None,
+            models: shas("a"),
+            ablation: None,
             command: String::new(),
             subset: Vec::new(),
             threads: 1,
             max_frames: None,
-        };
+        }
+    }
+
+    fn shas(tag: &str) -> GraphShas {
+        GraphShas(
+            GRAPH_NAMES
+                .iter()
+                .map(|g| (g.to_string(), format!("{tag}-{g}")))
+                .collect(),
+        )
+    }
+
+    #[test]
+    fn runs_are_keyed_by_the_graphs_they_read() {
+        let mut ctx = context(Path::new("unused"));
+        let kalman = RunSpec::new(SearchKind::Kalman, 147);
+        let rpn = RunSpec::new(SearchKind::Rpn, 16);
+        let rpn_chamfer = rpn.with_chamfer();
+        let before: Vec<String> = [kalman, rpn, rpn_chamfer]
+            .iter()
+            .map(|s| ctx.sha_of(s))
+            .collect();
+        // A retrained RPN: new template and search graphs, the same PointNet.
+        for g in [TEMPLATE, SEARCH] {
+            ctx.models.0.insert(g.to_string(), format!("new-{g}"));
+        }
+        assert_eq!(ctx.sha_of(&kalman), before[0]);
+        assert_ne!(ctx.sha_of(&rpn), before[1]);
+        assert_ne!(ctx.sha_of(&rpn_chamfer), before[2]);
+        assert_eq!(ctx.sha_of(&kalman.with_chamfer()), "");
+        ctx.models
+            .0
+            .insert(POINTNET.to_string(), "new-pointnet".into());
+        assert_ne!(ctx.sha_of(&kalman), before[0]);
+        assert_eq!(ctx.models.whole(), ctx.models.fingerprint(&GRAPH_NAMES));
+    }
+
+    #[test]
+    fn saved_latency_belongs_to_its_models() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut ctx = context(dir.path());
         assert!(ctx.saved_latency().is_none());
         let measured = vec![LatencyBreakdown {
             stages: vec![("whole step".into(), 20.0, 30.0, 21.0)],
@@ -805,7 +880,7 @@ mod tests {
         ctx.save_latency(&measured).expect("saves");
         let back = ctx.saved_latency().expect("read back");
         assert_eq!(back[0].stages, measured[0].stages);
-        ctx.models_sha256 = "b".into();
+        ctx.models = shas("b");
         assert!(
             ctx.saved_latency().is_none(),
             "timings of other models are not reused"

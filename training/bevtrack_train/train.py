@@ -57,6 +57,16 @@ TRAIN_STREAM = {"joint": 0, "siamese3d": 0, "rpn": 2}
 VAL_STREAM = 1
 
 
+def chained_stream_offset(init: dict[str, Any], stage: str) -> int:
+    """Where on its stream a run continuing `init` starts: past every batch that the chain of
+    same-stage runs behind `init` drew, so an RPN trained in several `--stage rpn` legs sees each
+    sample of the stream once, as one long run would."""
+    meta = init["meta"]
+    if meta.get("stage") != stage or stage == "joint":
+        return 0
+    return int(meta.get("stream_offset", 0)) + int(init["step"])
+
+
 def forward(
     model: DoubleSiamese, t: dict[str, torch.Tensor], stage: str = "joint"
 ) -> dict[str, torch.Tensor]:
@@ -271,10 +281,12 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     init_meta: dict[str, Any] | None = None
+    stream_offset = 0
     if a.init is not None:
         init = torch.load(a.init, map_location="cpu", weights_only=False)
         init_meta = init["meta"]
         width = init_meta["width"]
+        stream_offset = chained_stream_offset(init, a.stage)
     model = DoubleSiamese(cfg, width).to(device)
     trained: torch.nn.Module = model
     if a.evaluate_only:
@@ -315,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         "device": str(device),
         "train_frames": len(train_src),
         "stage": a.stage,
+        "stream_offset": stream_offset,
         "init_from": None if a.init is None else {"checkpoint": str(a.init), "meta": init_meta},
         "lr": opt.lr,
         "jitter_candidates": cfg.train.jitter_candidates,
@@ -344,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     ):
         while step < stop:
             t0 = time.perf_counter()
-            batch = train_src.batch(seed, TRAIN_STREAM[a.stage], step, batch_size)
+            batch = train_src.batch(seed, TRAIN_STREAM[a.stage], stream_offset + step, batch_size)
             t1 = time.perf_counter()
             tb = to_device(batch, device)
             parts = stage_loss(forward(model, tb, a.stage), tb, opt, a.stage)

@@ -240,8 +240,16 @@ def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_p
     assert any(not torch.equal(init[k], got["model"][k]) for k in rpn)
     assert got["meta"]["stage"] == "rpn" and got["meta"]["lr"] == 5e-4
     assert got["meta"]["init_from"]["meta"]["stage"] == "joint"
+    assert got["meta"]["stream_offset"] == 0
     epoch = json.loads((cont / "epochs.jsonl").read_text().splitlines()[0])
     assert "val_top16_recall50" in epoch and "val_sim_pick_dist_m" not in epoch
+    # A second leg goes on along the stream past the first leg's 2 batches, and a third past both.
+    leg2, leg3 = tmp_path / "rpn2", tmp_path / "rpn3"
+    for prev, leg in ((cont, leg2), (leg2, leg3)):
+        chained = [*common, "--out", str(leg), "--stage", "rpn", "--init", str(prev / "last.pt")]
+        assert main([*chained, "--max-steps", "2"]) == 0
+    assert torch.load(leg2 / "last.pt", weights_only=False)["meta"]["stream_offset"] == 2
+    assert torch.load(leg3 / "last.pt", weights_only=False)["meta"]["stream_offset"] == 4
 
 
 def test_evaluate_only_scores_a_checkpoint_without_training(tiny_root: Path, tmp_path: Path):
