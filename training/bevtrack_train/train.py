@@ -14,6 +14,8 @@ ablation, candidate sampling) are compared on one RPN.
 `--stage rpn` goes on training the BEV RPN of `--init` (Φ2D and the RPN head, from its weights)
 and keeps its 3D Siamese branch bit-equal: a longer RPN schedule without the 3D branch's cost.
 It draws its batches from a stream of its own, so it does not repeat the samples `--init` saw.
+Without `--init` it trains a fresh RPN alone (e.g. another `--width`); its 3D branch stays
+untrained, so export it with `--siamese3d-from` a checkpoint whose 3D branch is trained.
 
 `--evaluate-only --init CKPT` trains nothing: it scores the checkpoint on the validation batches
 (the stage picks which branches) and writes OUT/eval.json, e.g. a 3D branch's pick error on
@@ -255,8 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, target_sigma=a.target_sigma))
     if a.jitter_candidates is not None:
         cfg = replace(cfg, train=replace(cfg.train, jitter_candidates=a.jitter_candidates))
-    if a.init is None and (a.stage != "joint" or a.evaluate_only):
-        ap.error("--stage siamese3d, --stage rpn and --evaluate-only need --init (a checkpoint)")
+    if a.init is None and (a.stage == "siamese3d" or a.evaluate_only):
+        ap.error("--stage siamese3d and --evaluate-only need --init (a checkpoint)")
     if a.init is not None and a.stage == "joint" and not a.evaluate_only:
         ap.error("--init goes with --stage siamese3d or rpn, or with --evaluate-only")
     device = torch.device(
@@ -297,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
         model.rpn.requires_grad_(False)
         trained = model.siamese3d
     elif a.stage == "rpn":
-        model.load_state_dict(init["model"])
+        if a.init is not None:
+            model.load_state_dict(init["model"])
         model.siamese3d.requires_grad_(False)
         trained = model.rpn
     optimizer = make_optimizer(trained, opt)

@@ -227,8 +227,6 @@ def test_rank_loss_prefers_the_order_of_the_targets(config):
 
 def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_path: Path):
     common, joint = tiny_joint_run(tiny_root, tmp_path)
-    with pytest.raises(SystemExit):
-        main([*common, "--out", str(tmp_path / "bad"), "--stage", "rpn"])
     cont = tmp_path / "rpn"
     args = [*common, "--out", str(cont), "--stage", "rpn", "--init", str(joint / "best.pt")]
     assert main([*args, "--max-steps", "2", "--lr", "5e-4"]) == 0
@@ -250,6 +248,20 @@ def test_stage_rpn_trains_the_rpn_and_keeps_the_3d_branch(tiny_root: Path, tmp_p
         assert main([*chained, "--max-steps", "2"]) == 0
     assert torch.load(leg2 / "last.pt", weights_only=False)["meta"]["stream_offset"] == 2
     assert torch.load(leg3 / "last.pt", weights_only=False)["meta"]["stream_offset"] == 4
+
+
+def test_stage_rpn_without_init_trains_a_fresh_rpn_of_any_width(tiny_root: Path, tmp_path: Path):
+    common, joint = tiny_joint_run(tiny_root, tmp_path)
+    fresh = tmp_path / "fresh"
+    args = [*common, "--out", str(fresh), "--stage", "rpn", "--width", "0.25", "--max-steps", "2"]
+    assert main(args) == 0
+    got = torch.load(fresh / "last.pt", weights_only=False)
+    assert got["meta"]["init_from"] is None and got["meta"]["width"] == 0.25
+    assert got["meta"]["stage"] == "rpn" and got["meta"]["stream_offset"] == 0
+    joint_state = torch.load(joint / "last.pt", weights_only=False)["model"]
+    # Another width: the RPN's tensors differ in shape from the width-0.125 joint run's.
+    key = next(k for k in got["model"] if k.startswith("rpn.") and got["model"][k].dim() == 4)
+    assert got["model"][key].shape != joint_state[key].shape
 
 
 def test_evaluate_only_scores_a_checkpoint_without_training(tiny_root: Path, tmp_path: Path):
