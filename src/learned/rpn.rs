@@ -21,6 +21,8 @@ pub struct RpnProposals {
     ranker: ProposalRanker,
     /// The kernels of the last model cloud, keyed by its fingerprint.
     kernels: Option<(u64, Tensor, Tensor)>,
+    /// The anchor probabilities of the last proposals.
+    last_probabilities: Vec<f32>,
     timings: Option<SharedTimings>,
 }
 
@@ -53,6 +55,7 @@ impl RpnProposals {
             ranker: ProposalRanker::new(&config.rpn, &config.bev),
             config: config.clone(),
             kernels: None,
+            last_probabilities: Vec::new(),
             timings,
         }
     }
@@ -140,13 +143,17 @@ impl ProposalGenerator for RpnProposals {
         let (cls, reg) = self.score_map(ctx.frame, ctx.reference, ctx.model)?;
         let t = Instant::now();
         let r = ctx.reference;
-        let boxes = self
-            .ranker
-            .top(&cls, &reg, ctx.count, r.l, r.w)
+        let top = self.ranker.top(&cls, &reg, ctx.count, r.l, r.w);
+        self.last_probabilities = top.iter().map(|&(a, _)| cls[a]).collect();
+        let boxes = top
             .into_iter()
             .map(|(_, [x, y, yaw])| r.offset(x, y, 0.0, yaw))
             .collect();
         record(&self.timings, Stage::Postprocess, t);
         Ok(boxes)
+    }
+
+    fn proposal_scores(&self) -> Option<&[f32]> {
+        Some(&self.last_probabilities)
     }
 }

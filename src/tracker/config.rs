@@ -39,6 +39,8 @@ pub struct TrackerConfig {
     pub chamfer_points: usize,
     /// Chamfer scorer: distance assigned when the candidate or the model is empty.
     pub chamfer_empty_distance_m: f64,
+    /// Selection: weight of the generator's own candidate score added to the scorer's.
+    pub proposal_score_weight: f64,
 }
 
 impl TrackerConfig {
@@ -89,6 +91,7 @@ impl TrackerConfig {
             return Err(bad("score_weight_floor", "must be <= 1"));
         }
         positive("chamfer_empty_distance_m", self.chamfer_empty_distance_m)?;
+        non_negative("proposal_score_weight", self.proposal_score_weight)?;
         for (key, v) in [
             ("shape_points", self.shape_points),
             ("grid_xy_steps", self.grid_xy_steps),

@@ -117,6 +117,11 @@ pub trait ProposalGenerator: Send {
     /// Starts a new tracklet whose first (ground-truth) box is `first`.
     fn reset(&mut self, first: &Box3);
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>>;
+    /// The generator's own score of each candidate of the last `propose`, in its order (the RPN's
+    /// anchor probabilities), for [`TrackerConfig::proposal_score_weight`]; None without one.
+    fn proposal_scores(&self) -> Option<&[f32]> {
+        None
+    }
     /// Feedback after scoring, for samplers that refit on scores (SC3D's Kalman sampler, the
     /// particle filter). `candidates[i]` was scored `scores[i]` (higher is better).
     fn observe(&mut self, _reference: &Box3, _candidates: &[Box3], _scores: &[f32]) {}

@@ -38,6 +38,20 @@ pub struct SingleObjectTracker {
     started: bool,
 }
 
+/// The chosen candidate: the highest `scores[i] + weight × prior[i]`, the first on ties. A prior
+/// that is absent, or does not hold one value per candidate, counts as zero.
+fn select(scores: &[f32], prior: Option<&[f32]>, weight: f64) -> usize {
+    let prior = prior.filter(|p| weight > 0.0 && p.len() == scores.len());
+    let fused = |i: usize| f64::from(scores[i]) + prior.map_or(0.0, |p| weight * f64::from(p[i]));
+    let mut best = 0;
+    for i in 1..scores.len() {
+        if fused(i) > fused(best) {
+            best = i;
+        }
+    }
+    best
+}
+
 /// Independent sub-seeds from one tracklet seed (SplitMix64 finaliser of seed + stream).
 fn derive_seed(seed: u64, stream: u64) -> u64 {
     let mut z = seed.wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -227,12 +241,11 @@ impl SingleObjectTracker {
             )));
         }
 
-        let mut best = 0;
-        for (i, &s) in scores.iter().enumerate() {
-            if s > scores[best] {
-                best = i;
-            }
-        }
+        let best = select(
+            &scores,
+            proposals.proposal_scores(),
+            self.config.proposal_score_weight,
+        );
         let pred = Box3 {
             l: reference.l,
             w: reference.w,
@@ -282,5 +295,38 @@ impl SingleObjectTracker {
 
     pub fn options(&self) -> &TrackerOptions {
         &self.options
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::select;
+
+    #[test]
+    fn selection_adds_the_weighted_proposal_score() {
+        let scores = [0.50, 0.48, 0.10];
+        let rpn = [0.1, 0.9, 1.0];
+        assert_eq!(select(&scores, None, 1.0), 0);
+        assert_eq!(
+            select(&scores, Some(&rpn), 0.0),
+            0,
+            "weight 0 is the paper's rule"
+        );
+        assert_eq!(
+            select(&scores, Some(&rpn), 0.1),
+            1,
+            "0.48 + 0.09 > 0.50 + 0.01"
+        );
+        assert_eq!(select(&scores, Some(&rpn), 10.0), 2, "0.10 + 10 > 0.48 + 9");
+        assert_eq!(
+            select(&scores, Some(&rpn[..2]), 1.0),
+            0,
+            "a prior of the wrong length is ignored"
+        );
+        assert_eq!(
+            select(&[0.2, 0.2], Some(&[0.5, 0.5]), 1.0),
+            0,
+            "first on ties"
+        );
     }
 }
