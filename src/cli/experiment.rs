@@ -14,6 +14,7 @@ use crate::eval::experiment::{
 use crate::eval::{self, EvalConfig, RunOptions, tracklet_seed};
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
 use crate::learned::latency::{load_work, measure};
+use crate::learned::manifest::sha256_hex;
 use crate::learned::{GRAPH_NAMES, ModelBundle, Stage, default_models_dir};
 use crate::tracker::{SearchKind, SingleObjectTracker, TrackerOptions};
 
@@ -28,6 +29,14 @@ fn graph_shas(bundle: &ModelBundle) -> GraphShas {
             .filter_map(|g| Some((g.to_string(), bundle.sha256(g)?.to_string())))
             .collect(),
     )
+}
+
+/// One hash over every setting the tracking step reads, so a saved run whose crop, rasters,
+/// anchors or selection differ from the current configuration is recomputed.
+fn settings_fingerprint(config: &Config) -> anyhow::Result<String> {
+    let sections = (&config.tracker, &config.bev, &config.rpn, &config.siamese3d);
+    let json = serde_json::to_string(&sections).context("cannot encode the tracking settings")?;
+    Ok(sha256_hex(json.as_bytes()))
 }
 
 fn tracker_options(spec: &RunSpec) -> TrackerOptions {
@@ -167,6 +176,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
             best_proposal: true,
         },
         data_fingerprint: dataset.fingerprint(&scenes)?,
+        settings_sha256: settings_fingerprint(config)?,
         models: graph_shas(&models),
         ablation: ablation.as_ref().map(graph_shas),
         command,
@@ -190,6 +200,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
     tracing::info!(
         saved = results.len(),
         to_run = todo.len(),
+        settings = %ctx.settings_sha256,
         "experiment plan"
     );
     let latency = match per_class.iter().find(|(c, _)| *c == ObjectClass::Car) {

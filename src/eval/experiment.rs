@@ -243,6 +243,10 @@ pub struct RunResult {
     /// `--max-frames` of the job (None: every frame); a different subset is recomputed.
     pub max_frames: Option<usize>,
     pub models_sha256: String,
+    /// [`ExperimentContext::settings_sha256`] of the job that computed it ("" before it existed,
+    /// which never matches).
+    #[serde(default)]
+    pub settings_sha256: String,
     pub scores: ClassSummary,
     pub latency_ms: LatencyStats,
 }
@@ -281,6 +285,9 @@ pub struct ExperimentContext {
     /// The settings of the runs apart from search / candidates / aggregation / oracle.
     pub base: EvalConfig,
     pub data_fingerprint: String,
+    /// sha256 of every setting the tracking step reads (`[tracker]`, `[bev]`, `[rpn]`,
+    /// `[siamese3d]`): a run saved under other settings is recomputed.
+    pub settings_sha256: String,
     /// The graphs of the default and of the ablation models.
     pub models: GraphShas,
     pub ablation: Option<GraphShas>,
@@ -335,7 +342,8 @@ impl ExperimentContext {
         let current = r.config == self.config_of(class, spec)
             && r.data_fingerprint == self.data_fingerprint
             && r.max_frames == self.max_frames
-            && r.models_sha256 == self.sha_of(spec);
+            && r.models_sha256 == self.sha_of(spec)
+            && r.settings_sha256 == self.settings_sha256;
         current.then_some(r)
     }
 
@@ -390,6 +398,7 @@ impl ExperimentContext {
             data_fingerprint: self.data_fingerprint.clone(),
             max_frames: self.max_frames,
             models_sha256: self.sha_of(spec),
+            settings_sha256: self.settings_sha256.clone(),
             scores,
             latency_ms: LatencyStats::of(records),
         };
@@ -493,7 +502,7 @@ pub fn write_report(
     let _ = writeln!(md, "Produced by `{}`.\n", ctx.command);
     let _ = writeln!(
         md,
-        "Split `{}`, R_rect {}, seed {}; data fingerprint `{}`; models fingerprint (sha256 over the graphs' sha256) `{}`{}.\n",
+        "Split `{}`, R_rect {}, seed {}; data fingerprint `{}`; tracking settings fingerprint `{}`; models fingerprint (sha256 over the graphs' sha256) `{}`{}.\n",
         ctx.base.split,
         if ctx.base.apply_rect {
             "applied"
@@ -502,6 +511,7 @@ pub fn write_report(
         },
         ctx.base.seed,
         ctx.data_fingerprint,
+        ctx.settings_sha256,
         ctx.models.whole(),
         ctx.ablation
             .as_ref()
@@ -823,6 +833,7 @@ mod tests {
                 best_proposal: true,
             },
             data_fingerprint: "d".into(),
+            settings_sha256: "s".into(),
             models: shas("a"),
             ablation: None,
             command: String::new(),
@@ -904,35 +915,59 @@ mod tests {
         assert_eq!(ids.len(), n);
     }
 
+    fn record(candidates: usize, latency_ms: f64) -> FrameRecord {
+        let b = crate::geometry::Box3::new([0.0; 3], [1.0; 3], 0.0);
+        FrameRecord {
+            scene: 0,
+            track_id: 0,
+            class: ObjectClass::Car,
+            frame: 0,
+            gt: b.to_array(),
+            pred: b.to_array(),
+            iou3d: 1.0,
+            distance: 0.0,
+            score: None,
+            candidates,
+            latency_ms,
+            best_proposal: None,
+            num_points: 0,
+            occluded: 0,
+            range: 0.0,
+            error: None,
+        }
+    }
+
     #[test]
     fn latency_quantiles_skip_first_frames() {
-        let mk = |candidates: usize, latency_ms: f64| {
-            let b = crate::geometry::Box3::new([0.0; 3], [1.0; 3], 0.0);
-            FrameRecord {
-                scene: 0,
-                track_id: 0,
-                class: ObjectClass::Car,
-                frame: 0,
-                gt: b.to_array(),
-                pred: b.to_array(),
-                iou3d: 1.0,
-                distance: 0.0,
-                score: None,
-                candidates,
-                latency_ms,
-                best_proposal: None,
-                num_points: 0,
-                occluded: 0,
-                range: 0.0,
-                error: None,
-            }
-        };
-        let mut records = vec![mk(0, 1000.0)];
-        records.extend((1..=100).map(|i| mk(16, i as f64)));
+        let mut records = vec![record(0, 1000.0)];
+        records.extend((1..=100).map(|i| record(16, i as f64)));
         let l = LatencyStats::of(&records);
         // Nearest rank over 100 values: index round(99 · 0.5) = 50 → 51 ms.
         assert_eq!(l.p50, 51.0);
         assert_eq!(l.p99, 99.0);
         assert!((l.mean - 50.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_saved_run_is_reused_only_under_the_same_settings() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut ctx = context(dir.path());
+        let spec = RunSpec::new(SearchKind::Kalman, 147);
+        let records: Vec<FrameRecord> = (0..5)
+            .map(|i| record(usize::from(i > 0) * 147, 1.0))
+            .collect();
+        let saved = ctx.save(ObjectClass::Car, &spec, &records).expect("saves");
+        let back = ctx.saved(ObjectClass::Car, &spec).expect("reused");
+        assert_eq!(back.scores.frames, saved.scores.frames);
+        ctx.settings_sha256 = "other crop scale".into();
+        assert!(ctx.saved(ObjectClass::Car, &spec).is_none());
+        ctx.settings_sha256 = "s".into();
+        ctx.max_frames = Some(1500);
+        assert!(ctx.saved(ObjectClass::Car, &spec).is_none());
+        ctx.max_frames = None;
+        ctx.models
+            .0
+            .insert(POINTNET.to_string(), "retrained".into());
+        assert!(ctx.saved(ObjectClass::Car, &spec).is_none());
     }
 }
