@@ -12,7 +12,8 @@ use bevtrack::learned::models::{POINTNET, SEARCH, TEMPLATE};
 use bevtrack::learned::{ModelBundle, RpnProposals, SiameseScorer};
 use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
 use bevtrack::tracker::{
-    Aggregation, CandidateScorer, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions,
+    Aggregation, CandidateScorer, ProposalContext, ProposalGenerator, ScorerKind, SearchKind,
+    SingleObjectTracker, TrackerOptions,
 };
 
 use learned_support::{bundle, config, models_dir};
@@ -165,6 +166,55 @@ fn a_non_finite_network_output_fails_the_frame_and_changes_nothing() {
     assert_eq!(tracker.model(), &model);
     let out = tracker.step(&seq.frames[2], None).expect("recovers");
     assert!(out.pred.is_finite() && out.candidates.len() == 16);
+}
+
+#[test]
+fn a_dominant_proposal_score_weight_picks_the_most_probable_anchor() {
+    let Some(dir) = models_dir("a_dominant_proposal_score_weight_picks_the_most_probable_anchor")
+    else {
+        return;
+    };
+    let bundle = bundle(&dir);
+    let mut cfg = config();
+    cfg.tracker.proposal_score_weight = 1e4;
+    let seq = moving_object_sequence(
+        &SceneSpec {
+            frames: 2,
+            ..Default::default()
+        },
+        7,
+    );
+    let mut tracker =
+        SingleObjectTracker::build(&cfg.tracker, &options(), Some(&bundle)).expect("tracker");
+    tracker.start(&seq.boxes[0], &seq.frames[0], 3);
+    let model = tracker.model().clone();
+    // The same proposals from a generator of our own, for their probabilities.
+    let mut rpn = RpnProposals::new(
+        bundle.session(TEMPLATE).unwrap(),
+        bundle.session(SEARCH).unwrap(),
+        &bundle.config,
+        None,
+    );
+    let boxes = rpn
+        .propose(&ProposalContext {
+            reference: &seq.boxes[0],
+            frame: &seq.frames[1],
+            model: &model,
+            count: 16,
+        })
+        .expect("proposals");
+    let probs = rpn
+        .proposal_scores()
+        .expect("the RPN scores its proposals")
+        .to_vec();
+    assert_eq!(probs.len(), boxes.len());
+    assert!(probs.iter().all(|p| (0.0..=1.0).contains(p)));
+    let most_probable = (0..probs.len())
+        .reduce(|a, b| if probs[b] > probs[a] { b } else { a })
+        .expect("16 proposals");
+    let out = tracker.step(&seq.frames[1], None).expect("step");
+    assert_eq!(out.candidates, boxes);
+    assert_eq!(out.pred, boxes[most_probable]);
 }
 
 /// A copy of the model directory's manifest and graphs (no golden vectors) in a temp dir.
