@@ -61,12 +61,12 @@ VAL_STREAM = 1
 
 def chained_stream_offset(init: dict[str, Any], stage: str) -> int:
     """Where on its stream a run continuing `init` starts: past every batch that the chain of
-    same-stage runs behind `init` drew, so an RPN trained in several `--stage rpn` legs sees each
-    sample of the stream once, as one long run would."""
-    meta = init["meta"]
-    if meta.get("stage") != stage or stage == "joint":
+    `--stage rpn` runs behind `init` drew, so an RPN trained in several legs sees each sample of
+    the stream once, as one long run would. Only `--stage rpn` goes on from `init`'s weights; a
+    `--stage siamese3d` run re-initialises Φ3D and starts its stream at 0, as a joint run does."""
+    if stage != "rpn" or init["meta"].get("stage") != "rpn":
         return 0
-    return int(meta.get("stream_offset", 0)) + int(init["step"])
+    return int(init["meta"].get("stream_offset", 0)) + int(init["step"])
 
 
 def forward(

@@ -207,6 +207,11 @@ def test_stage_siamese3d_trains_the_3d_branch_only(tiny_root: Path, tmp_path: Pa
     assert any(not torch.equal(init[k], got["model"][k]) for k in s3)
     assert got["meta"]["stage"] == "siamese3d" and got["meta"]["width"] == 0.125
     assert got["meta"]["jitter_candidates"] == 3
+    # Φ3D starts afresh, so a siamese3d run from a siamese3d checkpoint starts its stream at 0.
+    again = tmp_path / "s3d-again"
+    chained = [*common, "--out", str(again), "--stage", "siamese3d", "--init", str(s3d / "last.pt")]
+    assert main([*chained, "--max-steps", "1"]) == 0
+    assert torch.load(again / "last.pt", weights_only=False)["meta"]["stream_offset"] == 0
     epoch = json.loads((s3d / "epochs.jsonl").read_text().splitlines()[0])
     assert "val_sim_pick_dist_m" in epoch and "val_top16_recall50" not in epoch
 
