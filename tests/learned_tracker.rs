@@ -6,11 +6,12 @@ mod learned_support;
 
 use std::path::Path;
 
+use bevtrack::config::Config;
 use bevtrack::geometry::PointCloud;
 use bevtrack::learned::manifest::sha256_hex;
 use bevtrack::learned::models::{POINTNET, SEARCH, TEMPLATE};
 use bevtrack::learned::{ModelBundle, RpnProposals, SiameseScorer};
-use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
+use bevtrack::tracker::synthetic::{SceneSpec, Sequence, moving_object_sequence};
 use bevtrack::tracker::{
     Aggregation, CandidateScorer, ProposalContext, ProposalGenerator, ScorerKind, SearchKind,
     SingleObjectTracker, TrackerOptions,
@@ -27,23 +28,38 @@ fn options() -> TrackerOptions {
     }
 }
 
+/// A synthetic car moving through `frames` frames.
+fn sequence(frames: usize, seed: u64) -> Sequence {
+    moving_object_sequence(
+        &SceneSpec {
+            frames,
+            ..Default::default()
+        },
+        seed,
+    )
+}
+
+/// The learned tracker of `bundle`, started on the sequence's first frame.
+fn started_tracker(
+    cfg: &Config,
+    bundle: &ModelBundle,
+    seq: &Sequence,
+    seed: u64,
+) -> SingleObjectTracker {
+    let mut tracker =
+        SingleObjectTracker::build(&cfg.tracker, &options(), Some(bundle)).expect("tracker");
+    tracker.start(&seq.boxes[0], &seq.frames[0], seed);
+    tracker
+}
+
 #[test]
 fn tracks_a_synthetic_car_with_rpn_and_siamese() {
     let Some(dir) = models_dir("tracks_a_synthetic_car_with_rpn_and_siamese") else {
         return;
     };
     let bundle = bundle(&dir);
-    let cfg = config();
-    let seq = moving_object_sequence(
-        &SceneSpec {
-            frames: 6,
-            ..Default::default()
-        },
-        3,
-    );
-    let mut tracker =
-        SingleObjectTracker::build(&cfg.tracker, &options(), Some(&bundle)).expect("tracker");
-    tracker.start(&seq.boxes[0], &seq.frames[0], 1);
+    let seq = sequence(6, 3);
+    let mut tracker = started_tracker(&config(), &bundle, &seq, 1);
     let mut previous = seq.boxes[0];
     for frame in &seq.frames[1..] {
         let out = tracker.step(frame, None).expect("step");
@@ -126,13 +142,7 @@ fn a_non_finite_network_output_fails_the_frame_and_changes_nothing() {
     };
     let bundle = bundle(&dir);
     let cfg = config();
-    let seq = moving_object_sequence(
-        &SceneSpec {
-            frames: 4,
-            ..Default::default()
-        },
-        5,
-    );
+    let seq = sequence(4, 5);
     let poison = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let proposals = RpnProposals::new(
         bundle.session(TEMPLATE).unwrap(),
@@ -177,16 +187,8 @@ fn a_dominant_proposal_score_weight_picks_the_most_probable_anchor() {
     let bundle = bundle(&dir);
     let mut cfg = config();
     cfg.tracker.proposal_score_weight = 1e4;
-    let seq = moving_object_sequence(
-        &SceneSpec {
-            frames: 2,
-            ..Default::default()
-        },
-        7,
-    );
-    let mut tracker =
-        SingleObjectTracker::build(&cfg.tracker, &options(), Some(&bundle)).expect("tracker");
-    tracker.start(&seq.boxes[0], &seq.frames[0], 3);
+    let seq = sequence(2, 7);
+    let mut tracker = started_tracker(&cfg, &bundle, &seq, 3);
     let model = tracker.model().clone();
     // The same proposals from a generator of our own, for their probabilities.
     let mut rpn = RpnProposals::new(
