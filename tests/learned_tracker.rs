@@ -197,18 +197,16 @@ fn a_dominant_proposal_score_weight_picks_the_most_probable_anchor() {
         &bundle.config,
         None,
     );
-    let boxes = rpn
+    let (boxes, probs) = rpn
         .propose(&ProposalContext {
             reference: &seq.boxes[0],
             frame: &seq.frames[1],
             model: &model,
             count: 16,
         })
-        .expect("proposals");
-    let probs = rpn
-        .proposal_scores()
-        .expect("the RPN scores its proposals")
-        .to_vec();
+        .expect("proposals")
+        .into_parts();
+    let probs = probs.expect("the RPN scores its proposals");
     assert_eq!(probs.len(), boxes.len());
     assert!(probs.iter().all(|p| (0.0..=1.0).contains(p)));
     let most_probable = (0..probs.len())

@@ -29,6 +29,8 @@ fn propose(g: &mut dyn ProposalGenerator, reference: &Box3, count: usize) -> Vec
         count,
     })
     .unwrap()
+    .into_parts()
+    .0
 }
 
 #[test]

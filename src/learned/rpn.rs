@@ -11,7 +11,7 @@ use crate::bev::{model_bev, search_bev};
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
 use crate::infer::{OnnxModel, Tensor};
-use crate::tracker::{ProposalContext, ProposalGenerator};
+use crate::tracker::{ProposalContext, ProposalGenerator, Proposals};
 
 /// The RPN proposal generator; owns its two sessions.
 pub struct RpnProposals {
@@ -22,7 +22,6 @@ pub struct RpnProposals {
     /// The kernels of the last model cloud, keyed by its fingerprint.
     kernels: Option<(u64, Tensor, Tensor)>,
     /// The anchor probabilities of the last proposals.
-    last_probabilities: Vec<f32>,
     timings: Option<SharedTimings>,
 }
 
@@ -55,7 +54,6 @@ impl RpnProposals {
             ranker: ProposalRanker::new(&config.rpn, &config.bev),
             config: config.clone(),
             kernels: None,
-            last_probabilities: Vec::new(),
             timings,
         }
     }
@@ -139,21 +137,17 @@ impl ProposalGenerator for RpnProposals {
         self.kernels = None;
     }
 
-    fn propose(&mut self, ctx: &ProposalContext<'_>) -> Result<Vec<Box3>> {
+    fn propose(&mut self, ctx: &ProposalContext<'_>) -> Result<Proposals> {
         let (cls, reg) = self.score_map(ctx.frame, ctx.reference, ctx.model)?;
         let t = Instant::now();
         let r = ctx.reference;
-        let top = self.ranker.top(&cls, &reg, ctx.count, r.l, r.w);
-        self.last_probabilities = top.iter().map(|&(a, _)| cls[a]).collect();
-        let boxes = top
-            .into_iter()
-            .map(|(_, [x, y, yaw])| r.offset(x, y, 0.0, yaw))
-            .collect();
+        let proposals = Proposals::scored(
+            self.ranker
+                .top(&cls, &reg, ctx.count, r.l, r.w)
+                .into_iter()
+                .map(|(a, [x, y, yaw])| (r.offset(x, y, 0.0, yaw), cls[a])),
+        );
         record(&self.timings, Stage::Postprocess, t);
-        Ok(boxes)
-    }
-
-    fn proposal_scores(&self) -> Option<&[f32]> {
-        Some(&self.last_probabilities)
+        Ok(proposals)
     }
 }

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::geometry::Box3;
 use crate::learned::{ModelBundle, RpnProposals, SiameseScorer, models};
 use crate::tracker::{
-    CandidateScorer, Parts, ProposalContext, ProposalGenerator, ScorerKind, SearchKind,
+    CandidateScorer, Parts, ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind,
     SingleObjectTracker, TrackerConfig, TrackerOptions,
 };
 
@@ -28,7 +28,7 @@ impl ProposalGenerator for LentByWorker {
         "lent-rpn"
     }
     fn reset(&mut self, _first: &Box3) {}
-    fn propose(&mut self, _ctx: &ProposalContext<'_>) -> Result<Vec<Box3>> {
+    fn propose(&mut self, _ctx: &ProposalContext<'_>) -> Result<Proposals> {
         Err(Error::Tracker(
             "the RPN of a pooled session runs only on a worker".to_string(),
         ))

@@ -1,7 +1,7 @@
 //! SC3D's exhaustive search: a fixed grid of offsets around the reference box.
 
 use super::sampling::{Offset, apply_offset};
-use super::{ProposalContext, ProposalGenerator, TrackerConfig};
+use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
 /// The 7 × 7 × 3 grid of SC3D (x, y ∈ [−3, 3] m in 1 m steps in the reference box's frame,
@@ -84,11 +84,12 @@ impl ProposalGenerator for ExhaustiveGrid {
 
     fn reset(&mut self, _first: &Box3) {}
 
-    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>> {
-        Ok(self
-            .offsets(ctx.count)
-            .iter()
-            .map(|o| apply_offset(ctx.reference, o))
-            .collect())
+    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals> {
+        Ok(Proposals::unscored(
+            self.offsets(ctx.count)
+                .iter()
+                .map(|o| apply_offset(ctx.reference, o))
+                .collect(),
+        ))
     }
 }

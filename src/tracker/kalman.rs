@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use super::sampling::{
     Offset, apply_offset, cholesky3, diagonal, offset_of, sample_gaussian3, score_weights,
 };
-use super::{ProposalContext, ProposalGenerator, TrackerConfig};
+use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
 /// SC3D's `KalmanFiltering` search space, modelled on its behaviour (sot-protocol §1.4):
@@ -118,17 +118,19 @@ impl ProposalGenerator for KalmanSampler {
         self.samples = 0;
     }
 
-    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>> {
+    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals> {
         let mean = self.mean();
         let chol = cholesky3(&self.covariance());
-        Ok((0..ctx.count)
-            .map(|_| {
-                apply_offset(
-                    ctx.reference,
-                    &sample_gaussian3(&mean, &chol, &mut self.rng),
-                )
-            })
-            .collect())
+        Ok(Proposals::unscored(
+            (0..ctx.count)
+                .map(|_| {
+                    apply_offset(
+                        ctx.reference,
+                        &sample_gaussian3(&mean, &chol, &mut self.rng),
+                    )
+                })
+                .collect(),
+        ))
     }
 
     fn observe(&mut self, reference: &Box3, candidates: &[Box3], scores: &[f32]) {

@@ -108,6 +108,47 @@ pub struct ProposalContext<'a> {
     pub count: usize,
 }
 
+/// The candidate boxes of one frame, with the generator's own score of each where it has one
+/// (the RPN's anchor probabilities, for [`TrackerConfig::proposal_score_weight`]). Built from
+/// boxes alone or from (box, score) pairs, so the scores always match the boxes one to one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Proposals {
+    boxes: Vec<Box3>,
+    scores: Option<Vec<f32>>,
+}
+
+impl Proposals {
+    /// Candidates the generator does not rank (samplers, grids).
+    pub fn unscored(boxes: Vec<Box3>) -> Self {
+        Self {
+            boxes,
+            scores: None,
+        }
+    }
+
+    /// Candidates with the generator's score of each.
+    pub fn scored(pairs: impl IntoIterator<Item = (Box3, f32)>) -> Self {
+        let (boxes, scores) = pairs.into_iter().unzip();
+        Self {
+            boxes,
+            scores: Some(scores),
+        }
+    }
+
+    pub fn boxes(&self) -> &[Box3] {
+        &self.boxes
+    }
+
+    /// The generator's score of each box, in the boxes' order; None for an unranked generator.
+    pub fn scores(&self) -> Option<&[f32]> {
+        self.scores.as_deref()
+    }
+
+    pub fn into_parts(self) -> (Vec<Box3>, Option<Vec<f32>>) {
+        (self.boxes, self.scores)
+    }
+}
+
 /// Produces the candidate boxes of one frame.
 pub trait ProposalGenerator: Send {
     fn name(&self) -> &str;
@@ -116,12 +157,7 @@ pub trait ProposalGenerator: Send {
     fn reseed(&mut self, _seed: u64) {}
     /// Starts a new tracklet whose first (ground-truth) box is `first`.
     fn reset(&mut self, first: &Box3);
-    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>>;
-    /// The generator's own score of each candidate of the last `propose`, in its order (the RPN's
-    /// anchor probabilities), for [`TrackerConfig::proposal_score_weight`]; None without one.
-    fn proposal_scores(&self) -> Option<&[f32]> {
-        None
-    }
+    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals>;
     /// Feedback after scoring, for samplers that refit on scores (SC3D's Kalman sampler, the
     /// particle filter). `candidates[i]` was scored `scores[i]` (higher is better).
     fn observe(&mut self, _reference: &Box3, _candidates: &[Box3], _scores: &[f32]) {}

@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use super::sampling::{
     Offset, apply_offset, cholesky3, diagonal, offset_of, sample_gaussian3, score_weights,
 };
-use super::{ProposalContext, ProposalGenerator, TrackerConfig};
+use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
 /// Particles are offsets (dx m, dy m, dyaw deg) from the reference box, as in SC3D: each frame's
@@ -91,7 +91,7 @@ impl ProposalGenerator for ParticleFilter {
         self.weights.clear();
     }
 
-    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Vec<Box3>> {
+    fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals> {
         let indices = systematic_resample(&self.weights, ctx.count, &mut self.rng);
         let offsets: Vec<Offset> = if indices.is_empty() {
             let chol = cholesky3(&diagonal(&self.initial_variance));
@@ -105,10 +105,12 @@ impl ProposalGenerator for ParticleFilter {
                 .map(|&i| sample_gaussian3(&self.particles[i], &chol, &mut self.rng))
                 .collect()
         };
-        Ok(offsets
-            .iter()
-            .map(|o| apply_offset(ctx.reference, o))
-            .collect())
+        Ok(Proposals::unscored(
+            offsets
+                .iter()
+                .map(|o| apply_offset(ctx.reference, o))
+                .collect(),
+        ))
     }
 
     fn observe(&mut self, reference: &Box3, candidates: &[Box3], scores: &[f32]) {

@@ -38,10 +38,10 @@ pub struct SingleObjectTracker {
     started: bool,
 }
 
-/// The chosen candidate: the highest `scores[i] + weight × prior[i]`, the first on ties. A prior
-/// that is absent, or does not hold one value per candidate, counts as zero.
+/// The chosen candidate: the highest `scores[i] + weight × prior[i]`, the first on ties; an absent
+/// prior counts as zero. The prior holds one value per candidate ([`Proposals`](super::Proposals) guarantees it).
 fn select(scores: &[f32], prior: Option<&[f32]>, weight: f64) -> usize {
-    let prior = prior.filter(|p| weight > 0.0 && p.len() == scores.len());
+    let prior = prior.filter(|_| weight > 0.0);
     let fused = |i: usize| f64::from(scores[i]) + prior.map_or(0.0, |p| weight * f64::from(p[i]));
     let mut best = 0;
     for i in 1..scores.len() {
@@ -193,12 +193,14 @@ impl SingleObjectTracker {
                 "reference box is not finite: {reference:?}"
             )));
         }
-        let candidates = proposals.propose(&ProposalContext {
-            reference: &reference,
-            frame,
-            model: self.model.model(),
-            count: self.options.candidates,
-        })?;
+        let (candidates, proposal_scores) = proposals
+            .propose(&ProposalContext {
+                reference: &reference,
+                frame,
+                model: self.model.model(),
+                count: self.options.candidates,
+            })?
+            .into_parts();
         if candidates.is_empty() {
             return Err(Error::Tracker(format!(
                 "generator {} proposed no candidates",
@@ -243,7 +245,7 @@ impl SingleObjectTracker {
 
         let best = select(
             &scores,
-            proposals.proposal_scores(),
+            proposal_scores.as_deref(),
             self.config.proposal_score_weight,
         );
         let pred = Box3 {
@@ -318,11 +320,6 @@ mod tests {
             "0.48 + 0.09 > 0.50 + 0.01"
         );
         assert_eq!(select(&scores, Some(&rpn), 10.0), 2, "0.10 + 10 > 0.48 + 9");
-        assert_eq!(
-            select(&scores, Some(&rpn[..2]), 1.0),
-            0,
-            "a prior of the wrong length is ignored"
-        );
         assert_eq!(
             select(&[0.2, 0.2], Some(&[0.5, 0.5]), 1.0),
             0,
