@@ -53,10 +53,13 @@ class SampleSource:
         cfg: Config,
         progress: bool = True,
         rasters: bool = True,
+        shapes: bool = True,
     ):
-        """`rasters=False` leaves out the BEV rasters (training the 3D branch alone)."""
+        """`rasters=False` leaves out the BEV rasters (training the 3D branch alone);
+        `shapes=False` leaves out the 3D candidate and model shapes (training the RPN alone)."""
         self.ds = ds
         self.rasters = rasters
+        self.shapes = shapes
         self.cfg = cfg
         self.anchors: Anchors = make_anchors(cfg.rpn, cfg.bev)
         tracklets = [t for t in ds.tracklets(scenes, cls) if len(t.frames) >= 2]
@@ -116,6 +119,18 @@ class SampleSource:
         gt_local = (gx, gy, gyaw)
         ious = anchor_ious(self.anchors, gt_local, gt.l, gt.w)
         s = sample_anchors(ious, self.anchors, gt_local, gt.l, gt.w, cfg.rpn, rng)
+        rpn_fields = {
+            "anchor_index": s.index,
+            "cls_label": s.label,
+            "positive": s.positive,
+            "reg_target": s.reg_target,
+            "gt_local": np.array(gt_local, dtype=np.float64),
+            "size_lw": np.array([gt.l, gt.w], dtype=np.float64),
+        }
+        if not self.shapes:
+            # Nothing below feeds the RPN, and each sample has its own generator, so the RPN
+            # fields stay those of a run that builds the shapes.
+            return rasters | rpn_fields
         boxes = [
             ref.offset(
                 float(self.anchors.x[a]), float(self.anchors.y[a]), 0.0, float(self.anchors.yaw[a])
@@ -146,18 +161,16 @@ class SampleSource:
                 gt, cand, cfg.siamese3d.target_sigma, cfg.siamese3d.target_yaw_scale_deg
             )
             dist[k] = math.hypot(cand.x - gt.x, cand.y - gt.y)
-        return rasters | {
-            "anchor_index": s.index,
-            "cls_label": s.label,
-            "positive": s.positive,
-            "reg_target": s.reg_target,
-            "cand_points": cands,
-            "sim_target": target,
-            "cand_dist_m": dist,
-            "model_points": resample(item.full, n, rng),
-            "gt_local": np.array(gt_local, dtype=np.float64),
-            "size_lw": np.array([gt.l, gt.w], dtype=np.float64),
-        }
+        return (
+            rasters
+            | rpn_fields
+            | {
+                "cand_points": cands,
+                "sim_target": target,
+                "cand_dist_m": dist,
+                "model_points": resample(item.full, n, rng),
+            }
+        )
 
     def batch(self, seed: int, stream: int, index: int, batch_size: int) -> dict[str, np.ndarray]:
         """Batch `index` of stream `stream` (0 = train, 1 = val): deterministic in its arguments."""

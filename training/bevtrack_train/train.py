@@ -271,13 +271,20 @@ def main(argv: list[str] | None = None) -> int:
     random.seed(seed)
 
     ds = Dataset(a.data, apply_rect=tc.apply_rect)
-    rasters = a.stage != "siamese3d"
+    # Each branch trained alone skips the inputs of the other.
+    rasters, shapes = a.stage != "siamese3d", a.stage != "rpn"
     train_src = SampleSource(
-        ds, cfg.splits.scenes(a.train_split, ds.scenes), a.cls, cfg, not a.no_progress, rasters
+        ds,
+        cfg.splits.scenes(a.train_split, ds.scenes),
+        a.cls,
+        cfg,
+        not a.no_progress,
+        rasters,
+        shapes,
     )
     val_scenes = [s for s in cfg.splits.scenes(a.val_split, ds.scenes) if s in ds.scenes]
     val_src = (
-        SampleSource(ds, val_scenes, a.cls, cfg, not a.no_progress, rasters)
+        SampleSource(ds, val_scenes, a.cls, cfg, not a.no_progress, rasters, shapes)
         if val_scenes and val_steps > 0
         else None
     )

@@ -171,6 +171,16 @@ def test_samples_without_rasters_draw_the_same_3d_fields(tiny_root: Path, small_
     assert all(np.array_equal(b[k], full[k]) for k in b)
 
 
+def test_samples_without_shapes_draw_the_same_rpn_fields(tiny_root: Path, small_cfg):
+    ds = Dataset(tiny_root)
+    full = SampleSource(ds, [0, 1], "Car", small_cfg, progress=False).batch(2, 0, 1, 3)
+    bare = SampleSource(ds, [0, 1], "Car", small_cfg, progress=False, shapes=False)
+    b = bare.batch(2, 0, 1, 3)
+    shape_fields = {"cand_points", "sim_target", "cand_dist_m", "model_points"}
+    assert set(b) == set(full) - shape_fields
+    assert all(np.array_equal(b[k], full[k]) for k in b)
+
+
 def test_jittered_candidates_sit_around_the_ground_truth(tiny_root: Path, small_cfg):
     cfg = replace(
         small_cfg, train=replace(small_cfg.train, jitter_candidates=5, jitter_std=(0.01, 0.01, 0.1))
