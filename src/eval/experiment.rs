@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::plot::{self, Axes, Line, SeriesLabelPosition};
 use super::record::FrameRecord;
 use super::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
+use super::targets;
 use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::kitti::{ClassFilter, ObjectClass};
@@ -534,6 +535,22 @@ pub fn write_report(
          the candidate closest to the ground truth on each frame.\n"
     );
 
+    let car = ObjectClass::Car;
+    if ctx.subset.iter().any(|(c, _, _)| *c == car) {
+        let summary = |spec: RunSpec| find(results, car, &spec).map(|r| &r.scores);
+        let step_p50_ms = latency
+            .iter()
+            .find(|b| b.intra_threads == 2)
+            .and_then(|b| b.stages.last())
+            .map(|&(_, p50, _, _)| p50);
+        let checks = targets::check(&targets::TargetInputs {
+            rpn16: summary(RunSpec::new(SearchKind::Rpn, 16)),
+            kf147: summary(RunSpec::new(SearchKind::Kalman, 147)),
+            step_p50_ms,
+        });
+        let _ = writeln!(md, "## Targets (Car)\n\n{}", targets::markdown(&checks));
+    }
+
     let _ = writeln!(md, "## Main table (paper Table 1)\n");
     for &class in &MAIN_CLASSES {
         if !ctx.subset.iter().any(|(c, _, _)| *c == class) {
@@ -566,7 +583,6 @@ pub fn write_report(
         let _ = writeln!(md);
     }
 
-    let car = ObjectClass::Car;
     let _ = writeln!(
         md,
         "## Car: score vs number of candidates (paper Fig. 4)\n\n\
@@ -969,5 +985,44 @@ mod tests {
             .0
             .insert(POINTNET.to_string(), "retrained".into());
         assert!(ctx.saved(ObjectClass::Car, &spec).is_none());
+    }
+
+    #[test]
+    fn the_report_opens_with_the_car_targets() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut ctx = context(dir.path());
+        ctx.subset = vec![(ObjectClass::Car, 5, 5)];
+        let records: Vec<FrameRecord> = (0..5)
+            .map(|i| record(16 * usize::from(i > 0), 1.0))
+            .collect();
+        let run = |spec: RunSpec, success: f64, precision: f64, best: f64| {
+            let mut r = ctx.save(ObjectClass::Car, &spec, &records).expect("saves");
+            r.scores.success = Some(success);
+            r.scores.precision = Some(precision);
+            r.scores.best_proposal = Some(super::super::summary::Scores {
+                success: Some(best),
+                precision: Some(best),
+            });
+            r
+        };
+        let results = [
+            run(RunSpec::new(SearchKind::Rpn, 16), 31.9, 41.3, 37.5),
+            run(RunSpec::new(SearchKind::Kalman, 147), 20.1, 27.6, 30.0),
+        ];
+        let latency = [LatencyBreakdown {
+            stages: vec![("whole step".into(), 31.0, 40.0, 32.0)],
+            frames: 10,
+            tracklets: 1,
+            intra_threads: 2,
+        }];
+        write_report(&ctx, &results, &latency).expect("writes");
+        let md = std::fs::read_to_string(dir.path().join("REPORT.md")).expect("report");
+        let targets = &md[md.find("## Targets (Car)").expect("targets section")..];
+        assert!(
+            targets.contains("| 37.5 vs 30.0: 1.25× | yes |"),
+            "{targets}"
+        );
+        assert!(targets.contains("| 31.0 ms | **no** |"), "{targets}");
+        assert!(md.find("## Targets").expect("targets") < md.find("## Main table").expect("main"));
     }
 }

@@ -31,6 +31,7 @@ pub mod record;
 pub mod report;
 pub mod runner;
 pub mod summary;
+pub mod targets;
 
 pub use record::{BestProposal, FrameRecord};
 pub use runner::{PointSource, RunOptions, run_tracklets, tracklet_seed};
