@@ -315,3 +315,38 @@ def test_export_takes_the_3d_branch_of_another_checkpoint(tiny_root: Path, tmp_p
     assert (merged / graph).read_bytes() != (plain / graph).read_bytes()
     man = json.loads((merged / "manifest.json").read_text())
     assert man["siamese3d_from"]["meta"]["stage"] == "siamese3d"
+
+
+def test_a_checkpoint_rebuilt_from_exported_graphs_holds_their_weights(
+    tiny_root: Path, tmp_path: Path
+):
+    pytest.importorskip("onnx")
+    from bevtrack_train.export import main as export_main
+    from bevtrack_train.from_onnx import main as rebuild_main
+
+    _, joint = tiny_joint_run(tiny_root, tmp_path)
+    models, rebuilt = tmp_path / "models", tmp_path / "rebuilt.pt"
+    assert export_main(["--checkpoint", str(joint / "last.pt"), "--out", str(models)]) == 0
+    assert rebuild_main(["--models", str(models), "--out", str(rebuilt)]) == 0
+    trained = torch.load(joint / "last.pt", weights_only=False)["model"]
+    got = torch.load(rebuilt, weights_only=False)
+    exported = [
+        k
+        for k, v in trained.items()
+        if (k.startswith("rpn.") or k.startswith("siamese3d.encoder."))
+        and v.dtype.is_floating_point
+    ]
+    assert len(exported) > 20 and all(torch.equal(trained[k], got["model"][k]) for k in exported)
+    assert got["meta"]["width"] == 0.125
+    assert got["meta"]["rebuilt_from"]["golden_max_abs_diff"] < 1e-6
+    # Exported again, the BEV graphs are the same bytes: the rebuilt RPN is the original one.
+    again = tmp_path / "again"
+    assert export_main(["--checkpoint", str(rebuilt), "--out", str(again)]) == 0
+    for graph in ("template.onnx", "search_rpn.onnx", "pointnet.onnx"):
+        assert (again / graph).read_bytes() == (models / graph).read_bytes(), graph
+    # Golden outputs the graphs do not reproduce are refused, naming the file.
+    prob = models / "golden" / "cls_prob.npy"
+    np.save(prob, np.load(prob) + np.float32(0.01))
+    with pytest.raises(SystemExit) as err:
+        rebuild_main(["--models", str(models), "--out", str(tmp_path / "bad.pt")])
+    assert err.value.code == 2 and not (tmp_path / "bad.pt").exists()

@@ -1,0 +1,198 @@
+"""A training checkpoint rebuilt from exported graphs, so that bundled models can seed new runs.
+
+    python -m bevtrack_train.from_onnx --models ../models --out runs/bundled.pt
+
+The ONNX graphs hold every weight of Φ2D and of the PointNet encoder; checkpoints are not
+committed (and a machine's runs/ do not outlive it), so this is how a run that must share the
+bundled BEV RPN — the completion ablation, a PointNet variant — gets it:
+
+    python -m bevtrack_train.train --stage siamese3d --init runs/bundled.pt ...
+    python -m bevtrack_train.export --checkpoint runs/bundled.pt --siamese3d-from runs/B/best.pt
+
+Named initializers map to the state dict by name. The exporter decomposes each GroupNorm into
+InstanceNormalization → Mul → Add with anonymous (C, 1, 1) constants; those are matched to the
+backbone's GroupNorm layers in graph order. The shape-completion decoder is not exported and
+stays at its seeded initialisation. The rebuilt network must reproduce the golden outputs saved
+at export (≤ 1e-4), so a wrong mapping is an error, not a silent mismatch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import Config, load_config
+from .export import PointNetGraph, SearchGraph, TemplateGraph
+from .model import DoubleSiamese
+
+GOLDEN_TOLERANCE = 1e-4
+# The branch prefix each graph's named initializers lack in the DoubleSiamese state dict.
+GRAPH_PREFIX = {"template.onnx": "", "search_rpn.onnx": "", "pointnet.onnx": "siamese3d."}
+
+
+class RebuildError(ValueError):
+    """A model directory that cannot be turned into a checkpoint; the message names the file."""
+
+
+def _graph_weights(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+    """Named initializers, and the (scale, shift) constant pairs of decomposed GroupNorms in
+    graph order."""
+    import onnx
+    from onnx import numpy_helper
+
+    try:
+        graph = onnx.load(str(path)).graph
+    except Exception as e:  # noqa: BLE001 — onnx raises several types for a bad file
+        raise RebuildError(f"{path}: not a readable ONNX model ({e})") from e
+    inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    named = {k: v for k, v in inits.items() if not k.startswith("onnx::")}
+
+    def affine_input(node: Any) -> np.ndarray | None:
+        for name in node.input:
+            v = inits.get(name)
+            anonymous = name.startswith("onnx::")
+            if v is not None and anonymous and v.ndim == 3 and v.shape[1:] == (1, 1):
+                return v
+        return None
+
+    pairs: list[tuple[np.ndarray, np.ndarray]] = []
+    scale: np.ndarray | None = None
+    for node in graph.node:
+        v = affine_input(node)
+        if v is None:
+            continue
+        if node.op_type == "Mul" and scale is None:
+            scale = v
+        elif node.op_type == "Add" and scale is not None:
+            pairs.append((scale, v))
+            scale = None
+        else:
+            raise RebuildError(f"{path}: unexpected {node.op_type} on a per-channel constant")
+    return named, pairs
+
+
+def _group_norms(model: DoubleSiamese) -> list[tuple[str, nn.GroupNorm]]:
+    return [
+        (f"rpn.backbone.{n}", m)
+        for n, m in model.rpn.backbone.named_modules()
+        if isinstance(m, nn.GroupNorm)
+    ]
+
+
+def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
+    """The checkpoint (the format train.py saves) of the network behind `models/`."""
+    manifest_path = models / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        meta = dict(manifest["training"])
+        width = float(meta["width"])
+    except (OSError, ValueError, KeyError) as e:
+        raise RebuildError(f"{manifest_path}: no training width to rebuild from ({e})") from e
+    # The decoder's output size follows the point count the models were trained with.
+    points = int(meta.get("points", cfg.siamese3d.points))
+    cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, points=points))
+    torch.manual_seed(int(meta.get("seed", 0)))
+    model = DoubleSiamese(cfg, width)
+    state = model.state_dict()
+    filled: set[str] = set()
+    for file, prefix in GRAPH_PREFIX.items():
+        named, pairs = _graph_weights(models / file)
+        for name, value in named.items():
+            key = prefix + name
+            if key not in state or tuple(state[key].shape) != value.shape:
+                want = None if key not in state else tuple(state[key].shape)
+                raise RebuildError(
+                    f"{models / file}: initializer {name} {value.shape} has no match "
+                    f"(state dict: {want}); exported at another width?"
+                )
+            tensor = torch.from_numpy(value.copy())
+            if key in filled and not torch.equal(state[key], tensor):
+                raise RebuildError(f"{models / file}: {name} differs from the other graph's")
+            state[key] = tensor
+            filled.add(key)
+        if not pairs:
+            continue
+        norms = _group_norms(model)
+        if len(pairs) != len(norms):
+            raise RebuildError(
+                f"{models / file}: {len(pairs)} GroupNorm affine pairs, "
+                f"the backbone has {len(norms)}"
+            )
+        for (name, _), (scale, shift) in zip(norms, pairs, strict=True):
+            for key, value in ((f"{name}.weight", scale), (f"{name}.bias", shift)):
+                tensor = torch.from_numpy(value.reshape(-1).copy())
+                if key in filled and not torch.equal(state[key], tensor):
+                    raise RebuildError(f"{models / file}: {key} differs from the other graph's")
+                state[key] = tensor
+                filled.add(key)
+    missing = [k for k in state if k.startswith("rpn.") and k not in filled]
+    if missing:
+        raise RebuildError(f"{models}: graphs lack {', '.join(missing)}")
+    model.load_state_dict(state)
+    worst = check_golden(model, models)
+    meta["rebuilt_from"] = {
+        "models": str(models),
+        "golden_max_abs_diff": worst,
+        "graphs_sha256": {k: v["sha256"] for k, v in manifest.get("graphs", {}).items()},
+    }
+    return {"model": model.state_dict(), "step": manifest.get("step", 0), "meta": meta}
+
+
+def check_golden(model: DoubleSiamese, models: Path) -> float:
+    """Largest difference between the rebuilt network and the golden outputs saved at export."""
+    g = models / "golden"
+
+    def load(name: str) -> torch.Tensor:
+        return torch.from_numpy(np.load(g / f"{name}.npy"))
+
+    model.eval()
+    with torch.no_grad():
+        ck, rk = TemplateGraph(model)(load("model_bev"))
+        prob, reg = SearchGraph(model)(load("search_bev"), load("cls_kernel"), load("reg_kernel"))
+        emb = PointNetGraph(model)(load("points"))
+    worst = 0.0
+    for name, got in (
+        ("cls_kernel", ck),
+        ("reg_kernel", rk),
+        ("cls_prob", prob),
+        ("reg", reg),
+        ("embedding", emb),
+    ):
+        diff = float((got - load(name)).abs().max())
+        if diff > GOLDEN_TOLERANCE:
+            raise RebuildError(
+                f"{g / name}.npy: the rebuilt network differs by {diff:.2e} (> {GOLDEN_TOLERANCE})"
+            )
+        worst = max(worst, diff)
+    return worst
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--models", type=Path, required=True, help="an exported model directory")
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    try:
+        ckpt = rebuild(a.models, cfg)
+    except RebuildError as e:
+        ap.exit(2, f"error: {e}\n")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(ckpt, a.out)
+    worst = ckpt["meta"]["rebuilt_from"]["golden_max_abs_diff"]
+    print(f"{a.out}: rebuilt from {a.models}; golden outputs reproduced to {worst:.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
