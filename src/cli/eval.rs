@@ -88,7 +88,8 @@ pub struct Args {
     /// spread over the split); the report states the subset.
     #[arg(long, value_name = "N")]
     pub max_frames: Option<usize>,
-    /// With --experiment: models trained with λcomp = 0, for the completion ablation.
+    /// With --experiment: models trained with λcomp = 0, for the completion ablation (default:
+    /// MODELS/ablation/no-completion when it exists).
     #[arg(long, value_name = "DIR")]
     pub ablation_models: Option<PathBuf>,
     /// With --experiment: skip the per-stage latency measurement (the report keeps the last one

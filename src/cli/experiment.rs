@@ -2,6 +2,7 @@
 //! yet (see [`crate::eval::experiment`]) and rewrites `REPORT.md` after each one, so the report
 //! is always current and an interrupted job resumes.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -29,6 +30,19 @@ fn graph_shas(bundle: &ModelBundle) -> GraphShas {
             .filter_map(|g| Some((g.to_string(), bundle.sha256(g)?.to_string())))
             .collect(),
     )
+}
+
+/// Where the completion ablation's models (λcomp = 0) ship: beside the default models, sharing
+/// their BEV RPN graphs (models/README.md).
+pub const ABLATION_SUBDIR: &str = "ablation/no-completion";
+
+/// The ablation models an experiment uses: `--ablation-models`, else the ones shipped under the
+/// model directory when it has them (then the ablation rows are left out).
+fn ablation_dir(explicit: Option<&Path>, models: &Path) -> Option<PathBuf> {
+    explicit.map(Path::to_path_buf).or_else(|| {
+        let shipped = models.join(ABLATION_SUBDIR);
+        shipped.join("manifest.json").is_file().then_some(shipped)
+    })
 }
 
 /// One hash over every setting the tracking step reads, so a saved run whose crop, rasters,
@@ -155,10 +169,11 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
     let intra = args.intra_threads.unwrap_or((2 / args.threads).max(1));
     let models = ModelBundle::open(&dir, config, intra)
         .with_context(|| format!("--experiment needs the model directory {}", dir.display()))?;
-    let ablation = args
-        .ablation_models
-        .as_ref()
-        .map(|d| ModelBundle::open(d, config, intra))
+    let ablation = ablation_dir(args.ablation_models.as_deref(), &dir)
+        .map(|d| {
+            tracing::info!(dir = %d.display(), "completion-ablation models");
+            ModelBundle::open(&d, config, intra)
+        })
         .transpose()
         .context("--ablation-models")?;
     let ctx = ExperimentContext {
@@ -269,4 +284,27 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
     }
     println!("report in {}", ctx.out.join("REPORT.md").display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_ablation_models_are_the_default_and_a_flag_overrides_them() {
+        let root = tempfile::tempdir().expect("temp dir");
+        let models = root.path();
+        assert_eq!(ablation_dir(None, models), None);
+        let shipped = models.join(ABLATION_SUBDIR);
+        std::fs::create_dir_all(&shipped).expect("ablation dir");
+        assert_eq!(
+            ablation_dir(None, models),
+            None,
+            "a directory without a manifest"
+        );
+        std::fs::write(shipped.join("manifest.json"), "{}").expect("manifest");
+        assert_eq!(ablation_dir(None, models), Some(shipped));
+        let other = Path::new("/elsewhere");
+        assert_eq!(ablation_dir(Some(other), models), Some(other.to_path_buf()));
+    }
 }

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import subprocess
 from dataclasses import replace
 from pathlib import Path
@@ -359,6 +360,21 @@ def take_siamese3d(model: DoubleSiamese, path: Path, meta: dict[str, Any]) -> di
     }
 
 
+def link_identical(out: Path, reference: Path) -> list[str]:
+    """Replaces each file under `out` whose twin under `reference` has the same bytes by a
+    relative symlink to the twin; returns the linked paths (relative to `out`)."""
+    linked = []
+    for f in sorted(p for p in out.rglob("*") if p.is_file() and not p.is_symlink()):
+        rel = f.relative_to(out)
+        twin = reference / rel
+        if twin.is_file() and twin.read_bytes() == f.read_bytes():
+            target = os.path.relpath(twin.resolve(), f.parent.resolve())
+            f.unlink()
+            f.symlink_to(target)
+            linked.append(str(rel))
+    return linked
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -379,6 +395,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument(
+        "--link-identical",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="replace every written file that is byte-identical to DIR's by a relative link to it "
+        "(an ablation beside the bundled models keeps only what differs)",
+    )
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
     extra: dict[str, Any] = {}
@@ -410,6 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.siamese3d_from is not None and a.checkpoint is None:
         ap.error("--siamese3d-from goes with --checkpoint")
     m = export(model, cfg, a.out, extra)
+    if a.link_identical is not None:
+        linked = link_identical(a.out, a.link_identical)
+        print(f"{len(linked)} files linked to {a.link_identical}: {', '.join(linked)}")
     print(
         json.dumps(
             {

@@ -344,6 +344,14 @@ def test_a_checkpoint_rebuilt_from_exported_graphs_holds_their_weights(
     assert export_main(["--checkpoint", str(rebuilt), "--out", str(again)]) == 0
     for graph in ("template.onnx", "search_rpn.onnx", "pointnet.onnx"):
         assert (again / graph).read_bytes() == (models / graph).read_bytes(), graph
+    # So an export beside them can keep only what differs: the rest become links.
+    linked = tmp_path / "linked"
+    args = ["--checkpoint", str(rebuilt), "--out", str(linked), "--link-identical", str(models)]
+    assert export_main(args) == 0
+    graph = linked / "search_rpn.onnx"
+    assert graph.is_symlink() and graph.resolve() == (models / "search_rpn.onnx").resolve()
+    assert (linked / "golden" / "reg.npy").is_symlink()
+    assert not (linked / "manifest.json").is_symlink()
     # Golden outputs the graphs do not reproduce are refused, naming the file.
     prob = models / "golden" / "cls_prob.npy"
     np.save(prob, np.load(prob) + np.float32(0.01))
