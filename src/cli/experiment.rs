@@ -10,7 +10,8 @@ use anyhow::Context;
 use super::eval::Args;
 use crate::config::Config;
 use crate::eval::experiment::{
-    self, ExperimentContext, GraphShas, LatencyBreakdown, MAIN_CLASSES, ModelVariant, RunSpec,
+    self, ClassSubset, ExperimentContext, GraphShas, LatencyBreakdown, MAIN_CLASSES, ModelVariant,
+    RunSpec,
 };
 use crate::eval::{self, EvalConfig, RunOptions, tracklet_seed};
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
@@ -154,7 +155,12 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
             tracing::warn!(%class, "no tracklets; the class is left out");
             continue;
         }
-        sizes.push((class, frames, total));
+        sizes.push(ClassSubset {
+            class,
+            frames,
+            frames_in_split: total,
+            tracklets: kept.len(),
+        });
         per_class.push((class, kept));
     }
     if per_class.is_empty() {

@@ -280,6 +280,16 @@ impl LatencyStats {
     }
 }
 
+/// What an experiment evaluates of one class: known before any run, so the report states it
+/// while runs are still pending.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClassSubset {
+    pub class: ObjectClass,
+    pub frames: usize,
+    pub frames_in_split: usize,
+    pub tracklets: usize,
+}
+
 /// The job's fixed context: what every run shares.
 pub struct ExperimentContext {
     pub out: PathBuf,
@@ -294,8 +304,8 @@ pub struct ExperimentContext {
     pub ablation: Option<GraphShas>,
     /// The command line of the job, for the report.
     pub command: String,
-    /// Per class: frames evaluated and frames in the split, for the report.
-    pub subset: Vec<(ObjectClass, usize, usize)>,
+    /// Per class: what is evaluated of the split, for the report.
+    pub subset: Vec<ClassSubset>,
     /// Tracklets tracked at once.
     pub threads: usize,
     pub max_frames: Option<usize>,
@@ -521,12 +531,12 @@ pub fn write_report(
     );
     let _ = writeln!(md, "| Class | frames evaluated | of | tracklets |");
     let _ = writeln!(md, "|---|---:|---:|---:|");
-    for (class, frames, total) in &ctx.subset {
-        let tracklets = results
-            .iter()
-            .find(|r| r.class == *class)
-            .map_or(0, |r| r.scores.tracklets);
-        let _ = writeln!(md, "| {class} | {frames} | {total} | {tracklets} |");
+    for c in &ctx.subset {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} |",
+            c.class, c.frames, c.frames_in_split, c.tracklets
+        );
     }
     let _ = writeln!(
         md,
@@ -536,7 +546,7 @@ pub fn write_report(
     );
 
     let car = ObjectClass::Car;
-    if ctx.subset.iter().any(|(c, _, _)| *c == car) {
+    if ctx.subset.iter().any(|c| c.class == car) {
         let summary = |spec: RunSpec| find(results, car, &spec).map(|r| &r.scores);
         let step_p50_ms = latency
             .iter()
@@ -553,7 +563,7 @@ pub fn write_report(
 
     let _ = writeln!(md, "## Main table (paper Table 1)\n");
     for &class in &MAIN_CLASSES {
-        if !ctx.subset.iter().any(|(c, _, _)| *c == class) {
+        if !ctx.subset.iter().any(|c| c.class == class) {
             continue;
         }
         let _ = writeln!(md, "### {class}\n");
@@ -991,7 +1001,12 @@ mod tests {
     fn the_report_opens_with_the_car_targets() {
         let dir = tempfile::tempdir().expect("temp dir");
         let mut ctx = context(dir.path());
-        ctx.subset = vec![(ObjectClass::Car, 5, 5)];
+        ctx.subset = vec![ClassSubset {
+            class: ObjectClass::Car,
+            frames: 5,
+            frames_in_split: 5,
+            tracklets: 1,
+        }];
         let records: Vec<FrameRecord> = (0..5)
             .map(|i| record(16 * usize::from(i > 0), 1.0))
             .collect();
@@ -1024,5 +1039,20 @@ mod tests {
         );
         assert!(targets.contains("| 31.0 ms | **no** |"), "{targets}");
         assert!(md.find("## Targets").expect("targets") < md.find("## Main table").expect("main"));
+    }
+
+    #[test]
+    fn the_report_states_each_class_subset_before_its_runs_finish() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut ctx = context(dir.path());
+        ctx.subset = vec![ClassSubset {
+            class: ObjectClass::Pedestrian,
+            frames: 300,
+            frames_in_split: 4023,
+            tracklets: 12,
+        }];
+        write_report(&ctx, &[], &[]).expect("writes");
+        let md = std::fs::read_to_string(dir.path().join("REPORT.md")).expect("report");
+        assert!(md.contains("| Pedestrian | 300 | 4023 | 12 |"), "{md}");
     }
 }
