@@ -204,6 +204,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         subset: sizes,
         threads: args.threads,
         max_frames: args.max_frames,
+        latency_saved: args.no_latency,
     };
     std::fs::create_dir_all(&ctx.out)
         .with_context(|| format!("cannot create {}", ctx.out.display()))?;

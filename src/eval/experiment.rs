@@ -309,6 +309,8 @@ pub struct ExperimentContext {
     /// Tracklets tracked at once.
     pub threads: usize,
     pub max_frames: Option<usize>,
+    /// The stage timings come from `runs/latency.json` (an earlier job, `--no-latency` now).
+    pub latency_saved: bool,
 }
 
 impl ExperimentContext {
@@ -712,6 +714,12 @@ pub fn write_report(
     }
     if latency.is_empty() {
         let _ = writeln!(md, "Stage breakdown not measured in this job.");
+    } else if ctx.latency_saved {
+        let _ = writeln!(
+            md,
+            "The stage timings were measured by an earlier job on the same models and kept in \
+             `runs/latency.json` (this job ran with `--no-latency`).\n"
+        );
     }
     for b in latency {
         let _ = writeln!(
@@ -866,6 +874,7 @@ mod tests {
             subset: Vec::new(),
             threads: 1,
             max_frames: None,
+            latency_saved: false,
         }
     }
 
@@ -1038,6 +1047,14 @@ mod tests {
             "{targets}"
         );
         assert!(targets.contains("| 31.0 ms | **no** |"), "{targets}");
+        assert!(!md.contains("measured by an earlier job"), "{md}");
+        ctx.latency_saved = true;
+        write_report(&ctx, &results, &latency).expect("writes");
+        let md = std::fs::read_to_string(dir.path().join("REPORT.md")).expect("report");
+        assert!(
+            md.contains("measured by an earlier job on the same models"),
+            "{md}"
+        );
         assert!(md.find("## Targets").expect("targets") < md.find("## Main table").expect("main"));
     }
 
