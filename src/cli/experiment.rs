@@ -38,7 +38,7 @@ fn graph_shas(bundle: &ModelBundle) -> GraphShas {
 pub const ABLATION_SUBDIR: &str = "ablation/no-completion";
 
 /// The ablation models an experiment uses: `--ablation-models`, else the ones shipped under the
-/// model directory when it has them (then the ablation rows are left out).
+/// model directory; None (the ablation rows left out) when neither exists.
 fn ablation_dir(explicit: Option<&Path>, models: &Path) -> Option<PathBuf> {
     explicit.map(Path::to_path_buf).or_else(|| {
         let shipped = models.join(ABLATION_SUBDIR);
@@ -182,6 +182,12 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         })
         .transpose()
         .context("--ablation-models")?;
+    // The Car tracklets to time the stages on; without them (or with --no-latency) the report
+    // shows the timings saved by an earlier job.
+    let latency_tracklets = per_class
+        .iter()
+        .find(|(c, _)| *c == ObjectClass::Car && !args.no_latency)
+        .map(|(_, t)| t);
     let ctx = ExperimentContext {
         out: args.out.clone(),
         base: EvalConfig {
@@ -204,7 +210,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         subset: sizes,
         threads: args.threads,
         max_frames: args.max_frames,
-        latency_saved: args.no_latency,
+        latency_saved: latency_tracklets.is_none(),
     };
     std::fs::create_dir_all(&ctx.out)
         .with_context(|| format!("cannot create {}", ctx.out.display()))?;
@@ -225,13 +231,13 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         settings = %ctx.settings_sha256,
         "experiment plan"
     );
-    let latency = match per_class.iter().find(|(c, _)| *c == ObjectClass::Car) {
-        Some((_, car)) if !args.no_latency => {
+    let latency = match latency_tracklets {
+        Some(car) => {
             let measured = latency_breakdown(config, &dataset, &dir, car)?;
             ctx.save_latency(&measured)?;
             measured
         }
-        _ => ctx.saved_latency().unwrap_or_default(),
+        None => ctx.saved_latency().unwrap_or_default(),
     };
     experiment::write_report(&ctx, &results, &latency)?;
     for (i, (class, spec)) in todo.iter().enumerate() {

@@ -132,7 +132,15 @@ def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
                     raise RebuildError(f"{models / file}: {key} differs from the other graph's")
                 state[key] = tensor
                 filled.add(key)
-    missing = [k for k in state if k.startswith("rpn.") and k not in filled]
+    # Everything the graphs carry must have been found in them; BatchNorm's step counter is
+    # the one tensor no graph holds.
+    missing = [
+        k
+        for k in state
+        if k.startswith(("rpn.", "siamese3d.encoder."))
+        and k not in filled
+        and not k.endswith("num_batches_tracked")
+    ]
     if missing:
         raise RebuildError(f"{models}: graphs lack {', '.join(missing)}")
     model.load_state_dict(state)
