@@ -153,8 +153,8 @@ fn search_name(search: SearchKind) -> &'static str {
     }
 }
 
-/// The candidate counts of the sweep (the paper's Fig. 4 spans 1…160).
-pub const SWEEP_CANDIDATES: [usize; 5] = [1, 4, 16, 64, 147];
+/// The candidate counts of the sweep, to the end of the paper's Fig. 4 (1…160).
+pub const SWEEP_CANDIDATES: [usize; 6] = [1, 4, 16, 64, 147, 160];
 /// The counts of the aggregation table.
 pub const AGGREGATION_CANDIDATES: [usize; 3] = [147, 16, 1];
 pub const AGGREGATIONS: [Aggregation; 4] = [
