@@ -242,12 +242,9 @@ async fn an_unreachable_server_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("kitti");
     write_dataset(&data);
-    // Bind and drop a port so nothing listens on it.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    // Port 0 refuses every connection; a bound-then-dropped port could be taken meanwhile by a
+    // server of another test in this binary, which made this test pass the eval.
+    let port = 0;
     let out = dir.path().join("out");
     let url = format!("127.0.0.1:{port}");
     let r = run(eval_args(
