@@ -5,14 +5,19 @@
 //! - [`geometry`]: boxes, transforms, IoU.
 //! - [`kitti`]: KITTI tracking files (velodyne, label_02, calib), tracklets and splits.
 //! - [`sim`]: the HDL-64E scene simulator that writes KITTI tracking data.
-//! - [`learned`]: the learned tracker (BEV RPN proposals, 3D Siamese scorer) on ONNX Runtime.
 //! - [`tracker`]: the per-frame tracking step with pluggable proposal generators and scorers.
+//! - [`infer`]: ONNX Runtime sessions with signature-checked models.
+//! - [`learned`]: the learned parts (BEV RPN proposals, 3D Siamese scorer) on ONNX Runtime.
+//! - [`compose`]: builds a tracker from its options and a model set.
+//! - [`bench`]: latency measurements that print figures.
 //! - [`eval`]: one-pass evaluation, Success/Precision, reports.
 //! - [`server`]: the tracking service (gRPC streaming sessions + HTTP).
 //! - [`fleet`]: clients that drive many sessions at once (fleet evaluation, load benchmark).
 
+pub mod bench;
 pub mod bev;
 pub mod cli;
+pub mod compose;
 pub mod config;
 pub mod error;
 pub mod eval;
@@ -27,3 +32,6 @@ pub mod stats;
 pub mod tracker;
 
 pub use error::{Error, Result};
+
+#[cfg(test)]
+mod layering;

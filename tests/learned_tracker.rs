@@ -47,7 +47,7 @@ fn started_tracker(
     seed: u64,
 ) -> SingleObjectTracker {
     let mut tracker =
-        SingleObjectTracker::build(&cfg.tracker, &options(), Some(bundle)).expect("tracker");
+        bevtrack::compose::build_tracker(&cfg.tracker, &options(), Some(bundle)).expect("tracker");
     tracker.start(&seq.boxes[0], &seq.frames[0], seed);
     tracker
 }

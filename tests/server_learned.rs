@@ -10,7 +10,7 @@ mod server_support;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::learned::ModelBundle;
 use bevtrack::server::ServiceSettings;
-use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
+use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 use server_support::*;
 
 fn learned_settings(models: std::path::PathBuf) -> ServiceSettings {
@@ -30,7 +30,7 @@ fn in_process(bundle: &ModelBundle, boxes: &[Box3], frames: &[PointCloud], seed:
         aggregation: Aggregation::All,
         scorer: ScorerKind::Siamese,
     };
-    let mut t = SingleObjectTracker::build(&cfg, &options, Some(bundle)).unwrap();
+    let mut t = bevtrack::compose::build_tracker(&cfg, &options, Some(bundle)).unwrap();
     t.start(&boxes[0], &frames[0], seed);
     frames[1..]
         .iter()

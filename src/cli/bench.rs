@@ -154,7 +154,7 @@ pub struct LearnedArgs {
 }
 
 fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
-    use crate::learned::latency::{load_work, measure};
+    use crate::bench::latency::{load_work, measure};
     use crate::learned::{ModelBundle, Stage, default_models_dir};
 
     anyhow::ensure!(args.frames > 0, "--frames must be positive");
@@ -511,19 +511,11 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         scorer: args.scorer,
     };
     // One intra-op thread, as each of the server's worker sessions has.
-    let bundle =
-        if args.search == SearchKind::Rpn || args.scorer == crate::tracker::ScorerKind::Siamese {
-            let dir = args
-                .models
-                .clone()
-                .unwrap_or_else(crate::learned::default_models_dir);
-            Some(
-                crate::learned::ModelBundle::open(&dir, config, 1)
-                    .with_context(|| format!("cannot use the model directory {}", dir.display()))?,
-            )
-        } else {
-            None
-        };
+    let dir = args
+        .models
+        .clone()
+        .unwrap_or_else(crate::learned::default_models_dir);
+    let bundle = crate::compose::open_models(&options, &dir, config, 1)?;
     let (p50, p99, n) = load::in_process_latency(
         &config.tracker,
         &options,

@@ -5,12 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
+use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset};
-use crate::learned::{ModelBundle, default_models_dir};
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
+use crate::learned::default_models_dir;
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 /// The classes `--class` takes: the four SOT benchmark classes and their union.
 const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];
@@ -41,7 +42,7 @@ pub struct Args {
     /// BEVTRACK_MODELS, else `models/` of the source tree).
     #[arg(long, value_name = "DIR")]
     pub models: Option<PathBuf>,
-    /// ONNX Runtime intra-op threads per tracker (default: max(1, 2 / --threads)).
+    /// ONNX Runtime intra-op threads per tracker (default: max(1, cores / --threads)).
     #[arg(long, value_name = "N")]
     pub intra_threads: Option<usize>,
     /// Output folder (created; existing files in it are replaced).
@@ -164,24 +165,16 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         aggregation: args.aggregation,
         scorer: args.scorer,
     };
-    let models = if options.search == SearchKind::Rpn || options.scorer == ScorerKind::Siamese {
-        let dir = args.models.clone().unwrap_or_else(default_models_dir);
-        let intra = args.intra_threads.unwrap_or((2 / args.threads).max(1));
-        let bundle = ModelBundle::open(&dir, config, intra).with_context(|| {
-            format!(
-                "--search {} / --scorer {} need the model directory {}",
-                cli_name(&args.search),
-                cli_name(&args.scorer),
-                dir.display()
-            )
-        })?;
+    let dir = args.models.clone().unwrap_or_else(default_models_dir);
+    let intra = args
+        .intra_threads
+        .unwrap_or_else(|| compose::intra_threads(args.threads));
+    let models = compose::open_models(&options, &dir, config, intra)?;
+    if models.is_some() {
         tracing::info!(models = %dir.display(), intra_threads = intra, "learned models verified");
-        Some(bundle)
-    } else {
-        None
-    };
+    }
     // Building one tracker up front turns a bad setting into one clear error before any work.
-    SingleObjectTracker::build(tracker_config, &options, models.as_ref())
+    compose::build_tracker(tracker_config, &options, models.as_ref())
         .context("invalid tracker settings")?;
     let frames: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     tracing::info!(
@@ -202,7 +195,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         eval::run_tracklets(
             &*dataset,
             &tracklets,
-            || SingleObjectTracker::build(tracker_config, &options, models.as_ref()),
+            || compose::build_tracker(tracker_config, &options, models.as_ref()),
             &run_options,
         )?
     } else {

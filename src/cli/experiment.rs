@@ -8,6 +8,8 @@ use std::time::Instant;
 use anyhow::Context;
 
 use super::eval::Args;
+use crate::bench::latency::{load_work, measure};
+use crate::compose;
 use crate::config::Config;
 use crate::eval::experiment::{
     self, ClassSubset, ExperimentContext, GraphShas, LatencyBreakdown, MAIN_CLASSES, ModelVariant,
@@ -15,10 +17,9 @@ use crate::eval::experiment::{
 };
 use crate::eval::{self, EvalConfig, RunOptions, tracklet_seed};
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
-use crate::learned::latency::{load_work, measure};
 use crate::learned::manifest::sha256_hex;
 use crate::learned::{GRAPH_NAMES, ModelBundle, Stage, default_models_dir};
-use crate::tracker::{SearchKind, SingleObjectTracker, TrackerOptions};
+use crate::tracker::{SearchKind, TrackerOptions};
 
 /// Steps timed per thread count for the report's latency breakdown.
 const LATENCY_FRAMES: usize = 300;
@@ -172,7 +173,9 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         );
     }
     let dir = args.models.clone().unwrap_or_else(default_models_dir);
-    let intra = args.intra_threads.unwrap_or((2 / args.threads).max(1));
+    let intra = args
+        .intra_threads
+        .unwrap_or_else(|| compose::intra_threads(args.threads));
     let models = ModelBundle::open(&dir, config, intra)
         .with_context(|| format!("--experiment needs the model directory {}", dir.display()))?;
     let ablation = ablation_dir(args.ablation_models.as_deref(), &dir)
@@ -272,7 +275,7 @@ pub fn run(args: &Args, config: &Config, command: String) -> anyhow::Result<()> 
         let records = eval::run_tracklets(
             &dataset,
             tracklets,
-            || SingleObjectTracker::build(&config.tracker, &options, Some(chosen)),
+            || compose::build_tracker(&config.tracker, &options, Some(chosen)),
             &run_options,
         )?;
         let r = ctx.save(*class, spec, &records)?;

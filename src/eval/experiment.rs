@@ -98,10 +98,10 @@ impl RunSpec {
     /// The trained graphs the run reads (none for Chamfer over a classical search).
     fn graphs(&self) -> Vec<&'static str> {
         let mut graphs = Vec::new();
-        if self.search == SearchKind::Rpn {
+        if self.search.is_learned() {
             graphs.extend([TEMPLATE, SEARCH]);
         }
-        if self.scorer == ScorerKind::Siamese {
+        if self.scorer.is_learned() {
             graphs.push(POINTNET);
         }
         graphs

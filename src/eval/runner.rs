@@ -11,7 +11,7 @@ use super::record::{BestProposal, FrameRecord, record_order};
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud, iou3d};
 use crate::kitti::{Dataset, Tracklet, TrackletFrame};
-use crate::tracker::SingleObjectTracker;
+use crate::tracker::{SingleObjectTracker, StepOutput};
 
 /// Where the runner gets a frame's points from ([`Dataset`] on disk; a service may feed its own).
 pub trait PointSource: Sync {
@@ -134,71 +134,124 @@ pub fn run_tracklet<S: PointSource>(
     let Some((first, rest)) = tracklet.frames.split_first() else {
         return Ok(Vec::new());
     };
-    let mut records = Vec::with_capacity(tracklet.frames.len());
     let points = source.load_points(tracklet.scene, first.frame)?;
     let seed = tracklet_seed(options.seed, tracklet.scene, tracklet.track_id);
     let started = Instant::now();
     tracker.start(&first.bbox, &points, seed);
-    let latency_ms = elapsed_ms(started);
-    let best = options
-        .best_proposal
-        .then(|| BestProposal::single(&first.bbox, &first.bbox));
-    records.push(record(
+    let mut records = TrackletRecords::start(
         tracklet,
         first,
         &points,
-        &first.bbox,
-        latency_ms,
-        best,
-    ));
-    progress.inc(1);
-
-    let mut last_good = first.bbox;
+        elapsed_ms(started),
+        options.best_proposal,
+        progress,
+    );
     for gt in rest {
         let points = source.load_points(tracklet.scene, gt.frame)?;
         let started = Instant::now();
         let result = tracker.step(&points, options.oracle.then_some(&gt.bbox));
         let latency_ms = elapsed_ms(started);
-        let mut rec = match result.and_then(checked) {
-            Ok(out) => {
-                last_good = out.pred;
+        let result = result
+            .and_then(checked)
+            .map(|out| {
                 let n = out.candidates.len();
-                tracked_record(
-                    tracklet,
-                    gt,
-                    &points,
-                    &out,
-                    n,
-                    latency_ms,
-                    options.best_proposal,
-                )
-            }
-            Err(e) => failed_record(
-                tracklet,
-                gt,
-                &points,
-                &last_good,
-                e.to_string(),
-                latency_ms,
-                options.best_proposal,
-            ),
-        };
-        rec.latency_ms = latency_ms;
-        records.push(rec);
-        progress.inc(1);
+                (out, n)
+            })
+            .map_err(|e| e.to_string());
+        records.frame(gt, &points, result, latency_ms);
     }
-    Ok(records)
+    Ok(records.finish())
 }
 
-/// A step that "succeeded" with a non-finite box or score is a failure too: its numbers would
-/// poison every later frame and the JSON. (The fleet client checks server replies with it.)
+/// One tracklet's records, built frame by frame the same way by the local evaluator and the
+/// fleet client: the first frame is the ground truth, a failed frame keeps the last good box.
+pub struct TrackletRecords<'a> {
+    tracklet: &'a Tracklet,
+    best_proposal: bool,
+    last_good: Box3,
+    records: Vec<FrameRecord>,
+    progress: &'a ProgressBar,
+}
+
+impl<'a> TrackletRecords<'a> {
+    /// Records the first (ground-truth) frame `first` of `tracklet`, whose start took
+    /// `latency_ms`.
+    pub fn start(
+        tracklet: &'a Tracklet,
+        first: &TrackletFrame,
+        points: &PointCloud,
+        latency_ms: f64,
+        best_proposal: bool,
+        progress: &'a ProgressBar,
+    ) -> Self {
+        let best = best_proposal.then(|| BestProposal::single(&first.bbox, &first.bbox));
+        let mut records = Vec::with_capacity(tracklet.frames.len());
+        records.push(record(
+            tracklet,
+            first,
+            points,
+            &first.bbox,
+            latency_ms,
+            best,
+        ));
+        progress.inc(1);
+        TrackletRecords {
+            tracklet,
+            best_proposal,
+            last_good: first.bbox,
+            records,
+            progress,
+        }
+    }
+
+    /// Records one tracked frame: the step's output and how many candidates it scored, or why
+    /// it failed.
+    pub fn frame(
+        &mut self,
+        gt: &TrackletFrame,
+        points: &PointCloud,
+        result: std::result::Result<(StepOutput, usize), String>,
+        latency_ms: f64,
+    ) {
+        let rec = match result {
+            Ok((out, num_candidates)) => {
+                self.last_good = out.pred;
+                tracked_record(
+                    self.tracklet,
+                    gt,
+                    points,
+                    &out,
+                    num_candidates,
+                    latency_ms,
+                    self.best_proposal,
+                )
+            }
+            Err(error) => failed_record(
+                self.tracklet,
+                gt,
+                points,
+                &self.last_good,
+                error,
+                latency_ms,
+                self.best_proposal,
+            ),
+        };
+        self.records.push(rec);
+        self.progress.inc(1);
+    }
+
+    pub fn finish(self) -> Vec<FrameRecord> {
+        self.records
+    }
+}
+
 /// The record of a frame the tracker handled; `num_candidates` is how many it scored (a remote
 /// tracker may send back fewer boxes than it scored).
-pub fn tracked_record(
+fn tracked_record(
     tracklet: &Tracklet,
     gt: &TrackletFrame,
     points: &PointCloud,
-    out: &crate::tracker::StepOutput,
+    out: &StepOutput,
     num_candidates: usize,
     latency_ms: f64,
     best_proposal: bool,
@@ -215,7 +268,7 @@ pub fn tracked_record(
 
 /// The record of a frame the tracker failed on: the last good box stands as the prediction and
 /// tracking goes on from it.
-pub fn failed_record(
+fn failed_record(
     tracklet: &Tracklet,
     gt: &TrackletFrame,
     points: &PointCloud,
@@ -237,7 +290,9 @@ pub fn failed_record(
     rec
 }
 
-pub fn checked(out: crate::tracker::StepOutput) -> Result<crate::tracker::StepOutput> {
+/// A step that "succeeded" with a non-finite box or score is a failure too: its numbers would
+/// poison every later frame and the JSON. (The fleet client checks server replies with it.)
+pub fn checked(out: StepOutput) -> Result<StepOutput> {
     if !out.pred.is_finite() {
         return Err(Error::Tracker(format!(
             "non-finite predicted box {:?}",
@@ -259,7 +314,7 @@ fn elapsed_ms(since: Instant) -> f64 {
 
 /// The record of one frame before its score and candidate count are filled in (shared with
 /// the fleet client, so both evaluators build records the same way).
-pub fn record(
+fn record(
     tracklet: &Tracklet,
     gt: &TrackletFrame,
     points: &PointCloud,

@@ -19,8 +19,8 @@ use super::connect::Fleet;
 use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::eval::record::record_order;
-use crate::eval::runner::{checked, failed_record, record, tracked_record};
-use crate::eval::{BestProposal, FrameRecord, PointSource, RunOptions, tracklet_seed};
+use crate::eval::runner::{TrackletRecords, checked};
+use crate::eval::{FrameRecord, PointSource, RunOptions, tracklet_seed};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::Tracklet;
 use crate::server::grpc::box_to_proto;
@@ -219,21 +219,14 @@ async fn track_one<S: PointSource + Send + 'static>(
             server.url, e.message
         )));
     }
-    let best = run
-        .best_proposal
-        .then(|| BestProposal::single(&first.bbox, &first.bbox));
-    let mut records = Vec::with_capacity(tracklet.frames.len());
-    records.push(record(
+    let mut records = TrackletRecords::start(
         tracklet,
         first,
         &points,
-        &first.bbox,
         elapsed_ms(started),
-        best,
-    ));
-    progress.inc(1);
-
-    let mut last_good = first.bbox;
+        run.best_proposal,
+        progress,
+    );
     // The seq of the next frame: one past the last frame the server applied (a frame the
     // tracker failed on is not applied, so its seq is reused).
     let mut seq = 1u64;
@@ -248,43 +241,16 @@ async fn track_one<S: PointSource + Send + 'static>(
         let (reply, latency_ms) = send_frame(&mut stream, frame, tracklet, gt.frame).await?;
         let result = match &reply.error {
             Some(e) => Err(e.message.clone()),
-            None => step_output(&reply, run.best_proposal)
-                .and_then(|out| checked(out).map_err(|e| e.to_string())),
-        };
-        let mut rec = match result {
-            Ok(out) => {
+            None => {
+                // Applied by the server, even if the check below rejects it: the next frame
+                // moves on.
                 seq += 1;
-                last_good = out.pred;
-                let n = reply.num_candidates as usize;
-                tracked_record(
-                    tracklet,
-                    gt,
-                    &points,
-                    &out,
-                    n,
-                    latency_ms,
-                    run.best_proposal,
-                )
-            }
-            Err(message) => {
-                if reply.error.is_none() {
-                    // Applied by the server, rejected by the check: the next frame moves on.
-                    seq += 1;
-                }
-                failed_record(
-                    tracklet,
-                    gt,
-                    &points,
-                    &last_good,
-                    message,
-                    latency_ms,
-                    run.best_proposal,
-                )
+                step_output(&reply, run.best_proposal)
+                    .and_then(|out| checked(out).map_err(|e| e.to_string()))
+                    .map(|out| (out, reply.num_candidates as usize))
             }
         };
-        rec.latency_ms = latency_ms;
-        records.push(rec);
-        progress.inc(1);
+        records.frame(gt, &points, result, latency_ms);
     }
     // Closing is best effort: the records are complete, and an unclosed session idles out.
     // The server ends the stream once the session is closed; waiting for that keeps the process
@@ -299,7 +265,7 @@ async fn track_one<S: PointSource + Send + 'static>(
     {
         let _ = tokio::time::timeout(Duration::from_secs(5), stream.rx.message()).await;
     }
-    Ok(records)
+    Ok(records.finish())
 }
 
 /// Sends a frame until it is answered with a result or a tracker failure: an overloaded or

@@ -232,7 +232,7 @@ pub fn in_process_latency(
     let mut times = Vec::new();
     let mut round = 0u64;
     while times.len() < min_frames.max(1) {
-        let mut tracker = crate::tracker::SingleObjectTracker::build(config, options, models)?;
+        let mut tracker = crate::compose::build_tracker(config, options, models)?;
         tracker.start(&sequence.first_box, &sequence.frames[0], round);
         round += 1;
         for f in &sequence.frames[1..] {

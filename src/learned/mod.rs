@@ -8,12 +8,11 @@
 //! - [`anchors`]: the mirror of `training/bevtrack_train/anchors.py` (layout, decoding, ranking).
 //! - [`rpn`]: [`RpnProposals`], the BEV proposal generator.
 //! - [`siamese`]: [`SiameseScorer`], the PointNet candidate scorer.
-//! - [`timings`]: per-stage timings for benchmarks; [`latency`]: measuring them.
+//! - [`timings`]: per-stage timings for benchmarks (measured by `crate::bench::latency`).
 //! - [`npy`]: the little `.npy` reader of the golden vectors.
 
 pub mod anchors;
 pub mod config;
-pub mod latency;
 pub mod manifest;
 pub mod models;
 pub mod npy;

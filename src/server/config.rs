@@ -137,11 +137,6 @@ impl ServiceSettings {
         }
     }
 
-    /// Whether the tracker needs the learned models.
-    pub fn needs_models(&self) -> bool {
-        self.search == SearchKind::Rpn || self.scorer == ScorerKind::Siamese
-    }
-
     /// The model directory: `--models`, else [`crate::learned::default_models_dir`].
     pub fn models_dir(&self) -> PathBuf {
         self.models

@@ -19,6 +19,7 @@ use super::input::{
 use super::proto::{self, track_request};
 use super::service::{FrameInput, Service, StartInput};
 use super::session::{Session, TrackReply};
+use super::until_true;
 
 pub struct TrackerService {
     svc: Arc<Service>,
@@ -223,12 +224,17 @@ impl proto::tracker_server::Tracker for TrackerService {
         let received = Instant::now();
         let deadline = grpc_deadline(request.metadata(), received);
         let req = request.into_inner();
-        let session = self.svc.session(&req.session_id);
-        let input = req
-            .frame
-            .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))
-            .and_then(|f| frame_from_proto(f, req.top_k, self.svc.limits()));
-        let track = self.svc.track(session, input, received, deadline);
+        let svc = &self.svc;
+        let (session, input) = svc
+            .session(&req.session_id)
+            .and_then(|session| {
+                let frame = req
+                    .frame
+                    .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
+                Ok((session, frame_from_proto(frame, req.top_k, svc.limits())?))
+            })
+            .inspect_err(|e| svc.metrics.frame_rejected(e))?;
+        let track = svc.track(&session, input, received, deadline);
         let reply = match deadline {
             None => track.await?,
             Some(d) => tokio::time::timeout_at(d.into(), track)
@@ -281,13 +287,6 @@ fn draining_status() -> Status {
     .into()
 }
 
-/// Waits until the drain starts (forever if the sender is gone).
-async fn drained(rx: &mut tokio::sync::watch::Receiver<bool>) {
-    if rx.wait_for(|d| *d).await.is_err() {
-        std::future::pending::<()>().await;
-    }
-}
-
 /// Opens (or resumes) the stream's session from its first message.
 async fn open_stream_session(
     svc: &Service,
@@ -323,9 +322,9 @@ async fn open_stream_session(
 type Outbound = mpsc::Sender<Result<proto::TrackResponse, Status>>;
 
 async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackRequest>, tx: Outbound) {
-    let mut drain = svc.drain_signal();
+    let drain = svc.drain_signal();
     let first = tokio::select! {
-        _ = drained(&mut drain) => {
+        _ = until_true(drain.clone()) => {
             let _ = tx.send(Err(draining_status())).await;
             return;
         }
@@ -340,7 +339,6 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
         }
     };
     let id = session.id.clone();
-    drop(session);
     if tx.send(Ok(reply_to_proto(&start_reply))).await.is_err() {
         return;
     }
@@ -348,7 +346,7 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
         // A frame already being tracked finishes before the drain ends the stream.
         let message = tokio::select! {
             biased;
-            _ = drained(&mut drain) => {
+            _ = until_true(drain.clone()) => {
                 let _ = tx.send(Err(draining_status())).await;
                 return;
             }
@@ -388,8 +386,14 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
             }
         };
         let seq = frame.seq;
-        let input = frame_from_proto(frame, None, svc.limits());
-        let response = match svc.track(svc.session(&id), input, received, None).await {
+        let tracked = match frame_from_proto(frame, None, svc.limits()) {
+            Ok(input) => svc.track(&session, input, received, None).await,
+            Err(e) => {
+                svc.metrics.frame_rejected(&e);
+                Err(e)
+            }
+        };
+        let response = match tracked {
             Ok(reply) => Ok(reply_to_proto(&reply)),
             Err(e) if e.is_recoverable_in_stream() => Ok(error_response(&id, seq, &e)),
             Err(e) => Err(Status::from(e)),

@@ -240,17 +240,21 @@ async fn track_frame(
     body: Result<Json<FrameBody>, JsonRejection>,
 ) -> Result<Json<JsonTrackResponse>, ServiceError> {
     let received = Instant::now();
-    let session = svc.session(&id);
-    let input = json_body(body).and_then(|b| {
-        Ok(FrameInput {
-            seq: b.seq,
-            timestamp_us: b.timestamp_us,
-            points: decode_points("points", &b.points, svc.limits())?,
-            top_k: b.top_k,
-            oracle: None,
+    let (session, input) = svc
+        .session(&id)
+        .and_then(|session| {
+            let b = json_body(body)?;
+            let input = FrameInput {
+                seq: b.seq,
+                timestamp_us: b.timestamp_us,
+                points: decode_points("points", &b.points, svc.limits())?,
+                top_k: b.top_k,
+                oracle: None,
+            };
+            Ok((session, input))
         })
-    });
-    let reply = svc.track(session, input, received, None).await?;
+        .inspect_err(|e| svc.metrics.frame_rejected(e))?;
+    let reply = svc.track(&session, input, received, None).await?;
     Ok(Json(JsonTrackResponse::from(&reply)))
 }
 

@@ -236,6 +236,11 @@ impl Metrics {
         &self.frames[i]
     }
 
+    /// Counts a frame that failed, under the outcome its error maps to.
+    pub fn frame_rejected(&self, e: &super::error::ServiceError) {
+        self.frame(Outcome::of_error(e)).inc();
+    }
+
     /// The Prometheus text exposition (format 0.0.4).
     pub fn render(&self) -> String {
         let mut out = String::with_capacity(8 * 1024);

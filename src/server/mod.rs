@@ -65,21 +65,13 @@ pub async fn run(
     config.settings.validate()?;
     let options = config.settings.tracker_options();
     let tracker = config.app.tracker.clone();
-    let backend: Arc<dyn TrackerBackend> = if config.settings.needs_models() {
-        let dir = config.settings.models_dir();
-        // One intra-op thread per worker session: the workers together already use every core.
-        let bundle = crate::learned::ModelBundle::open(&dir, &config.app, 1).map_err(|e| {
-            crate::Error::Server(format!(
-                "--search {} / --scorer {} need the model directory {}: {e}",
-                crate::config::cli_name(&config.settings.search),
-                crate::config::cli_name(&config.settings.scorer),
-                dir.display()
-            ))
-        })?;
-        Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?)
-    } else {
-        Arc::new(BaselineBackend::new(tracker, options)?)
-    };
+    let dir = config.settings.models_dir();
+    // One intra-op thread per worker session: the workers together already use every core.
+    let backend: Arc<dyn TrackerBackend> =
+        match crate::compose::open_models(&options, &dir, &config.app, 1)? {
+            Some(bundle) => Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?),
+            None => Arc::new(BaselineBackend::new(tracker, options)?),
+        };
     run_with_backend(
         config.settings,
         backend,
@@ -90,8 +82,9 @@ pub async fn run(
     .await
 }
 
-/// Resolves once the watch holds true (never if its sender is gone).
-async fn until_true(mut rx: watch::Receiver<bool>) {
+/// Resolves once the watch holds true (never if its sender is gone): the stop and drain
+/// signals are both such flags.
+pub(crate) async fn until_true(mut rx: watch::Receiver<bool>) {
     if rx.wait_for(|v| *v).await.is_err() {
         std::future::pending::<()>().await;
     }

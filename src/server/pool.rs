@@ -11,6 +11,7 @@ use super::backend::{
     TrackerBackend,
 };
 use super::error::ServiceError;
+use crate::compose;
 use crate::error::{Error, Result};
 use crate::geometry::Box3;
 use crate::learned::{ModelBundle, RpnProposals, SiameseScorer, models};
@@ -80,8 +81,8 @@ impl PooledBackend {
     }
 
     fn session_tracker(&self, options: &TrackerOptions) -> Result<PooledSession> {
-        let lend_rpn = options.search == SearchKind::Rpn;
-        let lend_scorer = options.scorer == ScorerKind::Siamese;
+        let lend_rpn = options.search.is_learned();
+        let lend_scorer = options.scorer.is_learned();
         // The classical parts are built as usual (they carry per-session state); the learned
         // ones are placeholders filled by the worker at each step.
         let classical = TrackerOptions {
@@ -93,7 +94,7 @@ impl PooledBackend {
             scorer: ScorerKind::Chamfer,
             ..*options
         };
-        let own = SingleObjectTracker::build(&self.config, &classical, None)?;
+        let own = SingleObjectTracker::new(&self.config, &classical)?;
         let tracker = if lend_rpn || lend_scorer {
             let (proposals, scorer) = own.into_parts();
             let proposals: Box<dyn ProposalGenerator> = if lend_rpn {
@@ -168,13 +169,8 @@ impl TrackerBackend for PooledBackend {
     ) -> std::result::Result<Box<dyn BackendWorker>, ServiceError> {
         let m = &self.models;
         Ok(Box::new(PoolWorker {
-            rpn: RpnProposals::new(
-                m.session(models::TEMPLATE)?,
-                m.session(models::SEARCH)?,
-                &m.config,
-                None,
-            ),
-            scorer: SiameseScorer::new(m.session(models::POINTNET)?, m.shape_points, None),
+            rpn: compose::rpn_proposals(m, None)?,
+            scorer: compose::siamese_scorer(m, None)?,
         }))
     }
 }

@@ -318,24 +318,20 @@ impl Service {
         Ok(session)
     }
 
-    /// One frame, from a transport: records its outcome and latency whatever happens.
-    /// `session` and `input` are the transport's lookup and decoding results.
+    /// One decoded, validated frame of `session`: records its outcome and latency whatever
+    /// happens. Frames a transport rejects before this (unknown session, bad payload) are the
+    /// transport's to count, through [`Metrics::frame_rejected`].
     pub async fn track(
         &self,
-        session: Result<Arc<Session>, ServiceError>,
-        input: Result<FrameInput, ServiceError>,
+        session: &Arc<Session>,
+        input: FrameInput,
         received: Instant,
         deadline: Option<Instant>,
     ) -> Result<TrackReply, ServiceError> {
-        let result = match (session, input) {
-            (Err(e), _) | (_, Err(e)) => Err(e),
-            (Ok(session), Ok(input)) => {
-                self.metrics
-                    .decode_seconds
-                    .observe_duration(received.elapsed());
-                self.step(&session, input, received, deadline).await
-            }
-        };
+        self.metrics
+            .decode_seconds
+            .observe_duration(received.elapsed());
+        let result = self.step(session, input, received, deadline).await;
         match &result {
             Ok((reply, replayed)) => {
                 let outcome = if *replayed {
@@ -350,7 +346,7 @@ impl Service {
                         .observe(reply.timing.total.as_secs_f64());
                 }
             }
-            Err(e) => self.metrics.frame(Outcome::of_error(e)).inc(),
+            Err(e) => self.metrics.frame_rejected(e),
         }
         result.map(|(reply, _)| reply)
     }

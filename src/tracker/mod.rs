@@ -33,7 +33,10 @@ pub use sampling::{Offset, apply_offset, offset_of, score_weights};
 pub use shape::{
     SearchRegion, candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
 };
-pub use single::{Parts, SingleObjectTracker};
+pub use single::{
+    Parts, SingleObjectTracker, classical_generator, classical_scorer, models_missing,
+    validate_settings,
+};
 
 use serde::{Deserialize, Serialize};
 
@@ -92,6 +95,27 @@ pub struct TrackerOptions {
     pub aggregation: Aggregation,
     #[serde(default)]
     pub scorer: ScorerKind,
+}
+
+impl SearchKind {
+    /// Whether this generator is a learned network (built by the composition layer).
+    pub fn is_learned(self) -> bool {
+        self == SearchKind::Rpn
+    }
+}
+
+impl ScorerKind {
+    /// Whether this scorer is a learned network (built by the composition layer).
+    pub fn is_learned(self) -> bool {
+        self == ScorerKind::Siamese
+    }
+}
+
+impl TrackerOptions {
+    /// Whether a tracker of these options needs the learned model set.
+    pub fn needs_models(&self) -> bool {
+        self.search.is_learned() || self.scorer.is_learned()
+    }
 }
 
 /// What a proposal generator may look at when it proposes candidates for one frame.

@@ -10,7 +10,6 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
-use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
 
 /// Parts a caller lends to one [`SingleObjectTracker::step_with`]; `None` uses the tracker's own.
 #[derive(Default)]
@@ -60,69 +59,58 @@ fn derive_seed(seed: u64, stream: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The settings every tracker must satisfy, whoever builds its parts.
+pub fn validate_settings(config: &TrackerConfig, options: &TrackerOptions) -> Result<()> {
+    config.validate()?;
+    if options.candidates == 0 {
+        return Err(Error::InvalidArgument(
+            "tracker candidates must be at least 1".to_string(),
+        ));
+    }
+    Ok(())
+}
+
+/// The error of a learned `part` asked for without a model set.
+pub fn models_missing(part: &str) -> Error {
+    Error::InvalidArgument(format!(
+        "{part} needs the learned models: give a model directory (--models DIR, or BEVTRACK_MODELS)"
+    ))
+}
+
+/// The classical generator of `kind`; None for a learned one.
+pub fn classical_generator(
+    config: &TrackerConfig,
+    kind: SearchKind,
+) -> Option<Box<dyn ProposalGenerator>> {
+    match kind {
+        SearchKind::Exhaustive => Some(Box::new(ExhaustiveGrid::new(config))),
+        SearchKind::Kalman => Some(Box::new(KalmanSampler::new(config))),
+        SearchKind::Particle => Some(Box::new(ParticleFilter::new(config))),
+        SearchKind::Rpn => None,
+    }
+}
+
+/// The classical scorer of `kind`; None for a learned one.
+pub fn classical_scorer(
+    config: &TrackerConfig,
+    kind: ScorerKind,
+) -> Option<Box<dyn CandidateScorer>> {
+    match kind {
+        ScorerKind::Chamfer => Some(Box::new(ChamferScorer::new(config))),
+        ScorerKind::Siamese => None,
+    }
+}
+
 impl SingleObjectTracker {
-    /// The tracker with the generator `options.search` and the scorer `options.scorer` pick,
-    /// for the classical parts only: the learned ones (`rpn`, `siamese`) need
-    /// [`SingleObjectTracker::build`] with a model directory.
+    /// The tracker with the classical generator and scorer `options` pick; the learned kinds
+    /// (`rpn`, `siamese`) are built by the composition layer, which lends them through
+    /// [`SingleObjectTracker::with_parts`].
     pub fn new(config: &TrackerConfig, options: &TrackerOptions) -> Result<Self> {
-        Self::build(config, options, None)
-    }
-
-    /// The tracker `options` ask for; `models` supplies the learned generator and scorer (each
-    /// tracker opens its own ONNX Runtime sessions from the verified bytes).
-    pub fn build(
-        config: &TrackerConfig,
-        options: &TrackerOptions,
-        models: Option<&ModelBundle>,
-    ) -> Result<Self> {
-        Self::build_timed(config, options, models, None)
-    }
-
-    /// [`SingleObjectTracker::build`] whose learned parts add their stage times to `timings`.
-    pub fn build_timed(
-        config: &TrackerConfig,
-        options: &TrackerOptions,
-        models: Option<&ModelBundle>,
-        timings: Option<SharedTimings>,
-    ) -> Result<Self> {
-        config.validate()?;
-        if options.candidates == 0 {
-            return Err(Error::InvalidArgument(
-                "tracker candidates must be at least 1".to_string(),
-            ));
-        }
-        let learned = |what: &str| {
-            models.ok_or_else(|| {
-                Error::InvalidArgument(format!(
-                    "{what} needs the learned models: give a model directory (--models DIR, or BEVTRACK_MODELS)"
-                ))
-            })
-        };
-        let proposals: Box<dyn ProposalGenerator> = match options.search {
-            SearchKind::Exhaustive => Box::new(ExhaustiveGrid::new(config)),
-            SearchKind::Kalman => Box::new(KalmanSampler::new(config)),
-            SearchKind::Particle => Box::new(ParticleFilter::new(config)),
-            SearchKind::Rpn => {
-                let m = learned("search rpn")?;
-                Box::new(RpnProposals::new(
-                    m.session(models::TEMPLATE)?,
-                    m.session(models::SEARCH)?,
-                    &m.config,
-                    timings.clone(),
-                ))
-            }
-        };
-        let scorer: Box<dyn CandidateScorer> = match options.scorer {
-            ScorerKind::Chamfer => Box::new(ChamferScorer::new(config)),
-            ScorerKind::Siamese => {
-                let m = learned("scorer siamese")?;
-                Box::new(SiameseScorer::new(
-                    m.session(models::POINTNET)?,
-                    m.shape_points,
-                    timings,
-                ))
-            }
-        };
+        validate_settings(config, options)?;
+        let proposals = classical_generator(config, options.search)
+            .ok_or_else(|| models_missing("search rpn"))?;
+        let scorer = classical_scorer(config, options.scorer)
+            .ok_or_else(|| models_missing("scorer siamese"))?;
         Ok(Self::with_parts(config, options, proposals, scorer))
     }
 

@@ -5,11 +5,12 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::{ModelBundle, StageTimings};
+use crate::compose::build_tracker_timed;
 use crate::error::Result;
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::{Dataset, Tracklet};
-use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
+use crate::learned::{ModelBundle, StageTimings};
+use crate::tracker::{TrackerConfig, TrackerOptions};
 
 /// A tracklet's first box and the clouds of its frames, first frame included.
 pub type Work = Vec<(Box3, Vec<PointCloud>)>;
@@ -59,7 +60,7 @@ pub fn measure(
     for (seed, (first_box, clouds)) in work.iter().enumerate() {
         let built = Instant::now();
         let mut tracker =
-            SingleObjectTracker::build_timed(config, options, Some(bundle), Some(timings.clone()))?;
+            build_tracker_timed(config, options, Some(bundle), Some(timings.clone()))?;
         startup_secs += built.elapsed().as_secs_f64();
         let Some((first, rest)) = clouds.split_first() else {
             continue;

@@ -1,0 +1,101 @@
+//! The composition layer: builds a tracker from its options and a model set.
+//!
+//! It sits above the tracker core ([`crate::tracker`]: traits, the step, the classical parts) and
+//! the learned backend ([`crate::learned`]: the ONNX Runtime graphs), so neither has to know the
+//! other: this is the one place that decides which parts are learned, opens the model set when
+//! [`TrackerOptions::needs_models`] says so, and wires RPN proposals and the Siamese scorer into a
+//! [`SingleObjectTracker`]. The evaluator, the benchmarks and the service all build through it.
+
+use std::path::Path;
+
+use crate::config::{Config, cli_name};
+use crate::error::{Error, Result};
+use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
+use crate::tracker::{
+    CandidateScorer, ProposalGenerator, SingleObjectTracker, TrackerConfig, TrackerOptions,
+    classical_generator, classical_scorer, models_missing, validate_settings,
+};
+
+/// The model set `options` need, opened and verified from `dir`; None when they need none.
+/// `intra_threads` is each ONNX Runtime session's intra-op thread count.
+pub fn open_models(
+    options: &TrackerOptions,
+    dir: &Path,
+    config: &Config,
+    intra_threads: usize,
+) -> Result<Option<ModelBundle>> {
+    if !options.needs_models() {
+        return Ok(None);
+    }
+    ModelBundle::open(dir, config, intra_threads)
+        .map(Some)
+        .map_err(|e| {
+            Error::InvalidArgument(format!(
+                "--search {} / --scorer {} need the model directory {}: {e}",
+                cli_name(&options.search),
+                cli_name(&options.scorer),
+                dir.display()
+            ))
+        })
+}
+
+/// Intra-op threads for each tracker's ONNX Runtime sessions when `trackers` run side by side:
+/// the machine's cores shared out, at least one.
+pub fn intra_threads(trackers: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (cores / trackers.max(1)).max(1)
+}
+
+/// The tracker `options` ask for; `models` supplies the learned generator and scorer (each
+/// tracker opens its own ONNX Runtime sessions from the verified bytes).
+pub fn build_tracker(
+    config: &TrackerConfig,
+    options: &TrackerOptions,
+    models: Option<&ModelBundle>,
+) -> Result<SingleObjectTracker> {
+    build_tracker_timed(config, options, models, None)
+}
+
+/// [`build_tracker`] whose learned parts add their stage times to `timings`.
+pub fn build_tracker_timed(
+    config: &TrackerConfig,
+    options: &TrackerOptions,
+    models: Option<&ModelBundle>,
+    timings: Option<SharedTimings>,
+) -> Result<SingleObjectTracker> {
+    validate_settings(config, options)?;
+    let learned = |part: &str| models.ok_or_else(|| models_missing(part));
+    let proposals: Box<dyn ProposalGenerator> = match classical_generator(config, options.search) {
+        Some(classical) => classical,
+        None => Box::new(rpn_proposals(learned("search rpn")?, timings.clone())?),
+    };
+    let scorer: Box<dyn CandidateScorer> = match classical_scorer(config, options.scorer) {
+        Some(classical) => classical,
+        None => Box::new(siamese_scorer(learned("scorer siamese")?, timings)?),
+    };
+    Ok(SingleObjectTracker::with_parts(
+        config, options, proposals, scorer,
+    ))
+}
+
+/// The BEV RPN generator on its own ONNX Runtime sessions of `models`.
+pub fn rpn_proposals(models: &ModelBundle, timings: Option<SharedTimings>) -> Result<RpnProposals> {
+    Ok(RpnProposals::new(
+        models.session(models::TEMPLATE)?,
+        models.session(models::SEARCH)?,
+        &models.config,
+        timings,
+    ))
+}
+
+/// The 3D Siamese scorer on its own ONNX Runtime session of `models`.
+pub fn siamese_scorer(
+    models: &ModelBundle,
+    timings: Option<SharedTimings>,
+) -> Result<SiameseScorer> {
+    Ok(SiameseScorer::new(
+        models.session(models::POINTNET)?,
+        models.shape_points,
+        timings,
+    ))
+}
