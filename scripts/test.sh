@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every check CI runs: formatting, lints, and the whole test suite — Rust unit, property and
 # integration tests (real ONNX Runtime, real gRPC/HTTP servers on port 0, the simulate → eval
-# main job, real-KITTI tests that skip without ../shared) and the Python training package's
+# main job, real-KITTI tests that skip when the KITTI files are absent) and the Python training package's
 # tests (numpy-only here: the torch tests skip unless torch is installed in .venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -38,7 +38,7 @@ pub struct SplitsConfig {
 
 impl SplitsConfig {
     /// Scenes of a named split. Any other name means every scene present in the data set, as
-    /// the published loaders do (sot-protocol §2.1); the caller supplies those.
+    /// the published loaders do (docs/protocol.md#splits); the caller supplies those.
     pub fn scenes(&self, split: &str, all: &[u32]) -> Vec<u32> {
         match split {
             "train" => self.train.clone(),

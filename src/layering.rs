@@ -3,7 +3,7 @@
 //! a change to the service can never reach into the tracker core's build, and the core never
 //! learns about ONNX Runtime.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Every top-level module and its rank; a module may use only modules of a strictly lower rank.
@@ -86,24 +86,36 @@ fn owner(src: &Path, file: &Path) -> Option<String> {
     (!matches!(module, "lib" | "main" | "layering")).then(|| module.to_string())
 }
 
-fn violations(src: &Path) -> Vec<String> {
+/// Who uses whom: each top-level module and the modules its files name (itself excluded), with
+/// the file that names each first.
+fn module_graph(src: &Path) -> BTreeMap<String, BTreeMap<String, PathBuf>> {
     let mut files = Vec::new();
     rust_files(src, &mut files);
     files.sort();
-    let mut found = Vec::new();
+    let mut graph: BTreeMap<String, BTreeMap<String, PathBuf>> = BTreeMap::new();
     for file in files {
         let Some(module) = owner(src, &file) else {
             continue;
         };
+        let source = std::fs::read_to_string(&file).expect("a readable source file");
+        let uses = graph.entry(module.clone()).or_default();
+        for used in used_modules(&source) {
+            if used != module && !matches!(used.as_str(), "Error" | "Result") {
+                uses.entry(used).or_insert_with(|| file.clone());
+            }
+        }
+    }
+    graph
+}
+
+fn violations(src: &Path) -> Vec<String> {
+    let mut found = Vec::new();
+    for (module, uses) in module_graph(src) {
         let Some(own) = rank(&module) else {
-            found.push(format!("{}: module {module} has no layer", file.display()));
+            found.push(format!("module {module} has no layer"));
             continue;
         };
-        let source = std::fs::read_to_string(&file).expect("a readable source file");
-        for used in used_modules(&source) {
-            if used == module || matches!(used.as_str(), "Error" | "Result") {
-                continue;
-            }
+        for (used, file) in uses {
             match rank(&used) {
                 Some(r) if r < own => {}
                 Some(r) => found.push(format!(
@@ -126,6 +138,19 @@ fn no_module_uses_one_of_its_own_layer_or_above() {
         "layering violations:\n{}",
         found.join("\n")
     );
+}
+
+/// Prints who uses whom (`cargo test --lib layering -- --nocapture`), the dependency list of
+/// ARCHITECTURE.md.
+#[test]
+fn the_module_graph_covers_the_crate() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let graph = module_graph(&src);
+    for (module, uses) in &graph {
+        let uses: Vec<&str> = uses.keys().map(String::as_str).collect();
+        println!("{module:<9} uses {}", uses.join(", "));
+    }
+    assert!(graph.contains_key("tracker") && graph.contains_key("cli"));
 }
 
 #[test]

@@ -1,8 +1,9 @@
-//! Success and Precision exactly as the published SOT evaluators compute them (sot-protocol
-//! §1.1): 21 thresholds from `numpy.linspace`, the fraction of frames with IoU ≥ t (Success) or
-//! centre distance ≤ t (Precision), integrated with `numpy.trapezoid` and scaled to a
-//! percentage. Every floating-point step follows numpy's order of operations, so the scores
-//! match SC3D/P2B/Open3DSOT to the last bit on the same per-frame values.
+//! Success and Precision exactly as the published SOT evaluators compute them
+//! (docs/protocol.md#success-and-precision): 21 thresholds from `numpy.linspace`, the fraction
+//! of frames with IoU ≥ t (Success) or centre distance ≤ t (Precision), integrated with
+//! `numpy.trapezoid` and scaled to a percentage. Every floating-point step follows numpy's order
+//! of operations, so the scores match SC3D/P2B/Open3DSOT to the last bit on the same per-frame
+//! values.
 
 use serde::{Deserialize, Serialize};
 

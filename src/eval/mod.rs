@@ -1,5 +1,5 @@
 //! One-pass evaluation of a single-object tracker on a KITTI-format data set, reproducing the
-//! published protocol (shared/docs/sot-protocol.md): every tracklet of a split tracked once from
+//! published protocol (docs/protocol.md#one-pass-evaluation): every tracklet of a split tracked once from
 //! its ground-truth first frame to its last annotated frame, per-frame 3D IoU (boxes spanning
 //! `[c − h, c]`) and centre distance pooled over all frames of all tracklets (first frames
 //! included), Success/Precision as numpy computes them.

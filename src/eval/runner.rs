@@ -1,5 +1,5 @@
 //! Tracklets → [`FrameRecord`]s: every tracklet tracked once from its ground-truth first frame
-//! to its last annotated frame (sot-protocol §1.3), tracklets in parallel, results independent of
+//! to its last annotated frame (docs/protocol.md#one-pass-evaluation), tracklets in parallel, results independent of
 //! the thread count and the scheduling.
 
 use std::time::Instant;

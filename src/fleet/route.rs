@@ -1,6 +1,6 @@
 //! Session → server assignment by rendezvous (highest-random-weight) hashing: every client
 //! computes the same owner for a session key without coordination, and removing one server moves
-//! only the sessions it owned (serving-notes §3.2: tonic has no ring-hash balancer).
+//! only the sessions it owned (docs/serving.md#client-side-routing: tonic has no ring-hash balancer).
 
 /// FNV-1a, 64-bit: stable across processes and Rust versions (std's hashers are not).
 pub fn fnv1a(bytes: &[u8]) -> u64 {

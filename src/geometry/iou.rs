@@ -70,7 +70,7 @@ fn volume_iou(a: &Box3, b: &Box3, vertical_overlap: f64) -> f64 {
     ratio(inter, a.volume() + b.volume() - inter)
 }
 
-/// 3D IoU exactly as the published SOT evaluators compute it (sot-protocol §1.2): each box is
+/// 3D IoU exactly as the published SOT evaluators compute it (docs/protocol.md#3d-iou): each box is
 /// taken to span `[c − h, c]` on the up axis, where `c` is its centre height. Equal to the true
 /// IoU when the heights agree, which the trackers guarantee by keeping the first-frame size.
 pub fn iou3d(a: &Box3, b: &Box3) -> f64 {

@@ -191,7 +191,7 @@ impl Calib {
     }
 
     /// Velodyne → cam0, rectified when `apply_rect` (geometrically right) or not (what Open3DSOT
-    /// and SC3D do, sot-protocol §2.3: their published numbers use `Tr_velo_cam` alone).
+    /// and SC3D do, docs/protocol.md#rectification-and-leaderboard-parity: their published numbers use `Tr_velo_cam` alone).
     pub fn velo_to_cam(&self, apply_rect: bool) -> Affine3 {
         let tr = Affine3::from_3x4(&self.tr_velo_cam);
         if apply_rect {
@@ -214,7 +214,7 @@ impl Calib {
         self.velo_to_cam(true).inverse().is_some() && self.velo_to_cam(false).inverse().is_some()
     }
 
-    /// A camera-frame label → the box in the velodyne frame (sot-protocol §2.3 velodyne mode).
+    /// A camera-frame label → the box in the velodyne frame (docs/protocol.md#coordinate-frames).
     pub fn label_to_box(&self, row: &super::LabelRow, apply_rect: bool) -> Box3 {
         let c = self
             .cam_to_velo(apply_rect)

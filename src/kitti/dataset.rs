@@ -37,7 +37,7 @@ pub struct Dataset {
 
 impl Dataset {
     /// Opens `root` (the folder holding `training/`). `apply_rect = false` drops `R_rect` as the
-    /// published trackers do (sot-protocol §2.3), for leaderboard parity.
+    /// published trackers do (docs/protocol.md#rectification-and-leaderboard-parity), for leaderboard parity.
     pub fn open(root: &Path, apply_rect: bool) -> Result<Dataset> {
         if !root.is_dir() {
             return Err(Error::invalid_file(

@@ -1,6 +1,6 @@
 //! What the service runs frames through. The serving machinery (sessions, queue, batcher,
-//! workers) only knows these traits, so an ONNX Runtime pool can replace the baseline tracker
-//! without touching it: each worker owns its own [`BackendWorker`] (an ORT session's `run`
+//! workers) only knows these traits, so the classical tracker and the ONNX Runtime pool
+//! (`pool.rs`) plug in alike: each worker owns its own [`BackendWorker`] (an ORT session's `run`
 //! takes `&mut self`), and a batch never holds two frames of one session.
 
 use std::any::Any;

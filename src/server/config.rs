@@ -21,7 +21,7 @@ pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
 
 #[derive(Clone, clap::Args)]
 pub struct ServiceSettings {
-    /// Proposal generator of the baseline tracker.
+    /// Proposal generator: the learned BEV RPN, or a classical search space.
     #[arg(long, value_enum, default_value = "rpn", env = "BEVTRACK_SEARCH")]
     pub search: SearchKind,
     /// Candidates per frame.

@@ -1,5 +1,5 @@
 //! The service's one error type, mapped to both a gRPC status and an HTTP response so the two
-//! transports always agree on what a failure means (serving-notes §5.4).
+//! transports always agree on what a failure means (docs/serving.md#errors).
 
 use std::time::Duration;
 

@@ -1,8 +1,8 @@
 //! The service's Prometheus metrics, rendered as text exposition format at `/metrics`.
 //!
 //! A small per-server registry instead of the `metrics` crate's process-global recorder: several
-//! servers in one process (the integration tests) must not share counters. Names follow
-//! serving-notes §5.6 with the `bevtrack_` prefix; no label ever carries a session id.
+//! servers in one process (the integration tests) must not share counters. Names and types are
+//! listed in docs/serving.md#metrics, all with the `bevtrack_` prefix; no label ever carries a session id.
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};

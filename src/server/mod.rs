@@ -1,10 +1,11 @@
 //! The tracking service: gRPC (tonic) and HTTP (axum) on two listeners in one tokio process,
-//! serving the baseline tracker to many concurrent sessions.
+//! serving the tracker to many concurrent sessions (docs/serving.md).
 //!
 //! - [`service`]: the transport-independent core ([`service::Service`]).
 //! - [`grpc`], [`http`]: the two transports; [`proto`]: the generated gRPC code.
 //! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
-//! - [`backend`]: what frames are stepped with (the baseline tracker now, an ONNX pool later).
+//! - [`backend`]: what frames are stepped with; [`pool`]: the learned backend, whose workers own
+//!   the ONNX Runtime sessions.
 //! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
 //! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
 //!
@@ -41,7 +42,7 @@ pub use error::ServiceError;
 pub use pool::PooledBackend;
 
 /// Everything `run` needs: the service settings and the project configuration (the
-/// `[tracker]` numbers of the baseline tracker).
+/// `[tracker]` numbers of the tracker).
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
     pub settings: ServiceSettings,
@@ -54,7 +55,7 @@ impl From<ServiceError> for crate::Error {
     }
 }
 
-/// Serves the baseline tracker until `shutdown` resolves, then drains (see
+/// Serves the tracker the settings pick until `shutdown` resolves, then drains (see
 /// [`run_with_backend`]).
 pub async fn run(
     config: ServerConfig,

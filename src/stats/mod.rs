@@ -1,6 +1,6 @@
-//! Data-set statistics: the lidar-sim-spec §0 "ten numbers" of any KITTI-format data set
-//! (tracking layout, simulated or real; or the object-benchmark layout of the real sample
-//! scans), printed beside KITTI's measured values.
+//! Data-set statistics: the "ten numbers" (docs/simulator.md#ten-numbers) of any KITTI-format
+//! data set (tracking layout, simulated or real; or the object-benchmark layout of the real
+//! sample scans), printed beside KITTI's measured values.
 
 mod rings;
 
@@ -408,7 +408,7 @@ fn opt(v: Option<f64>, fmt: impl Fn(f64) -> String) -> String {
     v.map(fmt).unwrap_or_else(|| "n/a".to_string())
 }
 
-/// The ten numbers as a Markdown table: this data set beside KITTI (lidar-sim-spec §0).
+/// The ten numbers as a Markdown table: this data set beside KITTI (docs/simulator.md#ten-numbers).
 pub fn render_table(s: &DatasetStats) -> String {
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);
     let rows: Vec<(&str, String, &str)> = vec![

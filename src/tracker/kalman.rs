@@ -9,7 +9,7 @@ use super::sampling::{
 use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
-/// SC3D's `KalmanFiltering` search space, modelled on its behaviour (sot-protocol §1.4):
+/// SC3D's `KalmanFiltering` search space, modelled on its behaviour (docs/protocol.md#kalman-sampler):
 ///
 /// - Before any observation the offsets (dx m, dy m, dyaw deg) are drawn from
 ///   N(0, diag(`kalman_initial_variance`)) = N(0, diag(1 m², 1 m², 10 deg²)).

@@ -34,7 +34,7 @@ class Splits:
     test: tuple[int, ...]
 
     def scenes(self, split: str, all_scenes: list[int]) -> list[int]:
-        """Scenes of a named split; any other name means every scene (sot-protocol §2.1)."""
+        """Scenes of a named split; any other name means every scene (docs/protocol.md#splits)."""
         if split == "train":
             return list(self.train)
         if split in ("val", "valid"):
