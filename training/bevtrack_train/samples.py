@@ -4,7 +4,8 @@ targets, and the tracklet's model shape.
 
 A sample is a pure function of (seed, sample key): the trainer can resume exactly.
 - Reference ("previous") box: the current GT box moved in its own frame by a Gaussian offset
-  ([train] search_offset_std: m, m, deg), as Open3DSOT's search sampling (docs/protocol.md#training-samples).
+  ([train] search_offset_std: m, m, deg), as Open3DSOT's search sampling
+  (docs/protocol.md#training-samples).
 - Model raster: the GT shapes (crop at [tracker] crop_scale, canonical) of up to
   [train] template_frames earlier frames, concatenated (aggregation "all" over the known past),
   capped at [tracker] model_max_points.

@@ -26,7 +26,8 @@ def test_car_test_split_frame_count_matches_the_protocol(config):
     _require(TRACKING)
     ds = Dataset(TRACKING)
     ts = ds.tracklets(list(config.splits.test), "Car")
-    # docs/protocol.md#kitti-frame-and-tracklet-counts: the KITTI Car test split has 6424 frames, first frames included.
+    # The KITTI Car test split has 6424 frames, first frames included
+    # (docs/protocol.md#kitti-frame-and-tracklet-counts).
     assert sum(len(t.frames) for t in ts) == 6424
     vans = ds.tracklets(list(config.splits.test), "Van")
     assert {t.cls for t in vans} == {"Van"}
