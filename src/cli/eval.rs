@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
+use super::common::{command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
@@ -12,9 +13,6 @@ use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset};
 use crate::learned::default_models_dir;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
-
-/// The classes `--class` takes: the four SOT benchmark classes and their union.
-const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -81,61 +79,23 @@ pub struct Args {
     /// With --server: the servers' API key (sent as `authorization: Bearer <key>`).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
-    /// Run a whole experiment instead of one evaluation: `paper` writes OUTDIR/REPORT.md and
-    /// charts with the seed paper's tables (resumable: finished runs are kept in OUTDIR/runs).
-    #[arg(long, value_enum)]
-    pub experiment: Option<super::experiment::Experiment>,
-    /// With --experiment: evaluate at most this many frames per class (whole tracklets, a seeded
-    /// spread over the split); the report states the subset.
-    #[arg(long, value_name = "N")]
-    pub max_frames: Option<usize>,
-    /// With --experiment: models trained with λcomp = 0, for the completion ablation (default:
-    /// MODELS/ablation/no-completion when it exists).
-    #[arg(long, value_name = "DIR")]
-    pub ablation_models: Option<PathBuf>,
-    /// With --experiment: skip the per-stage latency measurement (the report keeps the last one
-    /// saved for the same models).
-    #[arg(long)]
-    pub no_latency: bool,
+    /// Moved to `bevtrack experiment`; accepted only to point there.
+    #[arg(long, hide = true, value_name = "NAME")]
+    pub experiment: Option<String>,
     /// With --server: how long to wait for each server to connect and become ready (seconds).
     #[arg(long, default_value_t = 30.0)]
     pub connect_timeout: f64,
 }
 
-fn parse_class(s: &str) -> Result<ClassFilter, String> {
-    if !CLASS_CHOICES.contains(&s) {
-        return Err(format!(
-            "unknown class '{s}' (expected one of {})",
-            CLASS_CHOICES.join(", ")
-        ));
-    }
-    s.parse()
-}
-
-/// The command line as typed, each argument quoted when it needs it.
-fn command_line() -> String {
-    std::env::args()
-        .map(|a| {
-            if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '\'' || c == '"') {
-                format!("'{}'", a.replace('\'', r"'\''"))
-            } else {
-                a
-            }
-        })
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
 pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
+    if let Some(name) = &args.experiment {
+        anyhow::bail!(
+            "`eval --experiment {name}` is now its own subcommand: `bevtrack experiment` with the \
+             same --data/--split/--class/--threads/--out flags (see `bevtrack experiment --help`)"
+        );
+    }
     if args.threads == 0 {
         anyhow::bail!("--threads must be at least 1");
-    }
-    if args.experiment.is_some() {
-        anyhow::ensure!(
-            args.server.is_empty(),
-            "--experiment runs in this process; drop --server"
-        );
-        return super::experiment::run(&args, config, command_line());
     }
     let dataset = Dataset::open(&args.data, args.apply_rect)
         .with_context(|| format!("cannot open --data {}", args.data.display()))?;
@@ -276,15 +236,29 @@ fn fleet_records(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-    use crate::kitti::ObjectClass;
+    use clap::Parser;
+
+    use crate::cli::{Cli, Command};
+    use crate::config::Config;
 
     #[test]
-    fn class_choices_parse_and_others_are_rejected_with_the_list() {
-        assert_eq!(parse_class("Van"), Ok(ClassFilter::Only(ObjectClass::Van)));
-        assert_eq!(parse_class("All"), Ok(ClassFilter::All));
-        let err = parse_class("Truck").unwrap_err();
-        assert!(err.contains("Truck") && err.contains("Pedestrian"), "{err}");
-        assert!(parse_class("car").is_err());
+    fn the_old_experiment_flag_points_at_the_subcommand() {
+        let cli = Cli::try_parse_from([
+            "bevtrack",
+            "eval",
+            "--experiment",
+            "paper",
+            "--data",
+            "data/bench",
+            "--out",
+            "out",
+        ])
+        .expect("parses");
+        let Command::Eval(args) = cli.command else {
+            panic!("not the eval subcommand");
+        };
+        let config = Config::load(None).expect("the embedded configuration");
+        let err = super::run(args, &config).expect_err("refused");
+        assert!(err.to_string().contains("`bevtrack experiment`"), "{err}");
     }
 }

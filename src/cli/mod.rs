@@ -1,6 +1,7 @@
 //! The `bevtrack` command line: one module per subcommand, each a thin layer over the library.
 
 pub mod bench;
+pub mod common;
 pub mod eval;
 pub mod experiment;
 pub mod serve;
@@ -44,6 +45,9 @@ pub enum Command {
     Simulate(simulate::Args),
     /// One-pass evaluation (Success/Precision) of a tracker on a KITTI-format data set.
     Eval(eval::Args),
+    /// The seed paper's experiments (tables 1–3, Fig. 4) as one resumable job: REPORT.md and
+    /// charts, every finished run kept for the next job.
+    Experiment(experiment::Args),
     /// Throughput benchmarks that print figures.
     Bench(bench::Args),
     /// The tracking service: gRPC streaming sessions and HTTP (REST, health, metrics).
@@ -55,6 +59,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate::run(args, &config),
         Command::Eval(args) => eval::run(args, &config),
+        Command::Experiment(args) => experiment::run(args, &config),
         Command::Bench(args) => bench::run(args, &config),
         Command::Serve(args) => serve::run(args, &config),
     }

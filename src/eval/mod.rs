@@ -25,6 +25,7 @@
 //! - `success.svg`, `precision.svg`: the curves, one line per class, AUC in the legend.
 
 pub mod experiment;
+pub mod markdown;
 pub mod metrics;
 pub mod plot;
 pub mod record;
