@@ -10,7 +10,7 @@ use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
-use crate::kitti::{ClassFilter, Dataset};
+use crate::kitti::{ClassFilter, Dataset, Tracklet};
 use crate::learned::default_models_dir;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
@@ -101,21 +101,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         .with_context(|| format!("cannot open --data {}", args.data.display()))?;
     let dataset = std::sync::Arc::new(dataset);
     let scenes = config.splits.scenes(&args.split, dataset.scenes());
-    let mut tracklets = dataset
-        .tracklets(&scenes, args.class)
-        .with_context(|| format!("cannot read the tracklets of {}", args.data.display()))?;
-    if let Some(n) = args.max_tracklets {
-        tracklets.truncate(n);
-    }
-    if tracklets.is_empty() {
-        anyhow::bail!(
-            "no {} tracklets in scenes {:?} (split '{}') of {}",
-            args.class,
-            scenes,
-            args.split,
-            args.data.display()
-        );
-    }
+    let tracklets = select_tracklets(&args, &dataset, &scenes)?;
     let data_fingerprint = dataset.fingerprint(&scenes)?;
 
     let tracker_config = &config.tracker;
@@ -162,7 +148,43 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         fleet_records(&args, dataset.clone(), &tracklets, run_options, options)?
     };
 
-    let info = RunInfo {
+    let info = run_info(&args, data_fingerprint);
+    let summary = eval::summarise(&records, &info);
+    eval::report::write_all(&args.out, &records, &summary)
+        .with_context(|| format!("cannot write the results to {}", args.out.display()))?;
+
+    print_scores(&summary);
+    println!("results in {}", args.out.display());
+    Ok(())
+}
+
+/// The tracklets of `--class` in the split, cut to `--max-tracklets`; none is an error.
+fn select_tracklets(
+    args: &Args,
+    dataset: &Dataset,
+    scenes: &[u32],
+) -> anyhow::Result<Vec<Tracklet>> {
+    let mut tracklets = dataset
+        .tracklets(scenes, args.class)
+        .with_context(|| format!("cannot read the tracklets of {}", args.data.display()))?;
+    if let Some(n) = args.max_tracklets {
+        tracklets.truncate(n);
+    }
+    if tracklets.is_empty() {
+        anyhow::bail!(
+            "no {} tracklets in scenes {:?} (split '{}') of {}",
+            args.class,
+            scenes,
+            args.split,
+            args.data.display()
+        );
+    }
+    Ok(tracklets)
+}
+
+/// What `summary.json` says the numbers belong to.
+fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
+    RunInfo {
         class: args.class,
         command: command_line(),
         data_fingerprint,
@@ -178,11 +200,11 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             apply_rect: args.apply_rect,
             best_proposal: args.best_proposal,
         },
-    };
-    let summary = eval::summarise(&records, &info);
-    eval::report::write_all(&args.out, &records, &summary)
-        .with_context(|| format!("cannot write the results to {}", args.out.display()))?;
+    }
+}
 
+/// One line per class: frames, tracklets, Success and Precision.
+fn print_scores(summary: &eval::Summary) {
     for (name, s) in &summary.classes.0 {
         let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
         println!(
@@ -193,15 +215,13 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             fmt(s.precision)
         );
     }
-    println!("results in {}", args.out.display());
-    Ok(())
 }
 
 /// The records of a fleet evaluation on `--server`.
 fn fleet_records(
     args: &Args,
     dataset: std::sync::Arc<Dataset>,
-    tracklets: &[crate::kitti::Tracklet],
+    tracklets: &[Tracklet],
     run: RunOptions,
     tracker: TrackerOptions,
 ) -> anyhow::Result<Vec<eval::FrameRecord>> {
