@@ -58,8 +58,9 @@ pub struct Args {
     /// Base seed of candidate and point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Drop R_rect when placing label boxes, as every published tracker does (sot-protocol
-    /// §2.3), for numbers comparable with theirs. By default it is applied (geometrically right).
+    /// Drop R_rect when placing label boxes, as every published tracker does
+    /// (docs/protocol.md#rectification-and-leaderboard-parity), for numbers comparable with
+    /// theirs. By default it is applied (geometrically right).
     #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
     pub apply_rect: bool,
     /// Evaluate only the first N tracklets (ordered by scene, track id).

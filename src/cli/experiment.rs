@@ -57,8 +57,9 @@ pub struct Args {
     /// models).
     #[arg(long)]
     pub no_latency: bool,
-    /// Drop R_rect when placing label boxes, as every published tracker does (sot-protocol
-    /// §2.3), for numbers comparable with theirs. By default it is applied (geometrically right).
+    /// Drop R_rect when placing label boxes, as every published tracker does
+    /// (docs/protocol.md#rectification-and-leaderboard-parity), for numbers comparable with
+    /// theirs. By default it is applied (geometrically right).
     #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
     pub apply_rect: bool,
 }

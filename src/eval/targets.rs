@@ -8,7 +8,8 @@ use super::summary::ClassSummary;
 
 /// RPN top-16 best-proposal Success must reach this multiple of KF-147's.
 pub const PROPOSAL_RATIO: f64 = 1.25;
-/// p50 whole-step latency at top-16, one tracker on the 2-core machine, in ms.
+/// p50 whole-step latency at top-16 of one tracker, in ms: the target is stated for a plain
+/// 2-core CPU, the smallest machine the tracker is meant to run in real time on.
 pub const LATENCY_P50_MS: f64 = 30.0;
 
 /// One target: what it asks, what was measured, and whether it is met (None: not measured).

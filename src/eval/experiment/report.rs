@@ -104,7 +104,8 @@ fn header(ctx: &ExperimentContext) -> String {
          fingerprint `{settings}`; models fingerprint (sha256 over the graphs' sha256) \
          `{models}`{ablation}.\n\n\
          {subset}\n\
-         Success / Precision are the OPE AUCs in percent (sot-protocol.md). \"3D Siamese\" is the \
+         Success / Precision are the OPE AUCs in percent \
+         (docs/protocol.md#success-and-precision). \"3D Siamese\" is the \
          tracker's own pick (the learned PointNet score); \"best proposal\" is, in the same run, \
          the candidate closest to the ground truth on each frame.\n\n",
         command = ctx.command,
