@@ -4,7 +4,8 @@
 //!
 //! - [`sensor`]: beam table, firing pattern, drop/noise/reflectance models.
 //! - [`geom`], [`bvh`], [`world`], [`scan`]: analytic primitives, acceleration, the sweep.
-//! - [`actors`], [`scene`]: bodies and dimensions; streets, traffic and the ego.
+//! - [`actors`], [`scene`]: bodies and dimensions; streets and their plan.
+//! - `traffic`: the actor kinds that populate a street, their motion modes and the ego.
 //! - [`render`]: one frame's points and label observations.
 
 pub mod actors;
@@ -15,6 +16,7 @@ pub mod render;
 pub mod scan;
 pub mod scene;
 pub mod sensor;
+mod traffic;
 pub mod world;
 
 use std::collections::BTreeMap;
