@@ -181,49 +181,102 @@ const SIGN: Material = Material::retro(0.90);
 pub fn plan(params: &SequenceParams) -> SequencePlan {
     let mut rng = ChaCha8Rng::seed_from_u64(mix64(params.seed, 0x5ce2e));
     let knobs = Knobs::new(params.road, params.hard);
-    let highway = params.road == RoadKind::Highway;
-    let lanes_each = match params.road {
-        RoadKind::Highway => rng.random_range(2..=3),
-        RoadKind::City => rng.random_range(1..=2),
-        RoadKind::Residential => 1,
+    let site = Site::sample(params, &mut rng);
+    let layout = site.layout;
+    let ground = ground(&layout, params.road, &mut rng);
+    let statics = static_world(&layout, params.road, &knobs, site.x0, site.x1, &mut rng);
+    let ego_lane = layout.lane_y(
+        1.0,
+        if layout.lanes_each > 1 {
+            rng.random_range(0..layout.lanes_each)
+        } else {
+            0
+        },
+    );
+    let street = Street {
+        layout: &layout,
+        knobs: &knobs,
+        params,
+        x0: site.x0,
+        x1: site.x1,
     };
-    let lane_width = rng.random_range(3.25..3.5);
-    let parking = if highway {
-        0.0
-    } else {
-        rng.random_range(2.0..2.5)
-    };
-    let half_width = lanes_each as f64 * lane_width + parking + if highway { 1.0 } else { 0.0 };
-    let ego_speed_median = if highway {
-        rng.random_range(15.0..22.0)
-    } else {
-        rng.random_range(4.0..7.0)
-    };
-    let length_est = params.frames as f64 * DT * ego_speed_median * 1.2;
-    let (x0, x1) = (-160.0, length_est + 220.0);
-    let mut intersections = Vec::new();
-    if !highway {
-        let mut x = rng.random_range(30.0..120.0);
-        while x < x1 {
-            intersections.push(x);
-            x += rng.random_range(80.0..200.0);
-        }
+    let mut traffic = Traffic::spawn(&street, ego_lane, site.ego_speed_median, &mut rng);
+    let (actors, ego) = traffic.run(&street, &mut rng);
+    SequencePlan {
+        params: *params,
+        layout,
+        ground,
+        statics,
+        actors,
+        ego,
     }
-    let layout = Layout {
-        lanes_each,
-        lane_width,
-        parking,
-        half_width,
-        camber: rng.random_range(0.01..0.02),
-        curb_height: rng.random_range(0.10..0.15),
-        sidewalk: if highway {
+}
+
+/// The street's cross-section, the ego's typical speed and, from it, how much street to build.
+struct Site {
+    layout: Layout,
+    ego_speed_median: f64,
+    x0: f64,
+    x1: f64,
+}
+
+impl Site {
+    fn sample(params: &SequenceParams, rng: &mut ChaCha8Rng) -> Site {
+        let highway = params.road == RoadKind::Highway;
+        let lanes_each = match params.road {
+            RoadKind::Highway => rng.random_range(2..=3),
+            RoadKind::City => rng.random_range(1..=2),
+            RoadKind::Residential => 1,
+        };
+        let lane_width = rng.random_range(3.25..3.5);
+        let parking = if highway {
             0.0
         } else {
-            rng.random_range(1.5..4.0)
-        },
-        intersections,
-        cross_width: rng.random_range(8.0..12.0),
-    };
+            rng.random_range(2.0..2.5)
+        };
+        let half_width = lanes_each as f64 * lane_width + parking + if highway { 1.0 } else { 0.0 };
+        let ego_speed_median = if highway {
+            rng.random_range(15.0..22.0)
+        } else {
+            rng.random_range(4.0..7.0)
+        };
+        let length_est = params.frames as f64 * DT * ego_speed_median * 1.2;
+        let (x0, x1) = (-160.0, length_est + 220.0);
+        let mut intersections = Vec::new();
+        if !highway {
+            let mut x = rng.random_range(30.0..120.0);
+            while x < x1 {
+                intersections.push(x);
+                x += rng.random_range(80.0..200.0);
+            }
+        }
+        let layout = Layout {
+            lanes_each,
+            lane_width,
+            parking,
+            half_width,
+            camber: rng.random_range(0.01..0.02),
+            curb_height: rng.random_range(0.10..0.15),
+            sidewalk: if highway {
+                0.0
+            } else {
+                rng.random_range(1.5..4.0)
+            },
+            intersections,
+            cross_width: rng.random_range(8.0..12.0),
+        };
+        Site {
+            layout,
+            ego_speed_median,
+            x0,
+            x1,
+        }
+    }
+}
+
+/// Road surface, lane markings and curbs.
+fn ground(layout: &Layout, road: RoadKind, rng: &mut ChaCha8Rng) -> Ground {
+    let (lanes_each, lane_width) = (layout.lanes_each, layout.lane_width);
     let mut markings = vec![Marking {
         y: 0.0,
         width: 0.12,
@@ -238,7 +291,7 @@ pub fn plan(params: &SequenceParams) -> SequencePlan {
             });
         }
     }
-    let ground = Ground {
+    Ground {
         camber: layout.camber,
         half_width: layout.half_width,
         roughness: 0.02,
@@ -254,38 +307,12 @@ pub fn plan(params: &SequenceParams) -> SequencePlan {
                 .map(|x| (x - 0.5 * layout.cross_width, x + 0.5 * layout.cross_width))
                 .collect(),
             sidewalk: CONCRETE,
-            verge: if params.road == RoadKind::City {
+            verge: if road == RoadKind::City {
                 CONCRETE
             } else {
                 GRASS
             },
         }),
-    };
-    let statics = static_world(&layout, params.road, &knobs, x0, x1, &mut rng);
-    let ego_lane = layout.lane_y(
-        1.0,
-        if lanes_each > 1 {
-            rng.random_range(0..lanes_each)
-        } else {
-            0
-        },
-    );
-    let street = Street {
-        layout: &layout,
-        knobs: &knobs,
-        params,
-        x0,
-        x1,
-    };
-    let mut traffic = Traffic::spawn(&street, ego_lane, ego_speed_median, &mut rng);
-    let (actors, ego) = traffic.run(&street, &mut rng);
-    SequencePlan {
-        params: *params,
-        layout,
-        ground,
-        statics,
-        actors,
-        ego,
     }
 }
 
@@ -300,8 +327,7 @@ fn static_world(
     let mut out = Vec::new();
     let mut push =
         |prims: Vec<Prim>| out.push(SceneObject::new(Motion::fixed([0.0; 3], 0.0), prims, None));
-    let hw = layout.half_width;
-    let base = -layout.camber * hw;
+    let base = -layout.camber * layout.half_width;
     let top = base + layout.curb_height;
     // Blocks between intersections.
     let mut edges = vec![x0];
@@ -310,108 +336,144 @@ fn static_world(
         edges.push(xi + 0.5 * layout.cross_width);
     }
     edges.push(x1);
-    let highway = road == RoadKind::Highway;
     for block in edges.chunks(2) {
         let (bx0, bx1) = (block[0], block[1]);
         if bx1 - bx0 < 2.0 {
             continue;
         }
         for side in [-1.0f64, 1.0] {
-            if highway {
-                // Guard rail on the verge.
-                let y = side * (hw + 0.8);
-                push(vec![Prim::cuboid(
-                    [bx0, y - 0.05, top + 0.45],
-                    [bx1, y + 0.05, top + 0.75],
-                    METAL,
-                )]);
+            let strip = Strip {
+                layout,
+                road,
+                knobs,
+                side,
+                x0: bx0,
+                x1: bx1,
+                top,
+            };
+            if road == RoadKind::Highway {
+                guard_rail(&mut push, &strip);
             }
-            facades(&mut push, layout, road, side, bx0, bx1, top, rng);
-            // Poles, signs, trees, bins and benches along the block.
-            let mut x = bx0 + rng.random_range(3.0..15.0);
-            while x < bx1 - 2.0 {
-                let y = side * (hw + 0.5);
-                let hgt = rng.random_range(3.0..9.0);
-                let r = rng.random_range(0.05..0.15);
-                let mut prims = vec![Prim::cylinder(
-                    [x, y, top + 0.5 * hgt],
-                    [0.0, 0.0, 1.0],
-                    0.5 * hgt,
-                    r,
-                    METAL,
-                )];
-                if rng.random_bool(0.3) {
-                    prims.push(Prim::cuboid(
-                        [x - 0.03, y - 0.3, top + hgt - 0.7],
-                        [x + 0.03, y + 0.3, top + hgt - 0.1],
-                        SIGN,
-                    ));
-                }
-                push(prims);
-                x += rng.random_range(20.0..40.0) / knobs.clutter;
-            }
-            let tree_gap = match road {
-                RoadKind::Residential => 10.0,
-                RoadKind::City => 25.0,
-                RoadKind::Highway => 18.0,
-            } / knobs.clutter;
-            let mut x = bx0 + rng.random_range(2.0..tree_gap);
-            while x < bx1 - 2.0 {
-                let y = side * (hw + layout.sidewalk + rng.random_range(0.8..2.5));
-                let trunk_h = rng.random_range(2.0..3.0);
-                let crown = rng.random_range(1.5..4.0);
-                push(vec![
-                    Prim::cylinder(
-                        [x, y, top + 0.5 * trunk_h],
-                        [0.0, 0.0, 1.0],
-                        0.5 * trunk_h,
-                        rng.random_range(0.1..0.3),
-                        Material::solid(0.35),
-                    ),
-                    Prim::ellipsoid(
-                        [x, y, top + trunk_h + 0.7 * crown],
-                        [crown, crown, 0.8 * crown],
-                        Material::porous(rng.random_range(0.3..0.45), rng.random_range(0.3..0.7)),
-                    ),
-                ]);
-                x += tree_gap * rng.random_range(0.6..1.6);
-            }
+            facades(&mut push, &strip, rng);
+            poles(&mut push, &strip, rng);
+            trees(&mut push, &strip, rng);
             if layout.sidewalk > 0.0 {
-                let mut x = bx0 + rng.random_range(5.0..30.0);
-                while x < bx1 - 2.0 {
-                    let y = side * (hw + layout.sidewalk - 0.5);
-                    let (l, w, h) = if rng.random_bool(0.5) {
-                        (0.6, 0.6, 1.05)
-                    } else {
-                        (1.8, 0.6, 0.85)
-                    };
-                    push(vec![Prim::cuboid(
-                        [x - 0.5 * l, y - 0.5 * w, top],
-                        [x + 0.5 * l, y + 0.5 * w, top + h],
-                        Material::solid(rng.random_range(0.15..0.4)),
-                    )]);
-                    x += rng.random_range(15.0..45.0) / knobs.clutter;
-                }
+                bins_and_benches(&mut push, &strip, rng);
             }
         }
     }
     out
 }
 
+/// One side of one block (the street between two intersections), where its roadside stands.
+struct Strip<'a> {
+    layout: &'a Layout,
+    road: RoadKind,
+    knobs: &'a Knobs,
+    side: f64,
+    x0: f64,
+    x1: f64,
+    /// Height of the sidewalk (or verge) top.
+    top: f64,
+}
+
+/// Guard rail on the verge.
+fn guard_rail(push: &mut impl FnMut(Vec<Prim>), strip: &Strip<'_>) {
+    let y = strip.side * (strip.layout.half_width + 0.8);
+    let top = strip.top;
+    push(vec![Prim::cuboid(
+        [strip.x0, y - 0.05, top + 0.45],
+        [strip.x1, y + 0.05, top + 0.75],
+        METAL,
+    )]);
+}
+
+/// Poles along the curb, some with a sign.
+fn poles(push: &mut impl FnMut(Vec<Prim>), strip: &Strip<'_>, rng: &mut ChaCha8Rng) {
+    let (hw, side, top) = (strip.layout.half_width, strip.side, strip.top);
+    let mut x = strip.x0 + rng.random_range(3.0..15.0);
+    while x < strip.x1 - 2.0 {
+        let y = side * (hw + 0.5);
+        let hgt = rng.random_range(3.0..9.0);
+        let r = rng.random_range(0.05..0.15);
+        let mut prims = vec![Prim::cylinder(
+            [x, y, top + 0.5 * hgt],
+            [0.0, 0.0, 1.0],
+            0.5 * hgt,
+            r,
+            METAL,
+        )];
+        if rng.random_bool(0.3) {
+            prims.push(Prim::cuboid(
+                [x - 0.03, y - 0.3, top + hgt - 0.7],
+                [x + 0.03, y + 0.3, top + hgt - 0.1],
+                SIGN,
+            ));
+        }
+        push(prims);
+        x += rng.random_range(20.0..40.0) / strip.knobs.clutter;
+    }
+}
+
+/// Trees beyond the sidewalk, denser in residential streets.
+fn trees(push: &mut impl FnMut(Vec<Prim>), strip: &Strip<'_>, rng: &mut ChaCha8Rng) {
+    let (layout, side, top) = (strip.layout, strip.side, strip.top);
+    let hw = layout.half_width;
+    let tree_gap = match strip.road {
+        RoadKind::Residential => 10.0,
+        RoadKind::City => 25.0,
+        RoadKind::Highway => 18.0,
+    } / strip.knobs.clutter;
+    let mut x = strip.x0 + rng.random_range(2.0..tree_gap);
+    while x < strip.x1 - 2.0 {
+        let y = side * (hw + layout.sidewalk + rng.random_range(0.8..2.5));
+        let trunk_h = rng.random_range(2.0..3.0);
+        let crown = rng.random_range(1.5..4.0);
+        push(vec![
+            Prim::cylinder(
+                [x, y, top + 0.5 * trunk_h],
+                [0.0, 0.0, 1.0],
+                0.5 * trunk_h,
+                rng.random_range(0.1..0.3),
+                Material::solid(0.35),
+            ),
+            Prim::ellipsoid(
+                [x, y, top + trunk_h + 0.7 * crown],
+                [crown, crown, 0.8 * crown],
+                Material::porous(rng.random_range(0.3..0.45), rng.random_range(0.3..0.7)),
+            ),
+        ]);
+        x += tree_gap * rng.random_range(0.6..1.6);
+    }
+}
+
+/// Bins and benches at the back of the sidewalk.
+fn bins_and_benches(push: &mut impl FnMut(Vec<Prim>), strip: &Strip<'_>, rng: &mut ChaCha8Rng) {
+    let (layout, side, top) = (strip.layout, strip.side, strip.top);
+    let hw = layout.half_width;
+    let mut x = strip.x0 + rng.random_range(5.0..30.0);
+    while x < strip.x1 - 2.0 {
+        let y = side * (hw + layout.sidewalk - 0.5);
+        let (l, w, h) = if rng.random_bool(0.5) {
+            (0.6, 0.6, 1.05)
+        } else {
+            (1.8, 0.6, 0.85)
+        };
+        push(vec![Prim::cuboid(
+            [x - 0.5 * l, y - 0.5 * w, top],
+            [x + 0.5 * l, y + 0.5 * w, top + h],
+            Material::solid(rng.random_range(0.15..0.4)),
+        )]);
+        x += rng.random_range(15.0..45.0) / strip.knobs.clutter;
+    }
+}
+
 /// A (min, max) range to sample from.
 type Span = (f64, f64);
 
-#[allow(clippy::too_many_arguments)]
-fn facades(
-    push: &mut impl FnMut(Vec<Prim>),
-    layout: &Layout,
-    road: RoadKind,
-    side: f64,
-    bx0: f64,
-    bx1: f64,
-    top: f64,
-    rng: &mut ChaCha8Rng,
-) {
+fn facades(push: &mut impl FnMut(Vec<Prim>), strip: &Strip<'_>, rng: &mut ChaCha8Rng) {
+    let (layout, road, side, top) = (strip.layout, strip.road, strip.side, strip.top);
+    let (bx0, bx1) = (strip.x0, strip.x1);
     let (setback, length, gap, height, p_hedge): (Span, Span, Span, Span, f64) = match road {
         RoadKind::City => ((2.0, 5.0), (15.0, 40.0), (0.0, 4.0), (10.0, 25.0), 0.05),
         RoadKind::Residential => ((5.0, 10.0), (8.0, 16.0), (4.0, 14.0), (6.0, 11.0), 0.5),
