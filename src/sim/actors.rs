@@ -1,6 +1,6 @@
-//! Low-poly, ray-castable actor bodies (spec §5.2) and their label dimensions (§3.2). Every body
-//! lives in its label box's frame with the origin at the bottom-face centre, x forward, z up, and
-//! stays inside the box whatever its pose.
+//! Low-poly, ray-castable actor bodies (docs/simulator.md#actor-bodies-and-sizes) and their label
+//! dimensions. Every body lives in its label box's frame with the origin at the bottom-face centre,
+//! x forward, z up, and stays inside the box whatever its pose.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -51,7 +51,8 @@ fn clipped(mean: f64, sd: f64, lo: f64, hi: f64, z: f64) -> f64 {
     (mean + sd * z).clamp(lo, hi)
 }
 
-/// Per-track label size from the KITTI statistics (§3.2), l and w correlated with ρ = 0.5.
+/// Per-track label size from the KITTI statistics (docs/simulator.md#actor-bodies-and-sizes), l and
+/// w correlated with ρ = 0.5.
 pub fn sample_dims(class: ObjectClass, rng: &mut ChaCha8Rng) -> Dims {
     let z1 = sample_std_normal(rng);
     let z2 = 0.5 * z1 + 0.75f64.sqrt() * sample_std_normal(rng);
@@ -101,7 +102,7 @@ pub fn sample_car_body(rng: &mut ChaCha8Rng, h: f64) -> Body {
     }
 }
 
-/// Car paint on the KITTI scale: black, grey, silver/white (spec §5.2).
+/// Car paint on the KITTI scale: black, grey, silver/white (docs/simulator.md#materials).
 pub fn sample_paint(rng: &mut ChaCha8Rng) -> f32 {
     let base: f32 = match rng.random_range(0..10) {
         0..=2 => 0.12,

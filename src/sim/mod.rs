@@ -1,4 +1,4 @@
-//! The KITTI-grade HDL-64E scene simulator (docs: lidar-sim-spec.md). It plans procedural street
+//! The KITTI-grade HDL-64E scene simulator (docs/simulator.md). It plans procedural street
 //! sequences, ray-casts every firing of the KITTI beam table against them and writes KITTI
 //! tracking files through [`crate::kitti`], so simulated and real data share one loader.
 //!

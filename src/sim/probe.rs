@@ -1,5 +1,5 @@
-//! Single-object scenes built straight from the library (spec §3.8 calibration and tests): one
-//! actor on flat, open ground in front of a stationary sensor.
+//! Single-object scenes built straight from the library (docs/simulator.md#points-on-real-objects):
+//! one actor on flat, open ground in front of a stationary sensor.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

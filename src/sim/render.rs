@@ -1,5 +1,6 @@
 //! One frame of a planned sequence: the ray-cast sweep and the label observations (camera FOV,
-//! 2D box, truncation, occlusion from the visible ray fraction, DontCare regions; spec §1.3, §3.3).
+//! 2D box, truncation, occlusion from the visible ray fraction, DontCare regions;
+//! docs/simulator.md#labels).
 
 use super::scan::{ScanResult, firing_poses, scan, unoccluded_hits};
 use super::scene::SequencePlan;
@@ -108,14 +109,14 @@ pub fn image_box(calib: &Calib, b: &Box3) -> Option<([f64; 4], i32)> {
     Some((clipped, truncated))
 }
 
-/// KITTI occlusion level from the visible fraction of the object's rays (§3.3 proposal).
+/// KITTI occlusion level from the visible fraction of the object's rays (docs/simulator.md#labels).
 pub fn occlusion_level(visible: u32, unoccluded: u32) -> i32 {
     if unoccluded == 0 {
         return 3;
     }
     // The spec proposes 0.8 / 0.4; KITTI's hand labels call an object behind a parked car with
     // head and shoulders showing "partly" occluded, and these thresholds bring the class shares
-    // closer to §3.3.
+    // closer to KITTI's (docs/simulator.md#kitti-label-statistics).
     let v = visible as f64 / unoccluded as f64;
     if v >= 0.6 {
         0
@@ -202,7 +203,7 @@ pub fn render_frame(
         let alone = unoccluded_hits(unit, &scene, &poses, c.object);
         // Nobody labels what cannot be seen: a fully hidden object ends its track (a new id
         // starts when it reappears). Hard sequences keep such frames, so trackers must coast
-        // through full occlusions (§5.4 knob 2).
+        // through full occlusions (docs/simulator.md#difficulty-knobs).
         if first_hits[slot] == 0 && alone > 0 && !plan.params.hard {
             continue;
         }

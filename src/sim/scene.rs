@@ -1,7 +1,7 @@
-//! Procedural sequences (spec §5): a straight street with lanes, parking, curbs, sidewalks,
-//! facades, poles and trees, and the traffic on it (parked and moving vehicles, pedestrian groups,
-//! cyclists, the ego car; spawned and driven by `super::traffic`). Everything is planned for all
-//! frames up front (10 Hz), then rendered frame by frame.
+//! Procedural sequences (docs/simulator.md#scene-model): a straight street with lanes, parking,
+//! curbs, sidewalks, facades, poles and trees, and the traffic on it (parked and moving vehicles,
+//! pedestrian groups, cyclists, the ego car; spawned and driven by `super::traffic`). Everything is
+//! planned for all frames up front (10 Hz), then rendered frame by frame.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +21,8 @@ pub enum RoadKind {
     Highway,
 }
 
-/// What a sequence is: its id, length, road type and whether the §5.4 difficulty knobs are on.
+/// What a sequence is: its id, length, road type and whether the difficulty knobs
+/// (docs/simulator.md#difficulty-knobs) are on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SequenceParams {
     pub id: u32,
@@ -120,7 +121,7 @@ pub struct SequencePlan {
     pub ego: Vec<EgoState>,
 }
 
-/// Knob values of §5.4, normal vs hard.
+/// Knob values (docs/simulator.md#difficulty-knobs), normal vs hard.
 pub(super) struct Knobs {
     pub parked_occupancy: f64,
     /// Share of block sides that have a parking lane in use.

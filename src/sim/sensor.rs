@@ -1,5 +1,5 @@
-//! The Velodyne HDL-64E as mounted on the KITTI car (lidar-sim-spec §2): beam table, firing
-//! pattern, ray drop, range noise and the reflectance model.
+//! The Velodyne HDL-64E as mounted on the KITTI car (docs/simulator.md#sensor-model): beam table,
+//! firing pattern, ray drop, range noise and the reflectance model.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -7,7 +7,8 @@ use rand_distr::{Distribution, Normal};
 
 use super::geom::{Aabb, Material, V3};
 
-/// Per-laser elevation of KITTI's unit in storage order, top → bottom, degrees (spec §2.1, [M]).
+/// Per-laser elevation of KITTI's unit in storage order, top → bottom, degrees
+/// (docs/simulator.md#beam-table).
 pub const KITTI_ELEVATIONS_DEG: [f64; 64] = [
     2.65, 2.29, 2.03, 1.59, 1.32, 0.82, 0.55, 0.13, -0.21, -0.60, -0.93, -1.29, -1.74, -2.06,
     -2.39, -2.75, -3.06, -3.49, -3.77, -4.12, -4.41, -4.72, -5.03, -5.34, -5.68, -5.98, -6.27,
@@ -43,7 +44,7 @@ pub struct SensorConfig {
     pub elevation_jitter_deg: f64,
     /// Random drop probability is drawn per sequence from this range.
     pub random_drop: (f64, f64),
-    /// false writes every reflectance as 0 (ablation switch, spec §4.4).
+    /// false writes every reflectance as 0 (ablation switch, docs/simulator.md#sensor-model).
     pub intensity: bool,
     pub ego_self_occlusion: bool,
 }
@@ -69,7 +70,7 @@ impl Default for SensorConfig {
 }
 
 /// The ego car's body in the sensor frame (a Passat-like wagon under a roof-rack sensor,
-/// spec §2.7). Only its shadow matters: rays into it return nothing.
+/// docs/simulator.md#mounting-and-ego-body). Only its shadow matters: rays into it return nothing.
 pub fn ego_body_boxes(height: f64) -> Vec<Aabb> {
     let ground = -height;
     vec![
@@ -226,7 +227,7 @@ impl SensorUnit {
         v < p_keep
     }
 
-    /// Reflectance in [0, 0.99], quantised to 0.01 (spec §2.6, §2.5 zero fraction).
+    /// Reflectance in [0, 0.99], quantised to 0.01 (docs/simulator.md#reflectance).
     pub fn reflectance(&self, mat: &Material, r: f64, cos_inc: f64, rng: &mut ChaCha8Rng) -> f32 {
         let noise: f64 = sample_std_normal(rng) * 0.03;
         let zero: f64 = rng.random();
@@ -234,7 +235,8 @@ impl SensorUnit {
             return 0.0;
         }
         // KITTI's reflectance is nearly flat in incidence (road at grazing angles still reads
-        // 0.23–0.35 within 20 m, spec §2.6), so only a mild cosine term is kept.
+        // 0.23–0.35 within 20 m, docs/simulator.md#reflectance), so only a mild cosine term is
+        // kept.
         let incidence = if mat.retro {
             1.0
         } else {
@@ -264,7 +266,7 @@ pub fn sample_std_normal(rng: &mut ChaCha8Rng) -> f64 {
     rand_distr::StandardNormal.sample(rng)
 }
 
-/// g(d) of spec §2.6: 1 below 20 m, ≈0.5 at 40 m, ≈0.1 at 65 m.
+/// g(d) of docs/simulator.md#reflectance: 1 below 20 m, ≈0.5 at 40 m, ≈0.1 at 65 m.
 pub fn range_falloff(r: f64) -> f64 {
     if r <= 20.0 {
         1.0
@@ -273,8 +275,8 @@ pub fn range_falloff(r: f64) -> f64 {
     }
 }
 
-/// Explicit zero-reflectance probability by range (spec §2.5), lowered where the noise floor
-/// already produces zeros: the measured fractions are the sum of both.
+/// Explicit zero-reflectance probability by range (docs/simulator.md#reflectance), lowered where
+/// the noise floor already produces zeros: the measured fractions are the sum of both.
 pub fn zero_probability(r: f64) -> f64 {
     const KNOTS: [(f64, f64); 7] = [
         (0.0, 0.07),

@@ -105,7 +105,8 @@ impl Spawn<'_> {
             dims,
             states: Vec::with_capacity(self.street.params.frames),
             // Annotators labelled far pedestrians and cyclists less often than far cars: these
-            // ranges reproduce §3.3's range medians and the tracklet lengths of §3.4.
+            // ranges reproduce KITTI's range medians and tracklet lengths
+            // (docs/simulator.md#kitti-label-statistics).
             label_range: match body.class() {
                 ObjectClass::Pedestrian => self.rng.random_range(18.0..40.0),
                 ObjectClass::Cyclist => self.rng.random_range(25.0..50.0),
