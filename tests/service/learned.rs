@@ -4,14 +4,12 @@
 //! the models, and per-session settings over REST are applied or refused with a clear message.
 //! Skips cleanly when no model directory is present.
 
-mod learned_support;
-mod server_support;
-
+use crate::learned_support;
+use crate::support::*;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::learned::ModelBundle;
 use bevtrack::server::ServiceSettings;
 use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
-use server_support::*;
 
 fn learned_settings(models: std::path::PathBuf) -> ServiceSettings {
     ServiceSettings {

@@ -2,8 +2,6 @@
 //! synthetic tracklet, its recovery from a non-finite network output, and the start-up errors
 //! of a damaged model directory. Skips cleanly without a model directory.
 
-mod learned_support;
-
 use std::path::Path;
 
 use bevtrack::config::Config;
@@ -17,7 +15,7 @@ use bevtrack::tracker::{
     SingleObjectTracker, TrackerOptions,
 };
 
-use learned_support::{bundle, config, models_dir};
+use crate::learned_support::{bundle, config, models_dir};
 
 fn options() -> TrackerOptions {
     TrackerOptions {

@@ -2,14 +2,12 @@
 //! the baseline tracker (results equal the in-process tracker's), 32 concurrent sessions, bad
 //! input, large frames, reflection, API-key auth.
 
-mod server_support;
-
+use crate::support::*;
 use bevtrack::config::Config;
 use bevtrack::geometry::{Box3, PointCloud, iou3d};
 use bevtrack::server::ServiceSettings;
 use bevtrack::server::proto::{self, track_request};
 use bevtrack::tracker::{Aggregation, SearchKind, SingleObjectTracker, TrackerOptions};
-use server_support::*;
 use tonic::Code;
 
 /// The boxes the in-process tracker (the service's default options) predicts for `seq`.

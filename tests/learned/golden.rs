@@ -2,14 +2,12 @@
 //! anchor ranking / decoding against the Python's proposal case (golden/proposals.json).
 //! Skips cleanly without a model directory.
 
-mod learned_support;
-
 use bevtrack::learned::anchors::ProposalRanker;
 use bevtrack::learned::npy::read_npy;
 use bevtrack::learned::{GRAPH_NAMES, LearnedConfig, Manifest};
 use serde::Deserialize;
 
-use learned_support::{bundle, config, models_dir};
+use crate::learned_support::{bundle, config, models_dir};
 
 #[test]
 fn every_graph_reproduces_its_golden_outputs() {

@@ -2,16 +2,14 @@
 //! warm-up and drain, idle eviction, overload (queue and session limits), deadlines, batching
 //! across sessions, and graceful shutdown.
 
-mod server_support;
-
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use crate::support::*;
 use bevtrack::server::ServiceSettings;
 use bevtrack::server::proto;
 use serde_json::json;
-use server_support::*;
 use tonic::Code;
 use tonic_health::pb::health_check_response::ServingStatus;
 

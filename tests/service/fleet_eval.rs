@@ -3,18 +3,16 @@
 //! tracker settings, seed, oracle and best proposal carried per session; an unreachable server
 //! is a clear error.
 
-mod server_support;
-
 use std::path::Path;
 use std::process::{Command, Output};
 
+use crate::support::{self, TestServer, test_settings};
 use bevtrack::eval::FrameRecord;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::kitti::{Calib, LabelRow, ObjectClass, layout, write_label_file, write_velodyne};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
-use server_support::{TestServer, test_settings};
 
 const SCENE: u32 = 19; // a test-split scene
 const FRAMES: u32 = 6;
@@ -223,9 +221,9 @@ async fn fleet_eval_over_two_servers_equals_the_local_evaluator() {
             .text()
             .await
             .unwrap();
-        let n = server_support::metric(&text, "bevtrack_sessions_started_total");
+        let n = support::metric(&text, "bevtrack_sessions_started_total");
         assert_eq!(
-            server_support::metric(&text, "bevtrack_sessions_active"),
+            support::metric(&text, "bevtrack_sessions_active"),
             0.0,
             "sessions left open on {}",
             s.grpc

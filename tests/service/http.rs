@@ -2,16 +2,14 @@
 //! points), every bad input, health and model endpoints, and a /metrics scrape parsed as
 //! Prometheus text.
 
-mod server_support;
-
 use std::collections::{HashMap, HashSet};
 
+use crate::support::*;
 use base64::Engine as _;
 use bevtrack::geometry::PointCloud;
 use bevtrack::server::http::{JsonSession, JsonSessionList, JsonTrackResponse};
 use bevtrack::server::input::encode_packed;
 use serde_json::{Value, json};
-use server_support::*;
 
 fn rows(cloud: &PointCloud) -> Value {
     json!(cloud.points.iter().map(|p| p.to_vec()).collect::<Vec<_>>())

@@ -1,0 +1,10 @@
+//! The data side: KITTI readers and writers, the simulator's output, and the statistics on real
+//! scans. One test binary (each links the whole crate); the real-data tests skip without
+//! ../shared.
+
+mod kitti_bad_input;
+mod kitti_real;
+mod sim_dataset;
+mod sim_labels;
+mod sim_objects;
+mod stats_real;

@@ -1,0 +1,7 @@
+//! The classical tracker: its parts, whole tracks on synthetic scenes, real KITTI scans, and the
+//! ignored step-cost measurement.
+
+mod end_to_end;
+mod parts;
+mod real;
+mod speed;
