@@ -1,6 +1,5 @@
-//! Shared by the `learned_*` tests: where the exported models are, skipping cleanly without.
-
-#![allow(dead_code)]
+//! Where the exported models are, skipping cleanly without: for the model-directory tests of the
+//! `learned` and `service` binaries, which both use every helper here.
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,5 @@
-//! Shared by the `server_*` integration tests: a real server on 127.0.0.1:0 (gRPC + HTTP),
+//! Shared by the server tests of this binary: a real server on 127.0.0.1:0 (gRPC + HTTP),
 //! clients, a synthetic moving car, and a slow fake backend for timing-dependent tests.
-
-#![allow(dead_code)]
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicUsize, Ordering};
