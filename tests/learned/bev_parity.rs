@@ -191,7 +191,7 @@ fn tracker_crop_matches_python_crop_within_tolerance() {
 }
 
 /// Timing on a 120k-point frame; run with
-/// `cargo test --release --test bev_parity -- --ignored --nocapture`.
+/// `cargo test --release --test learned -- search_bev_speed --ignored --nocapture`.
 #[test]
 #[ignore]
 fn search_bev_speed_on_a_120k_frame() {

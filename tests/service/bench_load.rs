@@ -4,8 +4,11 @@
 
 use std::process::Command;
 
+use crate::support::shared_blocking;
+
 #[test]
 fn bench_load_spawn_prints_figures_for_both_batching_modes() {
+    let _cores = shared_blocking();
     let out = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
         .args([
             "bench",
@@ -56,6 +59,7 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
 
 #[test]
 fn bench_load_needs_a_server_or_spawn() {
+    let _cores = shared_blocking();
     let out = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
         .args(["bench", "load", "--duration", "1"])
         .output()

@@ -7,6 +7,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
+use crate::support::shared_blocking;
+
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -57,6 +59,7 @@ fn env_ms(container: &Value, name: &str) -> f64 {
 
 #[test]
 fn deploy_manifests_parse_and_agree() {
+    let _cores = shared_blocking();
     let mut files = Vec::new();
     yaml_files(&repo().join("deploy"), &mut files);
     files.sort();
@@ -123,6 +126,7 @@ fn deploy_manifests_parse_and_agree() {
 
 #[test]
 fn dockerfile_is_multi_stage_non_root_with_a_health_check() {
+    let _cores = shared_blocking();
     let text = std::fs::read_to_string(repo().join("Dockerfile")).unwrap();
     let stages = text.lines().filter(|l| l.starts_with("FROM ")).count();
     assert_eq!(stages, 2, "builder + runtime");

@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-use crate::support::{self, TestServer, test_settings};
+use crate::support::{self, TestServer, shared, test_settings};
 use bevtrack::eval::FrameRecord;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::kitti::{Calib, LabelRow, ObjectClass, layout, write_label_file, write_velodyne};
@@ -151,6 +151,7 @@ fn summary(dir: &Path) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fleet_eval_over_two_servers_equals_the_local_evaluator() {
+    let _cores = shared().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("kitti");
     write_dataset(&data);
@@ -237,6 +238,7 @@ async fn fleet_eval_over_two_servers_equals_the_local_evaluator() {
 
 #[tokio::test]
 async fn an_unreachable_server_is_a_clear_error() {
+    let _cores = shared().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("kitti");
     write_dataset(&data);

@@ -29,6 +29,7 @@ fn in_process_track(boxes: &[Box3], frames: &[PointCloud], seed: u64) -> Vec<Box
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streaming_tracks_a_moving_car_exactly_like_the_in_process_tracker() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let seq = car_sequence(7);
@@ -89,6 +90,7 @@ async fn streaming_tracks_a_moving_car_exactly_like_the_in_process_tracker() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unary_api_orders_frames_replays_duplicates_and_closes() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let mut client = server.client().await;
@@ -184,6 +186,7 @@ async fn unary_api_orders_frames_replays_duplicates_and_closes() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn thirty_two_concurrent_streams_are_tracked_independently() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let seq = std::sync::Arc::new({
@@ -236,6 +239,7 @@ async fn thirty_two_concurrent_streams_are_tracked_independently() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_rejected_in_band_and_the_session_keeps_working() {
+    let _cores = shared().await;
     let settings = ServiceSettings {
         max_points_per_frame: 5_000,
         ..test_settings()
@@ -390,6 +394,7 @@ async fn bad_input_is_rejected_in_band_and_the_session_keeps_working() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_above_tonics_4_mib_default_are_accepted() {
+    let _cores = shared().await;
     let settings = ServiceSettings {
         max_points_per_frame: 400_000,
         ..test_settings()
@@ -433,6 +438,7 @@ async fn reflection_lists_the_services() {
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     let mut client = ServerReflectionClient::new(server.channel().await);
     let request = ServerReflectionRequest {
@@ -455,6 +461,7 @@ async fn reflection_lists_the_services() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn api_key_guards_the_data_plane_only() {
+    let _cores = shared().await;
     let settings = ServiceSettings {
         api_key: Some("s3cret".into()),
         ..test_settings()
@@ -509,6 +516,7 @@ async fn api_key_guards_the_data_plane_only() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stream_resumes_an_existing_session_where_it_stopped() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let mut client = server.client().await;
@@ -552,11 +560,12 @@ async fn a_stream_resumes_an_existing_session_where_it_stopped() {
 }
 
 /// Prints the 1-session serving overhead (gRPC stream vs in-process step on the same frames).
-/// A measurement, not a check: run with `cargo test --release --test server_grpc -- --ignored
-/// --nocapture`.
+/// A measurement, not a check: run with `cargo test --release --test service --
+/// measure_one_session_overhead --ignored --nocapture`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore]
 async fn measure_one_session_overhead() {
+    let _cores = alone().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let spec = bevtrack::tracker::synthetic::SceneSpec {
@@ -599,6 +608,7 @@ async fn measure_one_session_overhead() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_half_close_ends_the_stream_and_closes_the_session() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let mut client = server.client().await;

@@ -29,6 +29,7 @@ fn box_json(b: &bevtrack::geometry::Box3) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_tracks_like_grpc_and_manages_sessions() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let http = reqwest::Client::new();
@@ -162,6 +163,7 @@ async fn post_raw(http: &reqwest::Client, url: String, body: String) -> (u16, St
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
+    let _cores = shared().await;
     let settings = bevtrack::server::ServiceSettings {
         max_points_per_frame: 100,
         ..test_settings()
@@ -360,6 +362,7 @@ impl Scrape {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_health_and_models() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let http = reqwest::Client::new();

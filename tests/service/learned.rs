@@ -38,6 +38,7 @@ fn in_process(bundle: &ModelBundle, boxes: &[Box3], frames: &[PointCloud], seed:
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
+    let _cores = shared().await;
     let Some(dir) = learned_support::models_dir("pooled_sessions_track_exactly_like_...") else {
         return;
     };
@@ -103,6 +104,7 @@ async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_sessions_take_their_own_tracker_settings_and_bad_ones_are_named() {
+    let _cores = shared().await;
     let Some(dir) = learned_support::models_dir("rest_sessions_take_their_own_...") else {
         return;
     };

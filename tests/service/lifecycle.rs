@@ -29,6 +29,7 @@ async fn readyz(server: &TestServer) -> (u16, String) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn readiness_waits_for_warm_up_and_turns_off_at_drain() {
+    let _cores = alone().await;
     let backend = SlowBackend::new(Duration::ZERO, false);
     let gate = backend.gate();
     let settings = ServiceSettings {
@@ -91,6 +92,7 @@ async fn readiness_waits_for_warm_up_and_turns_off_at_drain() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_sessions_are_evicted_and_active_ones_kept() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         session_idle_timeout_ms: 300,
         ..test_settings()
@@ -140,6 +142,7 @@ async fn idle_sessions_are_evicted_and_active_ones_kept() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_is_refused_with_retry_after_and_recovers() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         workers: Some(1),
         max_batch_size: 1,
@@ -252,6 +255,7 @@ async fn overload_is_refused_with_retry_after_and_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stale_frames_and_client_deadlines_give_deadline_exceeded() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         workers: Some(1),
         max_batch_size: 1,
@@ -305,6 +309,7 @@ async fn stale_frames_and_client_deadlines_give_deadline_exceeded() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_of_different_sessions_share_batches_but_one_session_never_twice() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         workers: Some(1),
         max_batch_size: 8,
@@ -372,6 +377,7 @@ async fn frames_of_different_sessions_share_batches_but_one_session_never_twice(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn drain_finishes_in_flight_frames_then_ends_streams_unavailable() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         workers: Some(1),
         ..test_settings()
@@ -426,6 +432,7 @@ async fn drain_finishes_in_flight_frames_then_ends_streams_unavailable() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_never_outlasts_the_grace_period() {
+    let _cores = alone().await;
     let settings = ServiceSettings {
         workers: Some(1),
         shutdown_grace_ms: 600,

@@ -15,11 +15,32 @@ use bevtrack::server::proto::{self, track_request, tracker_client::TrackerClient
 use bevtrack::server::{ServerConfig, ServiceError, ServiceSettings};
 use bevtrack::tracker::synthetic::{SceneSpec, Sequence, moving_object_sequence};
 use tokio::net::TcpListener;
-use tokio::sync::oneshot;
+use tokio::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard, oneshot};
 use tokio::task::JoinHandle;
 use tonic::transport::Channel;
 
 pub const MAX_MESSAGE: usize = 64 * 1024 * 1024;
+
+/// The lifecycle tests hold wall-clock bounds of a few hundred milliseconds (idle eviction,
+/// deadlines, drain and grace periods). As a binary of their own they ran only beside each
+/// other, on a fake backend that sleeps; in this one they could share the cores with real
+/// trackers serving 32 streams or with a spawned evaluation. So each of them runs [`alone`],
+/// and every other test here holds [`shared`] (or [`shared_blocking`]) for its whole run. The
+/// lock is fair: a waiting timing test is not starved by a stream of shared holders.
+static CORES: RwLock<()> = RwLock::const_new(());
+
+pub async fn alone() -> RwLockWriteGuard<'static, ()> {
+    CORES.write().await
+}
+
+pub async fn shared() -> RwLockReadGuard<'static, ()> {
+    CORES.read().await
+}
+
+/// [`shared`] for the tests without an async runtime.
+pub fn shared_blocking() -> RwLockReadGuard<'static, ()> {
+    CORES.blocking_read()
+}
 
 /// Small, fast defaults: two workers, short grace.
 pub fn test_settings() -> ServiceSettings {

@@ -1,5 +1,5 @@
 //! Step cost per search space at C = 147 on a ~120k-point frame. Ignored by default; run with
-//! `cargo test --release --test tracker_speed -- --ignored --nocapture`.
+//! `cargo test --release --test tracker -- speed:: --ignored --nocapture`.
 //!
 //! The background is a real KITTI HDL-64E scan (`../shared/data/kitti-object-samples`, 127k
 //! points) when present, else a synthetic 120k-point frame; a synthetic car drives through it.
