@@ -2,16 +2,14 @@
 //! points), every bad input, health and model endpoints, and a /metrics scrape parsed as
 //! Prometheus text.
 
-mod server_support;
-
 use std::collections::{HashMap, HashSet};
 
+use crate::support::*;
 use base64::Engine as _;
 use bevtrack::geometry::PointCloud;
 use bevtrack::server::http::{JsonSession, JsonSessionList, JsonTrackResponse};
 use bevtrack::server::input::encode_packed;
 use serde_json::{Value, json};
-use server_support::*;
 
 fn rows(cloud: &PointCloud) -> Value {
     json!(cloud.points.iter().map(|p| p.to_vec()).collect::<Vec<_>>())
@@ -31,6 +29,7 @@ fn box_json(b: &bevtrack::geometry::Box3) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_tracks_like_grpc_and_manages_sessions() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let http = reqwest::Client::new();
@@ -164,6 +163,7 @@ async fn post_raw(http: &reqwest::Client, url: String, body: String) -> (u16, St
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
+    let _cores = shared().await;
     let settings = bevtrack::server::ServiceSettings {
         max_points_per_frame: 100,
         ..test_settings()
@@ -362,6 +362,7 @@ impl Scrape {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_health_and_models() {
+    let _cores = shared().await;
     let server = TestServer::start(test_settings()).await;
     server.wait_ready().await;
     let http = reqwest::Client::new();

@@ -4,14 +4,12 @@
 //! the models, and per-session settings over REST are applied or refused with a clear message.
 //! Skips cleanly when no model directory is present.
 
-mod learned_support;
-mod server_support;
-
+use crate::learned_support;
+use crate::support::*;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::learned::ModelBundle;
 use bevtrack::server::ServiceSettings;
 use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
-use server_support::*;
 
 fn learned_settings(models: std::path::PathBuf) -> ServiceSettings {
     ServiceSettings {
@@ -40,6 +38,7 @@ fn in_process(bundle: &ModelBundle, boxes: &[Box3], frames: &[PointCloud], seed:
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
+    let _cores = shared().await;
     let Some(dir) = learned_support::models_dir("pooled_sessions_track_exactly_like_...") else {
         return;
     };
@@ -105,6 +104,7 @@ async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_sessions_take_their_own_tracker_settings_and_bad_ones_are_named() {
+    let _cores = shared().await;
     let Some(dir) = learned_support::models_dir("rest_sessions_take_their_own_...") else {
         return;
     };
