@@ -1,6 +1,7 @@
 //! Bird-eye-view rasters of the learned tracker, the Rust mirror of
 //! `training/bevtrack_train/bev.py` (whose module docstring is the specification). Parity with
-//! the Python side is proven by `tests/bev_parity.rs` against `tests/fixtures/bev_cases.json`.
+//! the Python side is proven by `tests/learned/bev_parity.rs` against
+//! `tests/fixtures/bev_cases.json`.
 
 pub mod config;
 pub mod raster;

@@ -10,7 +10,7 @@ use crate::geometry::PointCloud;
 /// Both shapes arrive resampled to `chamfer_points` (256) points, small enough that an exact
 /// brute-force pass (one k × k distance sweep gives both directions) beats building a tree: 147
 /// candidates ≈ 9.6 M squared distances per frame, a few ms on one core (see
-/// `tests/tracker_speed.rs`).
+/// `tests/tracker/speed.rs`).
 ///
 /// An empty candidate or an empty model scores −`chamfer_empty_distance_m` (10 m), a finite value
 /// below any real crop-to-crop distance, so empties rank last and never produce NaN.

@@ -30,7 +30,7 @@ fn tracking_labels_give_the_protocols_sot_counts() {
     assert_eq!(ds.scenes(), (0..=20).collect::<Vec<u32>>().as_slice());
     let test: Vec<u32> = vec![19, 20];
     let train: Vec<u32> = (0..=16).collect();
-    // sot-protocol / lidar-sim-spec §3.1: frames / tracklets of the SOT splits.
+    // Frames / tracklets of the SOT splits (docs/protocol.md#kitti-frame-and-tracklet-counts).
     let expect = [
         (ObjectClass::Car, 6424, 120, 19522, 441),
         (ObjectClass::Pedestrian, 6088, 62, 4600, 96),
@@ -140,7 +140,8 @@ fn real_scans_read_and_labelled_cars_hold_points() {
         let labels = read_detection_label_file(&root.join(format!("training/label_2/{i:06}.txt")))
             .expect("labels");
         assert!(!labels.is_empty());
-        // Scan 1 has a car at ~58 m and scan 0 a pedestrian at 8.9 m (377 points, spec §3.8).
+        // Scan 1 has a car at ~58 m and scan 0 a pedestrian at 8.9 m (377 points,
+        // docs/simulator.md#points-on-real-objects).
         for row in labels.iter().filter(|r| r.class == ObjectClass::Pedestrian) {
             let b = calib.label_to_box(row, true);
             let n = cloud.count_in(&b);

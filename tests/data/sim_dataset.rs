@@ -1,6 +1,6 @@
-//! The simulator's output against the spec §6 checklist: KITTI format, per-frame sensor
-//! statistics, intensity, label semantics and determinism. Runs on the `tiny` preset's test
-//! split (scenes 19–20), generated once per test binary.
+//! The simulator's output against the acceptance checklist (docs/simulator.md#acceptance-tests):
+//! KITTI format, per-frame sensor statistics, intensity, label semantics and determinism. Runs on
+//! the `tiny` preset's test split (scenes 19–20), generated once per test binary.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

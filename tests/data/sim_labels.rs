@@ -1,5 +1,5 @@
-//! Label-level statistics of planned scenes (spec §6.5) on medium-size sequences, from the
-//! scene planner directly (no ray casting needed for motion statistics).
+//! Label-level statistics of planned scenes (docs/simulator.md#acceptance-tests) on medium-size
+//! sequences, from the scene planner directly (no ray casting needed for motion statistics).
 
 use bevtrack::kitti::ObjectClass;
 use bevtrack::sim::actors::sample_dims;
@@ -53,7 +53,7 @@ fn car_static_share_and_moving_speed_match_kitti() {
 #[test]
 fn sampled_dims_match_kitti_class_means() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    // (class, [l, w, h] mean, [l, w, h] std) from spec §3.2.
+    // (class, [l, w, h] mean, [l, w, h] std) from docs/simulator.md#actor-bodies-and-sizes.
     let table = [
         (ObjectClass::Car, [3.90, 1.62, 1.51], [0.42, 0.11, 0.12]),
         (ObjectClass::Van, [4.97, 1.90, 2.18], [0.83, 0.19, 0.38]),

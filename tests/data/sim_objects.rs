@@ -1,4 +1,5 @@
-//! Points on single objects (spec §3.8 / §6.4), from scenes built directly through the library.
+//! Points on single objects (docs/simulator.md#points-on-real-objects), from scenes built
+//! directly through the library.
 
 use bevtrack::sim::actors::{Body, CarStyle, Pose};
 use bevtrack::sim::probe::scan_single_actor;

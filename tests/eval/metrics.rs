@@ -1,4 +1,4 @@
-//! Golden tests of the protocol metrics (sot-protocol §3).
+//! Golden tests of the protocol metrics (docs/protocol.md#closed-forms-and-golden-tests).
 
 use bevtrack::eval::metrics::{self, precision, success};
 use bevtrack::geometry::{Box3, iou3d, iou3d_exact};

@@ -1,5 +1,5 @@
 """Cross-language parity fixture: `python -m bevtrack_train.parity` writes
-tests/fixtures/bev_cases.json, which `tests/bev_parity.rs` (Rust) replays and
+tests/fixtures/bev_cases.json, which `tests/learned/bev_parity.rs` (Rust) replays and
 `training/tests/test_parity.py` regenerates, so a change to either side without regenerating
 fails CI. numpy only.
 

@@ -1,6 +1,6 @@
 """The stored Rust/Python parity fixture must equal the current Python output: a change to the
 rasteriser (or to [bev]) without `python -m bevtrack_train.parity` fails here, and the Rust side
-is held to the same file by tests/bev_parity.rs."""
+is held to the same file by tests/learned/bev_parity.rs."""
 
 from __future__ import annotations
 
