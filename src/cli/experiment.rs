@@ -175,7 +175,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         command: command_line(),
         subset,
         threads: args.threads,
-        cores: experiment::available_cores(),
+        cores: crate::compose::available_cores(),
         max_frames: args.max_frames,
         latency_saved: latency_tracklets.is_none(),
     };

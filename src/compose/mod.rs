@@ -39,11 +39,16 @@ pub fn open_models(
         })
 }
 
+/// The cores this process may use (1 when the platform cannot tell): what the intra-op threads,
+/// the service's workers and the experiment's latency step are sized by.
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Intra-op threads for each tracker's ONNX Runtime sessions when `trackers` run side by side:
 /// the machine's cores shared out, at least one.
 pub fn intra_threads(trackers: usize) -> usize {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (cores / trackers.max(1)).max(1)
+    (available_cores() / trackers.max(1)).max(1)
 }
 
 /// The tracker `options` ask for; `models` supplies the learned generator and scorer (each

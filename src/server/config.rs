@@ -146,7 +146,7 @@ impl ServiceSettings {
 
     pub fn workers(&self) -> usize {
         self.workers
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .unwrap_or_else(crate::compose::available_cores)
             .max(1)
     }
 

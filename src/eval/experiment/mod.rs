@@ -25,5 +25,5 @@ pub use plan::{
     ablation_runs, aggregation_runs, chamfer_runs, main_table_runs, plan, subset, sweep_runs,
 };
 pub use report::write_report;
-pub use run::{ClassSubset, ExperimentContext, Inputs, available_cores, execute};
+pub use run::{ClassSubset, ExperimentContext, Inputs, execute};
 pub use store::{GraphShas, LatencyBreakdown, LatencyStats, RunResult, settings_fingerprint};

@@ -56,11 +56,6 @@ pub struct ExperimentContext {
     pub latency_saved: bool,
 }
 
-/// The cores this process may use (1 when the platform cannot tell).
-pub fn available_cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
 /// What the runs track, opened once by the caller and shared by every run.
 pub struct Inputs<'a> {
     pub config: &'a Config,
@@ -233,7 +228,7 @@ mod tests {
         assert_eq!(latency_threads(16), vec![1, 16]);
         assert_eq!(latency_threads(1), vec![1]);
         assert_eq!(latency_threads(0), vec![1]);
-        assert!(available_cores() >= 1);
+        assert!(crate::compose::available_cores() >= 1);
     }
 
     #[test]
