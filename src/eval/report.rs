@@ -6,6 +6,7 @@ use std::fmt::Write as _;
 use std::io::{BufWriter, Write as _};
 use std::path::Path;
 
+use super::markdown::Table;
 use super::metrics::{self, PRECISION_MAX_DISTANCE, SUCCESS_MAX_OVERLAP};
 use super::plot::{self, Series};
 use super::record::FrameRecord;
@@ -80,28 +81,34 @@ pub fn summary_markdown(summary: &Summary) -> String {
     );
     let _ = writeln!(md, "Command: `{}`\n", summary.command);
     let _ = writeln!(md, "Data fingerprint: `{}`\n", summary.data_fingerprint);
-    let _ = writeln!(
-        md,
-        "| Class | Frames | Tracklets | Success | Precision | Best-proposal Success | Best-proposal Precision | FPS |"
-    );
-    let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    let mut classes = Table::new([
+        "Class",
+        "Frames",
+        "Tracklets",
+        "Success",
+        "Precision",
+        "Best-proposal Success",
+        "Best-proposal Precision",
+        "FPS",
+    ])
+    .right_from(1);
     for (name, s) in &summary.classes.0 {
         let (bs, bp) = s
             .best_proposal
             .as_ref()
             .map_or((None, None), |b| (b.success, b.precision));
-        let _ = writeln!(
-            md,
-            "| {name} | {} | {} | {} | {} | {} | {} | {} |",
-            s.frames,
-            s.tracklets,
+        classes.row([
+            name.clone(),
+            s.frames.to_string(),
+            s.tracklets.to_string(),
             fmt_score(s.success),
             fmt_score(s.precision),
             fmt_score(bs),
             fmt_score(bp),
             s.fps.map_or_else(|| "–".to_string(), |v| format!("{v:.1}")),
-        );
+        ]);
     }
+    md.push_str(&classes.render());
     let failed: usize = summary
         .classes
         .0
@@ -128,8 +135,7 @@ fn breakdowns(md: &mut String, name: &str, s: &ClassSummary) {
         ("occlusion level", &s.by_occlusion),
     ] {
         let _ = writeln!(md, "\n## {name} by {title}\n");
-        let _ = writeln!(md, "| Bucket | Frames | Success | Precision |");
-        let _ = writeln!(md, "|---|---:|---:|---:|");
+        let mut table = Table::new(["Bucket", "Frames", "Success", "Precision"]).right_from(1);
         for Bucket {
             bucket,
             frames,
@@ -137,13 +143,14 @@ fn breakdowns(md: &mut String, name: &str, s: &ClassSummary) {
             precision,
         } in buckets
         {
-            let _ = writeln!(
-                md,
-                "| {bucket} | {frames} | {} | {} |",
+            table.row([
+                bucket.clone(),
+                frames.to_string(),
                 fmt_score(*success),
-                fmt_score(*precision)
-            );
+                fmt_score(*precision),
+            ]);
         }
+        md.push_str(&table.render());
     }
 }
 
