@@ -27,13 +27,20 @@ pub fn open_models(
     if !options.needs_models() {
         return Ok(None);
     }
+    let mut learned = Vec::new();
+    if options.search.is_learned() {
+        learned.push(format!("--search {}", cli_name(&options.search)));
+    }
+    if options.scorer.is_learned() {
+        learned.push(format!("--scorer {}", cli_name(&options.scorer)));
+    }
+    let verb = if learned.len() > 1 { "need" } else { "needs" };
     ModelBundle::open(dir, config, intra_threads)
         .map(Some)
         .map_err(|e| {
             Error::InvalidArgument(format!(
-                "--search {} / --scorer {} need the model directory {}: {e}",
-                cli_name(&options.search),
-                cli_name(&options.scorer),
+                "{} {verb} the model directory {} (--models DIR, or BEVTRACK_MODELS): {e}",
+                learned.join(" and "),
                 dir.display()
             ))
         })
@@ -103,4 +110,64 @@ pub fn siamese_scorer(
         models.shape_points,
         timings,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tracker::{Aggregation, ScorerKind, SearchKind};
+
+    fn options(search: SearchKind, scorer: ScorerKind) -> TrackerOptions {
+        TrackerOptions {
+            search,
+            candidates: 16,
+            aggregation: Aggregation::All,
+            scorer,
+        }
+    }
+
+    #[test]
+    fn classical_options_open_no_models_and_learned_ones_name_their_flags() {
+        let config = Config::load(None).expect("the embedded configuration");
+        let missing = Path::new("/nonexistent/bevtrack-models");
+        let classical = options(SearchKind::Kalman, ScorerKind::Chamfer);
+        assert!(
+            open_models(&classical, missing, &config, 1)
+                .expect("classical options never read the directory")
+                .is_none()
+        );
+        let rpn = options(SearchKind::Rpn, ScorerKind::Chamfer);
+        let e = open_models(&rpn, missing, &config, 1)
+            .expect_err("a missing model directory")
+            .to_string();
+        assert!(e.contains("--search rpn needs the model directory"), "{e}");
+        assert!(!e.contains("--scorer"), "{e}");
+        let both = options(SearchKind::Rpn, ScorerKind::Siamese);
+        let e = open_models(&both, missing, &config, 1)
+            .expect_err("a missing model directory")
+            .to_string();
+        assert!(e.contains("--search rpn and --scorer siamese need"), "{e}");
+    }
+
+    #[test]
+    fn a_learned_part_without_models_is_refused_by_name() {
+        let config = Config::load(None).expect("the embedded configuration");
+        let e = build_tracker(
+            &config.tracker,
+            &options(SearchKind::Kalman, ScorerKind::Siamese),
+            None,
+        )
+        .err()
+        .expect("no model set for the Siamese scorer")
+        .to_string();
+        assert!(e.contains("scorer siamese needs the learned models"), "{e}");
+        assert!(
+            build_tracker(
+                &config.tracker,
+                &options(SearchKind::Kalman, ScorerKind::Chamfer),
+                None
+            )
+            .is_ok()
+        );
+    }
 }
