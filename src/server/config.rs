@@ -18,6 +18,11 @@ pub const DEFAULT_MAX_POINTS: usize = 200_000;
 /// arrays and base64 over HTTP.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
+/// The largest KITTI objects (trams, trucks) are under 20 m long.
+pub const DEFAULT_MAX_BOX_SIZE_M: f64 = 30.0;
+/// Boxes are in the sensor's frame and an HDL-64E sees to about 120 m: 500 m leaves room for
+/// longer-range sensors.
+pub const DEFAULT_MAX_BOX_POSITION_M: f64 = 500.0;
 
 #[derive(Clone, clap::Args)]
 pub struct ServiceSettings {
@@ -63,6 +68,12 @@ pub struct ServiceSettings {
     /// Most points in one frame.
     #[arg(long, default_value_t = DEFAULT_MAX_POINTS, env = "BEVTRACK_MAX_POINTS_PER_FRAME")]
     pub max_points_per_frame: usize,
+    /// Largest side (m) of a box a client sends; larger boxes are refused (INVALID_ARGUMENT).
+    #[arg(long = "max-box-size", value_name = "M", default_value_t = DEFAULT_MAX_BOX_SIZE_M, env = "BEVTRACK_MAX_BOX_SIZE")]
+    pub max_box_size_m: f64,
+    /// Largest |x|, |y|, |z| (m) of a box centre a client sends.
+    #[arg(long = "max-box-position", value_name = "M", default_value_t = DEFAULT_MAX_BOX_POSITION_M, env = "BEVTRACK_MAX_BOX_POSITION")]
+    pub max_box_position_m: f64,
     /// Largest gRPC message and HTTP body accepted.
     #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES, env = "BEVTRACK_MAX_MESSAGE_BYTES")]
     pub max_message_bytes: usize,
@@ -95,6 +106,8 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_sessions", &self.max_sessions)
             .field("session_idle_timeout_ms", &self.session_idle_timeout_ms)
             .field("max_points_per_frame", &self.max_points_per_frame)
+            .field("max_box_size_m", &self.max_box_size_m)
+            .field("max_box_position_m", &self.max_box_position_m)
             .field("max_message_bytes", &self.max_message_bytes)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
             .field("drain_delay_ms", &self.drain_delay_ms)
@@ -119,6 +132,8 @@ impl Default for ServiceSettings {
             max_sessions: DEFAULT_MAX_SESSIONS,
             session_idle_timeout_ms: DEFAULT_SESSION_IDLE_TIMEOUT_MS,
             max_points_per_frame: DEFAULT_MAX_POINTS,
+            max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
+            max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             api_key: None,
             drain_delay_ms: 0,
@@ -179,6 +194,17 @@ impl ServiceSettings {
             return Err(crate::Error::InvalidArgument(
                 "--workers must be positive".into(),
             ));
+        }
+        for (flag, v) in [
+            ("--max-box-size", self.max_box_size_m),
+            ("--max-box-position", self.max_box_position_m),
+        ] {
+            if !(v.is_finite() && v >= super::input::MIN_BOX_SIZE_M) {
+                return Err(crate::Error::InvalidArgument(format!(
+                    "{flag} must be a finite length of at least {} m, got {v}",
+                    super::input::MIN_BOX_SIZE_M
+                )));
+            }
         }
         if self.session_idle_timeout_ms == 0 || self.frame_timeout_ms == 0 {
             return Err(crate::Error::InvalidArgument(

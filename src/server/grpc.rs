@@ -14,7 +14,8 @@ use crate::kitti::ObjectClass;
 
 use super::error::ServiceError;
 use super::input::{
-    PointLimits, decode_packed, parse_choice, session_candidates, validate_box, validate_session_id,
+    InputLimits, decode_packed, parse_choice, session_candidates, validate_box,
+    validate_session_id, validate_top_k,
 };
 use super::proto::{self, track_request};
 use super::service::{FrameInput, Service, StartInput};
@@ -43,15 +44,23 @@ pub fn box_to_proto(b: &Box3) -> proto::Box3D {
     }
 }
 
-fn box_from_proto(field: &str, b: Option<proto::Box3D>) -> Result<Box3, ServiceError> {
+fn box_from_proto(
+    field: &str,
+    b: Option<proto::Box3D>,
+    limits: InputLimits,
+) -> Result<Box3, ServiceError> {
     let b = b.ok_or_else(|| ServiceError::InvalidArgument(format!("{field} is missing")))?;
-    validate_box(field, Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw))
+    validate_box(
+        field,
+        Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw),
+        limits,
+    )
 }
 
 fn points_from_proto(
     field: &str,
     p: Option<proto::PointCloud>,
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<crate::geometry::PointCloud, ServiceError> {
     let p = p.ok_or_else(|| ServiceError::InvalidArgument(format!("{field} is missing")))?;
     decode_packed(field, &p.data, p.num_points, p.point_dim, limits)
@@ -68,7 +77,7 @@ pub fn parse_class(field: &str, text: &str) -> Result<Option<ObjectClass>, Servi
     })
 }
 
-fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, ServiceError> {
+fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInput, ServiceError> {
     let session_id = if s.session_id.is_empty() {
         None
     } else {
@@ -78,10 +87,10 @@ fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, 
     Ok(StartInput {
         session_id,
         class: parse_class("start.object_class", &s.object_class)?,
-        init_box: box_from_proto("start.init_box", s.init_box)?,
+        init_box: box_from_proto("start.init_box", s.init_box, limits)?,
         points: points_from_proto("start.init_points", s.init_points, limits)?,
         seed: s.seed,
-        top_k: s.top_k,
+        top_k: validate_top_k("start.top_k", s.top_k)?,
         search: parse_choice("start.search", s.search.as_deref())?,
         candidates: s.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("start.aggregation", s.aggregation.as_deref())?,
@@ -92,16 +101,16 @@ fn start_from_proto(s: proto::Start, limits: PointLimits) -> Result<StartInput, 
 fn frame_from_proto(
     f: proto::Frame,
     top_k: Option<u32>,
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<FrameInput, ServiceError> {
     Ok(FrameInput {
         seq: f.seq,
         timestamp_us: f.timestamp_us,
         points: points_from_proto("frame.points", f.points, limits)?,
-        top_k,
+        top_k: top_k.map(|k| validate_top_k("top_k", k)).transpose()?,
         oracle: f
             .oracle_box
-            .map(|b| box_from_proto("frame.oracle_box", Some(b)))
+            .map(|b| box_from_proto("frame.oracle_box", Some(b), limits))
             .transpose()?,
     })
 }

@@ -19,8 +19,8 @@ use crate::geometry::{Box3, PointCloud};
 use super::error::ServiceError;
 use super::grpc::{ApiKeyCheck, parse_class};
 use super::input::{
-    PointLimits, decode_packed, decode_rows, parse_choice, session_candidates, validate_box,
-    validate_session_id,
+    InputLimits, decode_packed, decode_rows, parse_choice, session_candidates, validate_box,
+    validate_session_id, validate_top_k,
 };
 use super::service::{FrameInput, Service, StartInput};
 use super::session::{Session, TrackReply};
@@ -66,7 +66,7 @@ pub enum JsonPoints {
 fn decode_points(
     field: &str,
     p: &JsonPoints,
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<PointCloud, ServiceError> {
     match p {
         JsonPoints::Packed {
@@ -205,8 +205,12 @@ fn json_body<T>(body: Result<Json<T>, JsonRejection>) -> Result<T, ServiceError>
     })
 }
 
-fn json_box(field: &str, b: JsonBox) -> Result<Box3, ServiceError> {
-    validate_box(field, Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw))
+fn json_box(field: &str, b: JsonBox, limits: InputLimits) -> Result<Box3, ServiceError> {
+    validate_box(
+        field,
+        Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw),
+        limits,
+    )
 }
 
 async fn create_session(
@@ -221,10 +225,10 @@ async fn create_session(
     let input = StartInput {
         session_id: body.session_id,
         class,
-        init_box: json_box("init_box", body.init_box)?,
+        init_box: json_box("init_box", body.init_box, svc.limits())?,
         points: decode_points("init_points", &body.init_points, svc.limits())?,
         seed: body.seed,
-        top_k: body.top_k,
+        top_k: validate_top_k("top_k", body.top_k)?,
         search: parse_choice("search", body.search.as_deref())?,
         candidates: body.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("aggregation", body.aggregation.as_deref())?,
@@ -248,7 +252,7 @@ async fn track_frame(
                 seq: b.seq,
                 timestamp_us: b.timestamp_us,
                 points: decode_points("points", &b.points, svc.limits())?,
-                top_k: b.top_k,
+                top_k: b.top_k.map(|k| validate_top_k("top_k", k)).transpose()?,
                 oracle: None,
             };
             Ok((session, input))

@@ -7,15 +7,26 @@ use super::error::ServiceError;
 
 /// Bounds on one frame's points.
 #[derive(Debug, Clone, Copy)]
-pub struct PointLimits {
+pub struct InputLimits {
     pub max_points: usize,
+    /// Largest box side (m) a client may send: the crops and rasters are sized from boxes.
+    pub max_box_size_m: f64,
+    /// Largest |x|, |y| or |z| (m) of a box centre.
+    pub max_box_position_m: f64,
 }
+
+/// Smallest box side (m): thinner boxes hold no LIDAR points and make degenerate crops.
+pub const MIN_BOX_SIZE_M: f64 = 0.01;
+
+/// Largest |yaw| (rad): KITTI's yaw lies in [−π, π]; one extra turn is tolerated for clients
+/// that accumulate headings, anything beyond is a mistake.
+pub const MAX_ABS_YAW: f64 = 2.0 * std::f64::consts::PI;
 
 fn check_count_and_dim(
     field: &str,
     num_points: u64,
     point_dim: u64,
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<(usize, usize), ServiceError> {
     if point_dim != 3 && point_dim != 4 {
         return Err(ServiceError::InvalidArgument(format!(
@@ -55,7 +66,7 @@ pub fn decode_packed(
     data: &[u8],
     num_points: u32,
     point_dim: u32,
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<PointCloud, ServiceError> {
     let (n, dim) = check_count_and_dim(field, num_points.into(), point_dim.into(), limits)?;
     let expected = n * dim * 4;
@@ -81,7 +92,7 @@ pub fn decode_packed(
 pub fn decode_rows(
     field: &str,
     rows: &[Vec<f64>],
-    limits: PointLimits,
+    limits: InputLimits,
 ) -> Result<PointCloud, ServiceError> {
     let dim = rows.first().map_or(3, Vec::len);
     let (_, dim) = check_count_and_dim(field, rows.len() as u64, dim as u64, limits)?;
@@ -115,7 +126,7 @@ pub fn encode_packed(points: &[[f32; 4]], dim: usize) -> Vec<u8> {
 }
 
 /// A box whose coordinates are finite and whose size is positive.
-pub fn validate_box(field: &str, b: Box3) -> Result<Box3, ServiceError> {
+pub fn validate_box(field: &str, b: Box3, limits: InputLimits) -> Result<Box3, ServiceError> {
     let values = [
         ("x", b.x),
         ("y", b.y),
@@ -132,12 +143,38 @@ pub fn validate_box(field: &str, b: Box3) -> Result<Box3, ServiceError> {
             )));
         }
     }
+    let out_of = |name: &str, v: f64, range: String| {
+        ServiceError::InvalidArgument(format!("{field}.{name} = {v} m is outside {range}"))
+    };
     for (name, v) in [("l", b.l), ("w", b.w), ("h", b.h)] {
-        if v <= 0.0 {
-            return Err(ServiceError::InvalidArgument(format!(
-                "{field}.{name} must be positive, got {v}"
-            )));
+        if !(MIN_BOX_SIZE_M..=limits.max_box_size_m).contains(&v) {
+            return Err(out_of(
+                name,
+                v,
+                format!(
+                    "[{MIN_BOX_SIZE_M}, {}] m (the server's --max-box-size)",
+                    limits.max_box_size_m
+                ),
+            ));
         }
+    }
+    for (name, v) in [("x", b.x), ("y", b.y), ("z", b.z)] {
+        if v.abs() > limits.max_box_position_m {
+            return Err(out_of(
+                name,
+                v,
+                format!(
+                    "±{} m of the sensor (the server's --max-box-position)",
+                    limits.max_box_position_m
+                ),
+            ));
+        }
+    }
+    if b.yaw.abs() > MAX_ABS_YAW {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field}.yaw = {} rad is outside [−2π, 2π]",
+            b.yaw
+        )));
     }
     Ok(b)
 }
@@ -157,6 +194,17 @@ pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
 /// The most candidates a session may ask for: each costs a crop and a shape score per
 /// frame, so an unbounded count would let one client stall a worker.
 pub const MAX_SESSION_CANDIDATES: u32 = 4096;
+
+/// A client's `top_k` (candidates sent back per frame): at most the most candidates a session
+/// may have, since more could never be filled.
+pub fn validate_top_k(field: &str, k: u32) -> Result<u32, ServiceError> {
+    if k > MAX_SESSION_CANDIDATES {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field} must be 0 to {MAX_SESSION_CANDIDATES}, got {k}"
+        )));
+    }
+    Ok(k)
+}
 
 pub fn session_candidates(n: u32) -> Result<usize, ServiceError> {
     if n == 0 || n > MAX_SESSION_CANDIDATES {
@@ -189,7 +237,11 @@ pub fn parse_choice<T: clap::ValueEnum>(
 mod tests {
     use super::*;
 
-    const LIMITS: PointLimits = PointLimits { max_points: 10 };
+    const LIMITS: InputLimits = InputLimits {
+        max_points: 10,
+        max_box_size_m: 30.0,
+        max_box_position_m: 500.0,
+    };
 
     fn err(r: Result<PointCloud, ServiceError>) -> String {
         match r {
@@ -237,17 +289,50 @@ mod tests {
         assert!(err(decode_rows("p", &[], LIMITS)).contains("empty"));
     }
 
+    fn box_error(b: Box3) -> String {
+        match validate_box("start.init_box", b, LIMITS) {
+            Err(ServiceError::InvalidArgument(m)) => m,
+            other => panic!("expected InvalidArgument, got {other:?}"),
+        }
+    }
+
     #[test]
-    fn boxes_need_positive_size() {
+    fn boxes_need_a_physical_size_position_and_heading() {
         let good = Box3::new([1.0, 2.0, 3.0], [4.0, 1.7, 1.5], 0.1);
-        assert!(validate_box("b", good).is_ok());
+        assert!(validate_box("b", good, LIMITS).is_ok());
         let flat = Box3::new([1.0, 2.0, 3.0], [4.0, 0.0, 1.5], 0.1);
-        match validate_box("start.init_box", flat) {
-            Err(ServiceError::InvalidArgument(m)) => assert!(m.contains("init_box.w"), "{m}"),
+        assert!(box_error(flat).contains("init_box.w"));
+        let nan = Box3::new([f64::NAN, 2.0, 3.0], [4.0, 1.0, 1.5], 0.1);
+        assert!(box_error(nan).contains("not finite"));
+        // The sizes and positions that once exhausted memory or answered INTERNAL.
+        let huge = Box3::new([0.0, 0.0, 0.0], [1.0e5, 1.0e5, 1.5], 0.0);
+        let m = box_error(huge);
+        assert!(
+            m.contains("init_box.l = 100000 m") && m.contains("--max-box-size"),
+            "{m}"
+        );
+        let tiny = Box3::new([0.0, 0.0, 0.0], [1.0e-30, 1.0, 1.5], 0.0);
+        assert!(box_error(tiny).contains("init_box.l"));
+        let far = Box3::new([0.0, -1.0e30, 0.0], [4.0, 1.7, 1.5], 0.0);
+        let m = box_error(far);
+        assert!(m.contains("init_box.y") && m.contains("±500 m"), "{m}");
+        let spun = Box3::new([0.0, 0.0, 0.0], [4.0, 1.7, 1.5], 1.0e300);
+        assert!(box_error(spun).contains("init_box.yaw"));
+        let edge = Box3::new([500.0, -500.0, 0.0], [30.0, 0.01, 1.5], -MAX_ABS_YAW);
+        assert!(
+            validate_box("b", edge, LIMITS).is_ok(),
+            "the limits themselves are allowed"
+        );
+    }
+
+    #[test]
+    fn top_k_is_bounded_by_the_candidate_limit() {
+        assert_eq!(validate_top_k("top_k", 16), Ok(16));
+        assert!(validate_top_k("top_k", MAX_SESSION_CANDIDATES).is_ok());
+        match validate_top_k("frame.top_k", 4_000_000_000) {
+            Err(ServiceError::InvalidArgument(m)) => assert!(m.contains("frame.top_k"), "{m}"),
             other => panic!("{other:?}"),
         }
-        let nan = Box3::new([f64::NAN, 2.0, 3.0], [4.0, 1.0, 1.5], 0.1);
-        assert!(validate_box("b", nan).is_err());
     }
 
     #[test]

@@ -17,7 +17,7 @@ use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
 use super::error::ServiceError;
-use super::input::PointLimits;
+use super::input::InputLimits;
 use super::metrics::{Metrics, Outcome};
 use super::session::{Job, Registry, Session, Timing, TrackReply, capacity_error, not_found};
 
@@ -108,9 +108,11 @@ impl Service {
         })
     }
 
-    pub fn limits(&self) -> PointLimits {
-        PointLimits {
+    pub fn limits(&self) -> InputLimits {
+        InputLimits {
             max_points: self.settings.max_points_per_frame,
+            max_box_size_m: self.settings.max_box_size_m,
+            max_box_position_m: self.settings.max_box_position_m,
         }
     }
 

@@ -150,11 +150,19 @@ pub struct SearchRegion {
     cell_start: Vec<u32>,
     origin: [f64; 2],
     cells: [usize; 2],
+    /// Cell side (m): [`REGION_CELL_M`], or larger for a region so wide that the grid would pass
+    /// [`MAX_REGION_CELLS`] cells per axis.
+    cell_m: f64,
 }
 
 /// BEV cell side (m): small enough to follow a candidate's footprint, large enough that the
 /// per-cell bookkeeping stays negligible next to the point tests.
 const REGION_CELL_M: f64 = 0.5;
+
+/// Cells per axis at most (1,024² cells, 4 MiB of offsets): the grid is sized by the region,
+/// which client boxes and points decide, so it is capped; a KITTI search region (tens of metres)
+/// stays far below it at [`REGION_CELL_M`], where results do not depend on the cap.
+const MAX_REGION_CELLS: usize = 1024;
 
 impl SearchRegion {
     /// The [`prefilter`]ed part of `frame` for `boxes` at `scale`, bucketed.
@@ -171,10 +179,13 @@ impl SearchRegion {
             lo = [0.0; 2];
             hi = [0.0; 2];
         }
-        let cells = [0, 1].map(|k| ((hi[k] - lo[k]) / REGION_CELL_M).floor() as usize + 1);
+        let widest = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let cell_m = REGION_CELL_M.max(widest / (MAX_REGION_CELLS - 1) as f64);
+        let cells =
+            [0, 1].map(|k| (((hi[k] - lo[k]) / cell_m).floor() as usize + 1).min(MAX_REGION_CELLS));
         let cell_of = |p: &[f32; 4]| {
-            let cx = (((p[0] as f64 - lo[0]) / REGION_CELL_M) as usize).min(cells[0] - 1);
-            let cy = (((p[1] as f64 - lo[1]) / REGION_CELL_M) as usize).min(cells[1] - 1);
+            let cx = (((p[0] as f64 - lo[0]) / cell_m) as usize).min(cells[0] - 1);
+            let cy = (((p[1] as f64 - lo[1]) / cell_m) as usize).min(cells[1] - 1);
             cy * cells[0] + cx
         };
         // Counting sort by cell: stable, so points keep frame order within a cell.
@@ -197,6 +208,7 @@ impl SearchRegion {
             cell_start,
             origin: lo,
             cells,
+            cell_m,
         }
     }
 
@@ -233,8 +245,8 @@ impl SearchRegion {
             return out;
         };
         for cy in r0..=r1 {
-            let band_lo = self.origin[1] + cy as f64 * REGION_CELL_M - slack;
-            let band_hi = band_lo + REGION_CELL_M + 2.0 * slack;
+            let band_lo = self.origin[1] + cy as f64 * self.cell_m - slack;
+            let band_hi = band_lo + self.cell_m + 2.0 * slack;
             let Some((x_lo, x_hi)) = polygon_x_extent_in_band(&corners, band_lo, band_hi) else {
                 continue;
             };
@@ -253,8 +265,8 @@ impl SearchRegion {
 
     /// The cells along `axis` that cover [lo, hi], clamped to the grid; None if outside it.
     fn cell_range(&self, axis: usize, lo: f64, hi: f64) -> Option<(usize, usize)> {
-        let a = ((lo - self.origin[axis]) / REGION_CELL_M).floor();
-        let b = ((hi - self.origin[axis]) / REGION_CELL_M).floor();
+        let a = ((lo - self.origin[axis]) / self.cell_m).floor();
+        let b = ((hi - self.origin[axis]) / self.cell_m).floor();
         let last = (self.cells[axis] - 1) as f64;
         if b < 0.0 || a > last {
             return None;
@@ -300,6 +312,41 @@ fn polygon_x_extent_in_band(poly: &[[f64; 2]; 4], y_lo: f64, y_hi: f64) -> Optio
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn a_region_kilometres_wide_keeps_its_grid_capped_and_its_crops_exact() {
+        // A 100 km box over points 40 km apart once asked for a 10^11-byte grid.
+        let b = Box3::new([0.0, 0.0, 0.0], [1.0e5, 1.0e5, 2.0], 0.0);
+        let f = PointCloud::new(vec![
+            [-4.0e4, -4.0e4, 0.0, 0.1],
+            [4.0e4, 4.0e4, 0.5, 0.2],
+            [10.0, -3.0, 0.2, 0.3],
+            [4.0e4, -4.0e4, 0.1, 0.4],
+        ]);
+        let region = SearchRegion::new(&f, &[b], 1.0);
+        assert!(
+            region.cells.iter().all(|&c| c <= MAX_REGION_CELLS),
+            "{:?}",
+            region.cells
+        );
+        assert!(region.cell_start.len() <= MAX_REGION_CELLS * MAX_REGION_CELLS + 1);
+        let sorted = |c: PointCloud| {
+            let mut p = c.points;
+            p.sort_by(|a, b| a.partial_cmp(b).expect("finite points"));
+            p
+        };
+        let exact = crop_canonical(&f, &b, 1.0);
+        assert_eq!(exact.len(), 4);
+        assert_eq!(sorted(region.crop_canonical(&b, 1.0)), sorted(exact));
+    }
+
+    #[test]
+    fn an_ordinary_region_keeps_half_metre_cells() {
+        let b = Box3::new([10.0, 5.0, 0.0], [4.0, 2.0, 1.5], 0.0);
+        let f = PointCloud::new(vec![[9.0, 4.5, 0.0, 0.0], [11.5, 5.5, 0.1, 0.0]]);
+        let region = SearchRegion::new(&f, &[b], 2.0);
+        assert_eq!(region.cell_m, REGION_CELL_M);
+    }
 
     fn cloud(n: usize) -> PointCloud {
         PointCloud::new((0..n).map(|i| [i as f32, 0.0, 0.0, 0.0]).collect())

@@ -263,7 +263,31 @@ async fn bad_input_is_rejected_in_band_and_the_session_keeps_working() {
                 m.init_box.as_mut().unwrap().l = 0.0;
                 m
             },
-            "init_box.l must be positive",
+            "init_box.l = 0 m is outside",
+        ),
+        (
+            {
+                let mut m = start_message("", &seq.boxes[0], &seq.frames[0], 1);
+                m.init_box.as_mut().unwrap().w = 1.0e5;
+                m
+            },
+            "start.init_box.w = 100000 m is outside [0.01, 30] m",
+        ),
+        (
+            {
+                let mut m = start_message("", &seq.boxes[0], &seq.frames[0], 1);
+                m.init_box.as_mut().unwrap().z = -1.0e30;
+                m
+            },
+            "start.init_box.z",
+        ),
+        (
+            {
+                let mut m = start_message("", &seq.boxes[0], &seq.frames[0], 1);
+                m.top_k = 4_000_000_000;
+                m
+            },
+            "start.top_k must be 0 to 4096",
         ),
         (
             {

@@ -185,7 +185,27 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
     flat["h"] = json!(-1.0);
     let (status, _, msg) = create(json!({"init_box": flat, "init_points": rows(&cloud)})).await;
     assert_eq!(status, 400);
-    assert!(msg.contains("init_box.h must be positive"), "{msg}");
+    assert!(msg.contains("init_box.h = -1 m is outside"), "{msg}");
+    // Boxes that once exhausted memory (100 km sides) or answered 500 (1e30 m away).
+    for (key, value, needle) in [
+        ("l", 1.0e5, "init_box.l = 100000 m is outside [0.01, 30] m"),
+        ("w", 1.0e-30, "init_box.w"),
+        ("x", 1.0e30, "init_box.x"),
+        ("yaw", 1.0e300, "init_box.yaw"),
+    ] {
+        let mut bad = good_box.clone();
+        bad[key] = json!(value);
+        let (status, code, msg) =
+            create(json!({"init_box": bad, "init_points": rows(&cloud)})).await;
+        assert_eq!((status, code.as_str()), (400, "INVALID_ARGUMENT"), "{msg}");
+        assert!(msg.contains(needle), "{needle}: {msg}");
+    }
+    let (status, _, msg) = create(
+        json!({"init_box": good_box, "init_points": rows(&cloud), "top_k": 4_000_000_000u32}),
+    )
+    .await;
+    assert_eq!(status, 400);
+    assert!(msg.contains("top_k must be 0 to 4096"), "{msg}");
     let (status, _, msg) =
         create(json!({"init_box": good_box, "init_points": [], "session_id": "s"})).await;
     assert_eq!(status, 400);
@@ -245,6 +265,11 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
             400,
             "bogus",
         ),
+        (
+            json!({"seq": 1, "points": rows(&cloud), "top_k": 4_000_000_000u32}),
+            400,
+            "top_k must be 0 to 4096",
+        ),
         (json!({"seq": 2, "points": rows(&cloud)}), 409, "expects 1"),
     ];
     for (body, want_status, needle) in cases {
@@ -279,7 +304,7 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
         .unwrap();
     assert_eq!(
         metric(&text, "bevtrack_frames_total{outcome=\"invalid\"}"),
-        9.0
+        10.0
     );
     assert_eq!(
         metric(&text, "bevtrack_frames_total{outcome=\"out_of_order\"}"),
