@@ -1,6 +1,63 @@
-//! Argument parsing and provenance shared by several subcommands.
+//! Arguments, parsing and provenance shared by several subcommands.
 
-use crate::kitti::ClassFilter;
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use crate::config::Config;
+use crate::kitti::{ClassFilter, Dataset};
+use crate::learned::default_models_dir;
+
+/// The data set a command reads: its root, the split and how label boxes are placed.
+#[derive(Debug, clap::Args)]
+pub struct DataArgs {
+    /// Data set root (the folder that holds `training/`).
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Split: train, val (valid), test; any other name takes every scene (as the published
+    /// loaders do).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Drop R_rect when placing label boxes, as every published tracker does
+    /// (docs/protocol.md#rectification-and-leaderboard-parity), for numbers comparable with
+    /// theirs. By default it is applied (geometrically right).
+    #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
+    pub apply_rect: bool,
+}
+
+impl DataArgs {
+    /// The data set and the scenes of the split.
+    pub fn open(&self, config: &Config) -> anyhow::Result<(Dataset, Vec<u32>)> {
+        let dataset = Dataset::open(&self.data, self.apply_rect)
+            .with_context(|| format!("cannot open --data {}", self.data.display()))?;
+        let scenes = config.splits.scenes(&self.split, dataset.scenes());
+        Ok((dataset, scenes))
+    }
+}
+
+/// Where a command's learned models come from and how many threads each tracker's ONNX Runtime
+/// sessions get.
+#[derive(Debug, clap::Args)]
+pub struct ModelArgs {
+    /// Exported model directory (default: BEVTRACK_MODELS, else `models/` of the source tree).
+    #[arg(long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads per tracker (default: max(1, cores / --threads)).
+    #[arg(long, value_name = "N")]
+    pub intra_threads: Option<usize>,
+}
+
+impl ModelArgs {
+    pub fn dir(&self) -> PathBuf {
+        self.models.clone().unwrap_or_else(default_models_dir)
+    }
+
+    /// `--intra-threads`, else the cores shared among `trackers` running side by side.
+    pub fn intra_threads(&self, trackers: usize) -> usize {
+        self.intra_threads
+            .unwrap_or_else(|| crate::compose::intra_threads(trackers))
+    }
+}
 
 /// The classes `--class` takes: the four SOT benchmark classes and their union.
 pub const CLASS_CHOICES: [&str; 5] = ["Car", "Van", "Pedestrian", "Cyclist", "All"];

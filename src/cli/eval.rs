@@ -5,24 +5,20 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use super::common::{command_line, parse_class};
+use super::common::{DataArgs, ModelArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset, Tracklet};
-use crate::learned::default_models_dir;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Data set root (the folder that holds `training/`).
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
-    /// Split: train, val (valid), test; any other name takes every scene (as the published
-    /// loaders do).
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub input: DataArgs,
+    #[command(flatten)]
+    pub learned: ModelArgs,
     /// Car, Van, Pedestrian, Cyclist, or All (the four, each reported, plus their pool).
     #[arg(long, default_value = "Car", value_parser = parse_class)]
     pub class: ClassFilter,
@@ -36,13 +32,6 @@ pub struct Args {
     /// Candidate scorer: the Chamfer distance, or the learned 3D Siamese PointNet.
     #[arg(long, value_enum, default_value = "chamfer")]
     pub scorer: ScorerKind,
-    /// Exported model directory for `--search rpn` / `--scorer siamese` (default:
-    /// BEVTRACK_MODELS, else `models/` of the source tree).
-    #[arg(long, value_name = "DIR")]
-    pub models: Option<PathBuf>,
-    /// ONNX Runtime intra-op threads per tracker (default: max(1, cores / --threads)).
-    #[arg(long, value_name = "N")]
-    pub intra_threads: Option<usize>,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]
     pub out: PathBuf,
@@ -58,11 +47,6 @@ pub struct Args {
     /// Base seed of candidate and point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Drop R_rect when placing label boxes, as every published tracker does
-    /// (docs/protocol.md#rectification-and-leaderboard-parity), for numbers comparable with
-    /// theirs. By default it is applied (geometrically right).
-    #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
-    pub apply_rect: bool,
     /// Evaluate only the first N tracklets (ordered by scene, track id).
     #[arg(long, value_name = "N")]
     pub max_tracklets: Option<usize>,
@@ -98,10 +82,8 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     if args.threads == 0 {
         anyhow::bail!("--threads must be at least 1");
     }
-    let dataset = Dataset::open(&args.data, args.apply_rect)
-        .with_context(|| format!("cannot open --data {}", args.data.display()))?;
+    let (dataset, scenes) = args.input.open(config)?;
     let dataset = std::sync::Arc::new(dataset);
-    let scenes = config.splits.scenes(&args.split, dataset.scenes());
     let tracklets = select_tracklets(&args, &dataset, &scenes)?;
     let data_fingerprint = dataset.fingerprint(&scenes)?;
 
@@ -112,10 +94,8 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         aggregation: args.aggregation,
         scorer: args.scorer,
     };
-    let dir = args.models.clone().unwrap_or_else(default_models_dir);
-    let intra = args
-        .intra_threads
-        .unwrap_or_else(|| compose::intra_threads(args.threads));
+    let dir = args.learned.dir();
+    let intra = args.learned.intra_threads(args.threads);
     let models = compose::open_models(&options, &dir, config, intra)?;
     if models.is_some() {
         tracing::info!(models = %dir.display(), intra_threads = intra, "learned models verified");
@@ -128,7 +108,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         tracklets = tracklets.len(),
         frames,
         class = %args.class,
-        split = %args.split,
+        split = %args.input.split,
         "evaluating"
     );
     let run_options = RunOptions {
@@ -167,7 +147,7 @@ fn select_tracklets(
 ) -> anyhow::Result<Vec<Tracklet>> {
     let mut tracklets = dataset
         .tracklets(scenes, args.class)
-        .with_context(|| format!("cannot read the tracklets of {}", args.data.display()))?;
+        .with_context(|| format!("cannot read the tracklets of {}", args.input.data.display()))?;
     if let Some(n) = args.max_tracklets {
         tracklets.truncate(n);
     }
@@ -176,8 +156,8 @@ fn select_tracklets(
             "no {} tracklets in scenes {:?} (split '{}') of {}",
             args.class,
             scenes,
-            args.split,
-            args.data.display()
+            args.input.split,
+            args.input.data.display()
         );
     }
     Ok(tracklets)
@@ -190,7 +170,7 @@ fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
         command: command_line(),
         data_fingerprint,
         config: EvalConfig {
-            split: args.split.clone(),
+            split: args.input.split.clone(),
             class: args.class.to_string(),
             search: cli_name(&args.search),
             scorer: cli_name(&args.scorer),
@@ -198,7 +178,7 @@ fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
             aggregation: cli_name(&args.aggregation),
             oracle: args.oracle,
             seed: args.seed,
-            apply_rect: args.apply_rect,
+            apply_rect: args.input.apply_rect,
             best_proposal: args.best_proposal,
         },
     }

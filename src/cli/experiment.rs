@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use super::common::{command_line, parse_class};
+use super::common::{DataArgs, ModelArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
 use crate::eval::EvalConfig;
@@ -14,17 +14,14 @@ use crate::eval::experiment::{
     self, ClassSubset, ExperimentContext, GraphShas, Inputs, MAIN_CLASSES,
 };
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
-use crate::learned::{ModelBundle, default_models_dir};
+use crate::learned::ModelBundle;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Data set root (the folder that holds `training/`).
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
-    /// Split: train, val (valid), test; any other name takes every scene (as the published
-    /// loaders do).
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub input: DataArgs,
+    #[command(flatten)]
+    pub learned: ModelArgs,
     /// Car, Van, Pedestrian, Cyclist, or All (the main table of each of the four; the sweep,
     /// aggregation, scorer and ablation tables need Car).
     #[arg(long, default_value = "Car", value_parser = parse_class)]
@@ -33,9 +30,6 @@ pub struct Args {
     /// job with the same settings reuses them).
     #[arg(long, value_name = "OUTDIR")]
     pub out: PathBuf,
-    /// Exported model directory (default: BEVTRACK_MODELS, else `models/` of the source tree).
-    #[arg(long, value_name = "DIR")]
-    pub models: Option<PathBuf>,
     /// Models trained with λcomp = 0, for the completion ablation (default:
     /// MODELS/ablation/no-completion when it exists).
     #[arg(long, value_name = "DIR")]
@@ -43,9 +37,6 @@ pub struct Args {
     /// Tracklets tracked in parallel (results do not depend on it).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
-    /// ONNX Runtime intra-op threads per tracker (default: max(1, cores / --threads)).
-    #[arg(long, value_name = "N")]
-    pub intra_threads: Option<usize>,
     /// Base seed of candidate and point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -57,11 +48,6 @@ pub struct Args {
     /// models).
     #[arg(long)]
     pub no_latency: bool,
-    /// Drop R_rect when placing label boxes, as every published tracker does
-    /// (docs/protocol.md#rectification-and-leaderboard-parity), for numbers comparable with
-    /// theirs. By default it is applied (geometrically right).
-    #[arg(long = "no-rect", action = clap::ArgAction::SetFalse)]
-    pub apply_rect: bool,
 }
 
 /// Where the completion ablation's models (λcomp = 0) ship: beside the default models, sharing
@@ -115,8 +101,8 @@ fn select_tracklets(
         anyhow::bail!(
             "no tracklets of {} in split '{}' of {}",
             args.class,
-            args.split,
-            args.data.display()
+            args.input.split,
+            args.input.data.display()
         );
     }
     Ok((per_class, sizes))
@@ -125,7 +111,7 @@ fn select_tracklets(
 /// The settings every run shares apart from what its [`experiment::RunSpec`] sets.
 fn base_config(args: &Args) -> EvalConfig {
     EvalConfig {
-        split: args.split.clone(),
+        split: args.input.split.clone(),
         class: String::new(),
         search: String::new(),
         scorer: "siamese".to_string(),
@@ -133,7 +119,7 @@ fn base_config(args: &Args) -> EvalConfig {
         aggregation: String::new(),
         oracle: false,
         seed: args.seed,
-        apply_rect: args.apply_rect,
+        apply_rect: args.input.apply_rect,
         best_proposal: true,
     }
 }
@@ -142,14 +128,10 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     if args.threads == 0 {
         anyhow::bail!("--threads must be at least 1");
     }
-    let dataset = Dataset::open(&args.data, args.apply_rect)
-        .with_context(|| format!("cannot open --data {}", args.data.display()))?;
-    let scenes = config.splits.scenes(&args.split, dataset.scenes());
+    let (dataset, scenes) = args.input.open(config)?;
     let (per_class, subset) = select_tracklets(&args, &dataset, &scenes)?;
-    let dir = args.models.clone().unwrap_or_else(default_models_dir);
-    let intra = args
-        .intra_threads
-        .unwrap_or_else(|| compose::intra_threads(args.threads));
+    let dir = args.learned.dir();
+    let intra = args.learned.intra_threads(args.threads);
     let models = ModelBundle::open(&dir, config, intra)
         .with_context(|| format!("the experiment needs the model directory {}", dir.display()))?;
     let ablation = ablation_dir(args.ablation_models.as_deref(), &dir)
@@ -175,7 +157,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         command: command_line(),
         subset,
         threads: args.threads,
-        cores: crate::compose::available_cores(),
+        cores: compose::available_cores(),
         max_frames: args.max_frames,
         latency_saved: latency_tracklets.is_none(),
     };
@@ -240,7 +222,7 @@ mod tests {
         };
         assert_eq!(args.class, ClassFilter::All);
         assert_eq!(args.threads, 2);
-        assert!(args.no_latency && args.apply_rect);
+        assert!(args.no_latency && args.input.apply_rect);
         assert_eq!(base_config(&args).scorer, "siamese");
     }
 }

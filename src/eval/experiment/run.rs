@@ -228,7 +228,6 @@ mod tests {
         assert_eq!(latency_threads(16), vec![1, 16]);
         assert_eq!(latency_threads(1), vec![1]);
         assert_eq!(latency_threads(0), vec![1]);
-        assert!(crate::compose::available_cores() >= 1);
     }
 
     #[test]

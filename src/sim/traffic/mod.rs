@@ -235,11 +235,6 @@ impl Traffic {
         rng: &mut ChaCha8Rng,
     ) -> (Vec<ActorTrack>, Vec<EgoState>) {
         let frames = street.params.frames;
-        let road = motion::Road {
-            layout: street.layout,
-            knobs: street.knobs,
-            highway: street.highway(),
-        };
         let mut ego_track = Vec::with_capacity(frames);
         for f in 0..frames {
             let t = f as f64 * DT;
@@ -252,7 +247,7 @@ impl Traffic {
             let ego_acc = self.ego.acceleration(&snapshot);
             for (a, acc) in self.agents.iter_mut().zip(accel) {
                 a.track.states.push(a.state);
-                motion::step(a, acc, &road, t, rng);
+                motion::step(a, acc, street, t, rng);
             }
             ego_track.push(ego_now);
             self.ego.step(ego_acc, street.layout, rng);

@@ -5,11 +5,11 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::Agent;
+use super::{Agent, Street};
 use crate::geometry::wrap_angle;
 use crate::sim::actors::Body;
 use crate::sim::geom::mix64;
-use crate::sim::scene::{DT, Knobs, Layout};
+use crate::sim::scene::DT;
 use crate::sim::sensor::sample_std_normal;
 
 /// How an agent moves; modes hand over to one another (lane → turn → straight, cross → walk).
@@ -43,18 +43,11 @@ impl Mode {
     }
 }
 
-/// What the modes read of the street.
-pub(super) struct Road<'a> {
-    pub layout: &'a Layout,
-    pub knobs: &'a Knobs,
-    pub highway: bool,
-}
-
 /// Advances `a` by one frame at time `t` under acceleration `acc` (used by vehicle modes).
-pub(super) fn step(a: &mut Agent, acc: f64, road: &Road<'_>, t: f64, rng: &mut ChaCha8Rng) {
+pub(super) fn step(a: &mut Agent, acc: f64, street: &Street<'_>, t: f64, rng: &mut ChaCha8Rng) {
     match a.mode {
         Mode::Parked => parked(a),
-        Mode::Lane { lane_y } => lane(a, lane_y, road, rng),
+        Mode::Lane { lane_y } => lane(a, lane_y, street, rng),
         Mode::Turn {
             target_yaw,
             radius,
@@ -81,9 +74,9 @@ fn parked(a: &mut Agent) {
     a.state.omega = 0.0;
 }
 
-fn lane(a: &mut Agent, lane_y: f64, road: &Road<'_>, rng: &mut ChaCha8Rng) {
-    brake_events(a, road, rng);
-    maybe_turn(a, road, rng);
+fn lane(a: &mut Agent, lane_y: f64, street: &Street<'_>, rng: &mut ChaCha8Rng) {
+    brake_events(a, street, rng);
+    maybe_turn(a, street, rng);
     // Lane keeping, with the turn rate a car's steering allows at this speed.
     let s = &mut a.state;
     let base = if a.dir > 0.0 { 0.0 } else { PI };
@@ -97,12 +90,12 @@ fn lane(a: &mut Agent, lane_y: f64, road: &Road<'_>, rng: &mut ChaCha8Rng) {
 }
 
 /// Stop-and-go and sudden braking events.
-fn brake_events(a: &mut Agent, road: &Road<'_>, rng: &mut ChaCha8Rng) {
+fn brake_events(a: &mut Agent, street: &Street<'_>, rng: &mut ChaCha8Rng) {
     a.stop_timer -= DT;
     if a.stop_timer <= 0.0 {
         if a.v_des > 0.0
-            && !road.highway
-            && rng.random_bool((road.knobs.braking_rate * DT).min(1.0))
+            && !street.highway()
+            && rng.random_bool((street.knobs.braking_rate * DT).min(1.0))
         {
             a.v_des = 0.0;
             a.stop_timer = rng.random_range(2.0..8.0);
@@ -113,17 +106,17 @@ fn brake_events(a: &mut Agent, road: &Road<'_>, rng: &mut ChaCha8Rng) {
 }
 
 /// Turning into a cross street at the next intersection (cars only, once per agent).
-fn maybe_turn(a: &mut Agent, road: &Road<'_>, rng: &mut ChaCha8Rng) {
+fn maybe_turn(a: &mut Agent, street: &Street<'_>, rng: &mut ChaCha8Rng) {
     let s = &a.state;
     let is_cyclist = matches!(a.track.body, Body::Cyclist { .. });
-    let at_intersection = road
+    let at_intersection = street
         .layout
         .intersections
         .iter()
         .any(|xi| (a.dir * (*xi - s.x) - 3.0).abs() < 0.5 * s.v * DT + 0.05);
     if !a.turn_done && !is_cyclist && s.v > 1.0 && at_intersection {
         a.turn_done = true;
-        if rng.random_bool(road.knobs.turn_probability) {
+        if rng.random_bool(street.knobs.turn_probability) {
             let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             a.mode = Mode::Turn {
                 target_yaw: wrap_angle(s.yaw + sign * FRAC_PI_2),
