@@ -100,6 +100,11 @@ impl Calib {
     /// transform is the identity.
     pub fn read(path: &Path) -> Result<Calib> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Calib::parse(&text, path)
+    }
+
+    /// Parses the text of a calibration file as [`Calib::read`] does; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Calib> {
         let mut entries: Vec<(String, Vec<f64>, usize)> = Vec::new();
         for (i, line) in text.lines().enumerate() {
             let mut parts = line.split_whitespace();

@@ -166,7 +166,11 @@ fn read_lines(path: &Path) -> Result<String> {
 
 /// Reads a tracking label file (`label_02/SSSS.txt`): 17 columns, 18 for results with a score.
 pub fn read_label_file(path: &Path) -> Result<Vec<LabelRow>> {
-    let text = read_lines(path)?;
+    parse_label_text(&read_lines(path)?, path)
+}
+
+/// Parses the text of a tracking label file; `path` names it in errors.
+pub fn parse_label_text(text: &str, path: &Path) -> Result<Vec<LabelRow>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line_no = i + 1;
@@ -212,7 +216,11 @@ pub fn read_label_file(path: &Path) -> Result<Vec<LabelRow>> {
 
 /// Reads an object-benchmark label file (`label_2/NNNNNN.txt`): 15 columns, 16 with a score.
 pub fn read_detection_label_file(path: &Path) -> Result<Vec<LabelRow>> {
-    let text = read_lines(path)?;
+    parse_detection_label_text(&read_lines(path)?, path)
+}
+
+/// Parses the text of an object-benchmark label file; `path` names it in errors.
+pub fn parse_detection_label_text(text: &str, path: &Path) -> Result<Vec<LabelRow>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let fields: Vec<&str> = line.split_whitespace().collect();

@@ -14,5 +14,8 @@ pub use calib::Calib;
 pub use class::{ClassFilter, ObjectClass};
 pub use dataset::{Dataset, Tracklet, TrackletFrame};
 pub use format::c_exp;
-pub use label::{LabelRow, read_detection_label_file, read_label_file, write_label_file};
-pub use velodyne::{read_velodyne, write_velodyne};
+pub use label::{
+    LabelRow, parse_detection_label_text, parse_label_text, read_detection_label_file,
+    read_label_file, write_label_file,
+};
+pub use velodyne::{parse_velodyne, read_velodyne, write_velodyne};

@@ -7,7 +7,12 @@ use crate::geometry::PointCloud;
 /// multiple of 16 bytes or a non-finite coordinate is an error naming the file and the point.
 pub fn read_velodyne(path: &Path) -> Result<PointCloud> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if bytes.len() % 16 != 0 {
+    parse_velodyne(&bytes, path)
+}
+
+/// Decodes the bytes of a velodyne file as [`read_velodyne`] does; `path` names it in errors.
+pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<PointCloud> {
+    if !bytes.len().is_multiple_of(16) {
         return Err(Error::invalid_file(
             path,
             format!(

@@ -72,6 +72,10 @@ fn our_value(config: &LearnedConfig, section: &str, key: &str) -> Option<f64> {
     })
 }
 
+/// The most points per shape a manifest may declare (`config.siamese3d.points`; the paper uses
+/// 2,048): the tracker allocates that many per candidate and frame.
+pub const MAX_TRAINED_POINTS: usize = 65_536;
+
 /// The lowercase hex sha256 of a file.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes)
@@ -85,7 +89,13 @@ impl Manifest {
     pub fn read(dir: &Path) -> Result<Manifest> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let mut manifest: Manifest = serde_json::from_str(&text)
+        Manifest::parse(&text, path)
+    }
+
+    /// Parses the text of a manifest as [`Manifest::read`] does; `path` is where it lives (graph
+    /// files are found beside it) and names it in errors.
+    pub fn parse(text: &str, path: PathBuf) -> Result<Manifest> {
+        let mut manifest: Manifest = serde_json::from_str(text)
             .map_err(|e| Error::parse(&path, e.line(), format!("not a model manifest: {e}")))?;
         manifest.path = path;
         if manifest.format != 1 {
@@ -118,18 +128,28 @@ impl Manifest {
         self.config.get(section)?.get(key)
     }
 
-    /// The PointNet input size the model was trained with (`config.siamese3d.points`).
+    /// The PointNet input size the model was trained with (`config.siamese3d.points`), at most
+    /// [`MAX_TRAINED_POINTS`]: every candidate of every frame is resampled to this many points.
     pub fn trained_points(&self) -> Result<usize> {
-        self.config_value("siamese3d", "points")
+        let n = self
+            .config_value("siamese3d", "points")
             .and_then(serde_json::Value::as_u64)
             .filter(|&n| n > 0)
-            .map(|n| n as usize)
             .ok_or_else(|| {
                 Error::invalid_file(
                     &self.path,
                     "config.siamese3d.points is missing or not a positive integer",
                 )
-            })
+            })?;
+        if n > MAX_TRAINED_POINTS as u64 {
+            return Err(Error::invalid_file(
+                &self.path,
+                format!(
+                    "config.siamese3d.points = {n} is more than the {MAX_TRAINED_POINTS} points a shape may have"
+                ),
+            ));
+        }
+        Ok(n as usize)
     }
 
     /// Rejects an export whose rasters, anchors or crops differ from ours, naming the key and

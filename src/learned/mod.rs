@@ -22,7 +22,9 @@ pub mod timings;
 
 pub use config::{LearnedConfig, RpnConfig};
 pub use manifest::{GraphEntry, Manifest};
-pub use models::{GRAPH_NAMES, LearnedModels, ModelBundle, default_models_dir};
+pub use models::{
+    CheckedManifest, GRAPH_NAMES, LearnedModels, ModelBundle, check_manifest, default_models_dir,
+};
 pub use rpn::RpnProposals;
 pub use siamese::SiameseScorer;
 pub use timings::{SharedTimings, Stage, StageTimings};

@@ -79,6 +79,55 @@ fn file_signature(name: &str, declared: Signature) -> Signature {
     }
 }
 
+/// What a manifest that agrees with our configuration declares.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedManifest {
+    /// PointNet input size the model was trained with (`config.siamese3d.points`).
+    pub shape_points: usize,
+    /// The signature of each of [`GRAPH_NAMES`], as declared and as our configuration expects.
+    pub signatures: [Signature; 3],
+}
+
+/// Everything about a manifest that can be checked without its graph files: the configuration
+/// it was exported with agrees with ours, the trained point count, and each graph's declared
+/// signature equals the one our configuration expects.
+pub fn check_manifest(manifest: &Manifest, ours: &LearnedConfig) -> Result<CheckedManifest> {
+    manifest.check_config(ours)?;
+    let shape_points = manifest.trained_points()?;
+    let template = manifest.graph(TEMPLATE)?;
+    let kernel = template
+        .outputs
+        .first()
+        .and_then(|o| o.shape.last().copied())
+        .filter(|&d| d > 0)
+        .ok_or_else(|| {
+            Error::invalid_file(
+                &manifest.path,
+                "graphs.template.outputs[0] has no positive kernel length",
+            )
+        })?;
+    let signatures = expected_signatures(ours, kernel);
+    for (name, signature) in GRAPH_NAMES.into_iter().zip(&signatures) {
+        let entry = manifest.graph(name)?;
+        let declared = Signature {
+            inputs: entry.inputs.clone(),
+            outputs: entry.outputs.clone(),
+        };
+        if declared != *signature {
+            return Err(Error::invalid_file(
+                &manifest.path,
+                format!(
+                    "graph {name} is declared {declared}, our configuration expects {signature}"
+                ),
+            ));
+        }
+    }
+    Ok(CheckedManifest {
+        shape_points,
+        signatures,
+    })
+}
+
 struct GraphFile {
     path: PathBuf,
     bytes: Vec<u8>,
@@ -117,36 +166,12 @@ impl ModelBundle {
     pub fn open(dir: &Path, config: &Config, intra_threads: usize) -> Result<ModelBundle> {
         let ours = LearnedConfig::from_config(config)?;
         let manifest = Manifest::read(dir)?;
-        manifest.check_config(&ours)?;
-        let shape_points = manifest.trained_points()?;
-        let template = manifest.graph(TEMPLATE)?;
-        let kernel = template
-            .outputs
-            .first()
-            .and_then(|o| o.shape.last().copied())
-            .filter(|&d| d > 0)
-            .ok_or_else(|| {
-                Error::invalid_file(
-                    &manifest.path,
-                    "graphs.template.outputs[0] has no positive kernel length",
-                )
-            })?;
-        let signatures = expected_signatures(&ours, kernel);
+        let CheckedManifest {
+            shape_points,
+            signatures,
+        } = check_manifest(&manifest, &ours)?;
         let mut graphs = Vec::with_capacity(3);
         for (name, signature) in GRAPH_NAMES.into_iter().zip(signatures) {
-            let entry = manifest.graph(name)?;
-            let declared = Signature {
-                inputs: entry.inputs.clone(),
-                outputs: entry.outputs.clone(),
-            };
-            if declared != signature {
-                return Err(Error::invalid_file(
-                    &manifest.path,
-                    format!(
-                        "graph {name} is declared {declared}, our configuration expects {signature}"
-                    ),
-                ));
-            }
             let (path, bytes) = manifest.read_verified(name)?;
             graphs.push(GraphFile {
                 path,

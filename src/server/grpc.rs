@@ -77,7 +77,8 @@ pub fn parse_class(field: &str, text: &str) -> Result<Option<ObjectClass>, Servi
     })
 }
 
-fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInput, ServiceError> {
+/// A stream's or CreateSession's `start`, decoded and validated against `limits`.
+pub fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInput, ServiceError> {
     let session_id = if s.session_id.is_empty() {
         None
     } else {
@@ -98,7 +99,8 @@ fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInput, 
     })
 }
 
-fn frame_from_proto(
+/// A `frame`, decoded and validated against `limits`; `top_k` is TrackFrame's override.
+pub fn frame_from_proto(
     f: proto::Frame,
     top_k: Option<u32>,
     limits: InputLimits,

@@ -11,7 +11,7 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::{Aggregation, ScorerKind, SearchKind};
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
@@ -38,6 +38,23 @@ pub struct StartInput {
     pub candidates: Option<usize>,
     pub aggregation: Option<Aggregation>,
     pub scorer: Option<ScorerKind>,
+}
+
+impl StartInput {
+    /// The session's own tracker settings: the server's with the start's overrides, or None
+    /// (the backend's) when the start overrides nothing.
+    pub fn tracker_options(&self, server: TrackerOptions) -> Option<TrackerOptions> {
+        let overridden = self.search.is_some()
+            || self.candidates.is_some()
+            || self.aggregation.is_some()
+            || self.scorer.is_some();
+        overridden.then(|| TrackerOptions {
+            search: self.search.unwrap_or(server.search),
+            candidates: self.candidates.unwrap_or(server.candidates),
+            aggregation: self.aggregation.unwrap_or(server.aggregation),
+            scorer: self.scorer.unwrap_or(server.scorer),
+        })
+    }
 }
 
 /// A validated frame.
@@ -232,21 +249,9 @@ impl Service {
     }
 
     async fn build_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
+        let options = input.tracker_options(self.settings.tracker_options());
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
         let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
-        let overridden = input.search.is_some()
-            || input.candidates.is_some()
-            || input.aggregation.is_some()
-            || input.scorer.is_some();
-        let options = overridden.then(|| {
-            let server = self.settings.tracker_options();
-            crate::tracker::TrackerOptions {
-                search: input.search.unwrap_or(server.search),
-                candidates: input.candidates.unwrap_or(server.candidates),
-                aggregation: input.aggregation.unwrap_or(server.aggregation),
-                scorer: input.scorer.unwrap_or(server.scorer),
-            }
-        });
         let start = SessionStart {
             init_box: input.init_box,
             points: input.points,
