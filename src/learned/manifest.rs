@@ -199,3 +199,49 @@ impl Manifest {
         Ok((path, bytes))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_points(points: &str) -> Manifest {
+        let text = format!(
+            r#"{{"format": 1, "graphs": {{}}, "config": {{"siamese3d": {{"points": {points}}}}}}}"#
+        );
+        Manifest::parse(&text, PathBuf::from("m/manifest.json")).expect("parses")
+    }
+
+    #[test]
+    fn trained_points_are_positive_and_capped() {
+        assert_eq!(with_points("512").trained_points().expect("512"), 512);
+        let max = MAX_TRAINED_POINTS.to_string();
+        assert!(with_points(&max).trained_points().is_ok());
+        for bad in ["0", "-3", "1.5", "\"512\""] {
+            let e = with_points(bad).trained_points().unwrap_err().to_string();
+            assert!(
+                e.contains("m/manifest.json") && e.contains("positive"),
+                "{e}"
+            );
+        }
+        let e = with_points("1000000000000")
+            .trained_points()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("1000000000000") && e.contains("65536"), "{e}");
+    }
+
+    #[test]
+    fn parse_errors_name_the_file_and_line() {
+        let e = Manifest::parse("{\n\"format\": 1,\n}", PathBuf::from("m/manifest.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("m/manifest.json:3:"), "{e}");
+        let e = Manifest::parse(
+            r#"{"format": 2, "graphs": {}, "config": {}}"#,
+            PathBuf::from("m/manifest.json"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("format 2"), "{e}");
+    }
+}
