@@ -2,6 +2,7 @@
 //! scans. One test binary (each links the whole crate); the real-data tests skip without
 //! ../shared.
 
+mod fuzz_replay;
 mod kitti_bad_input;
 mod kitti_real;
 mod sim_dataset;

@@ -9,6 +9,7 @@ mod support;
 mod bench_load;
 mod deploy_manifests;
 mod fleet_eval;
+mod fuzz_replay;
 mod grpc;
 mod http;
 mod learned;

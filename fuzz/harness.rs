@@ -1,0 +1,307 @@
+//! The fuzz harnesses, one function per fuzz target. The targets (`fuzz/fuzz_targets/*.rs`, nightly,
+//! cargo-fuzz) run them on what libFuzzer generates; the replay tests of the main crate
+//! (`tests/data/fuzz_replay.rs`, `tests/service/fuzz_replay.rs`, stable) include this same file
+//! and run them on every file of `fuzz/corpus/<target>/`, so CI replays exactly what was fuzzed.
+//!
+//! A harness returns normally on every input. Bad input must come back as an error; a panic is a
+//! finding. Where an invariant must hold (a decoded cloud has the announced number of points, a
+//! client's mistake is INVALID_ARGUMENT and never a server error) the harness asserts it.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use bevtrack::config::Config;
+use bevtrack::geometry::PointCloud;
+use bevtrack::kitti::{self, Calib, LabelRow};
+use bevtrack::learned::{LearnedConfig, Manifest, check_manifest};
+use bevtrack::server::BaselineBackend;
+use bevtrack::server::ServiceError;
+use bevtrack::server::backend::{BatchItem, SessionStart, SessionState, TrackerBackend};
+use bevtrack::server::config::{
+    DEFAULT_CANDIDATES, DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M,
+};
+use bevtrack::server::grpc::{frame_from_proto, start_from_proto};
+use bevtrack::server::input::InputLimits;
+use bevtrack::server::proto::{self, TrackRequest, track_request};
+use bevtrack::server::service::StartInput;
+use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use prost::Message;
+
+/// The server's box limits, with a point limit small enough that one input tracks in
+/// milliseconds (the server's default is 200,000; the code path is the same).
+pub const LIMITS: InputLimits = InputLimits {
+    max_points: 4096,
+    max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
+    max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
+};
+
+/// Messages of one `track_request` input that are looked at.
+pub const MAX_MESSAGES: usize = 8;
+
+/// A session may ask for up to 4,096 candidates; the harness tracks with at most this many so an
+/// input stays fast (the candidate count is validated before this cap applies).
+pub const MAX_CANDIDATES: usize = 64;
+
+/// The server's settings for sessions that override nothing: the classical baseline.
+pub const SERVER_OPTIONS: TrackerOptions = TrackerOptions {
+    search: SearchKind::Kalman,
+    candidates: DEFAULT_CANDIDATES,
+    aggregation: Aggregation::All,
+    scorer: ScorerKind::Chamfer,
+};
+
+fn config() -> &'static Config {
+    static CONFIG: OnceLock<Config> = OnceLock::new();
+    CONFIG.get_or_init(|| Config::load(None).expect("the embedded configuration loads"))
+}
+
+fn backend() -> &'static BaselineBackend {
+    static BACKEND: OnceLock<BaselineBackend> = OnceLock::new();
+    BACKEND.get_or_init(|| {
+        BaselineBackend::new(config().tracker.clone(), SERVER_OPTIONS)
+            .expect("the baseline backend builds from the embedded configuration")
+    })
+}
+
+/// A client's mistake is INVALID_ARGUMENT with a message, never a server error.
+fn assert_client_error(what: &str, e: &ServiceError) {
+    assert!(
+        matches!(e, ServiceError::InvalidArgument(m) if !m.is_empty()),
+        "{what}: bad client input must be INVALID_ARGUMENT with a message, got {e:?}"
+    );
+}
+
+fn assert_points(what: &str, cloud: &PointCloud, announced: Option<&proto::PointCloud>) {
+    let announced = announced.map_or(0, |p| p.num_points as usize);
+    assert_eq!(cloud.len(), announced, "{what}: decoded point count");
+    assert!(
+        cloud.len() <= LIMITS.max_points,
+        "{what}: over the point limit"
+    );
+    assert!(
+        cloud.points.iter().flatten().all(|v| v.is_finite()),
+        "{what}: a decoded point is not finite"
+    );
+}
+
+fn start_session(input: StartInput) -> Option<SessionState> {
+    let options = input
+        .tracker_options(SERVER_OPTIONS)
+        .map(|o| TrackerOptions {
+            candidates: o.candidates.min(MAX_CANDIDATES),
+            ..o
+        });
+    let start = SessionStart {
+        init_box: input.init_box,
+        points: input.points,
+        seed: input.seed.unwrap_or(0),
+        options,
+    };
+    match backend().start_session(&start) {
+        Ok(state) => Some(state),
+        Err(e) => {
+            assert_client_error("session start", &e);
+            None
+        }
+    }
+}
+
+/// A Track stream's messages, each length-delimited (a varint length, then the encoded
+/// `TrackRequest`): every `start` is decoded and validated as the server does and, when valid,
+/// starts a real baseline session; every `frame` is decoded and validated and, once a session
+/// is open, stepped through the real tracker.
+pub fn track_request(data: &[u8]) {
+    let mut rest = data;
+    let mut session: Option<SessionState> = None;
+    let mut worker = backend().new_worker(0).expect("a baseline worker");
+    for _ in 0..MAX_MESSAGES {
+        if rest.is_empty() {
+            break;
+        }
+        let Ok(request) = TrackRequest::decode_length_delimited(&mut rest) else {
+            break;
+        };
+        match request.kind {
+            Some(track_request::Kind::Start(start)) => {
+                let announced = start.init_points.clone();
+                match start_from_proto(start, LIMITS) {
+                    Ok(input) => {
+                        assert_points("start.init_points", &input.points, announced.as_ref());
+                        session = start_session(input);
+                    }
+                    Err(e) => assert_client_error("start", &e),
+                }
+            }
+            Some(track_request::Kind::Frame(frame)) => {
+                let announced = frame.points.clone();
+                let input = match frame_from_proto(frame, None, LIMITS) {
+                    Ok(input) => input,
+                    Err(e) => {
+                        assert_client_error("frame", &e);
+                        continue;
+                    }
+                };
+                assert_points("frame.points", &input.points, announced.as_ref());
+                let Some(state) = session.as_mut() else {
+                    continue;
+                };
+                let mut batch = [BatchItem {
+                    session_id: "fuzz",
+                    state,
+                    frame: &input.points,
+                    oracle: input.oracle.as_ref(),
+                }];
+                let results = worker.step_batch(&mut batch);
+                assert_eq!(results.len(), 1, "one result per batch item");
+                for result in results {
+                    match result {
+                        Ok(step) => {
+                            assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+                            assert!(step.score.is_finite(), "non-finite score {}", step.score);
+                            assert!(!step.candidates.is_empty(), "a step without candidates");
+                        }
+                        Err(e) => assert_client_error("step", &e),
+                    }
+                }
+            }
+            Some(track_request::Kind::End(_)) | None => {}
+        }
+    }
+}
+
+fn fuzz_path(name: &str) -> PathBuf {
+    Path::new("fuzz").join(name)
+}
+
+/// What a reader's rows must satisfy: the tracking line the writer makes of each reads back.
+fn check_rows(rows: &[LabelRow], text: &str) {
+    assert!(rows.len() <= text.lines().count(), "more rows than lines");
+    let calib = Calib::kitti_default();
+    for row in rows {
+        let line = row.to_line();
+        let back = kitti::parse_label_text(&line, &fuzz_path("written.txt"))
+            .unwrap_or_else(|e| panic!("the written line {line:?} does not read back: {e}"));
+        assert_eq!(back.len(), 1, "{line:?}");
+        assert_eq!(
+            (back[0].frame, back[0].track_id, back[0].class),
+            (row.frame, row.track_id, row.class),
+            "{line:?}"
+        );
+        let _ = calib.label_to_box(row, true);
+    }
+}
+
+/// A label file as text, read as a tracking file (`label_02`) and as an object-benchmark file
+/// (`label_2`).
+pub fn kitti_label(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    if let Ok(rows) = kitti::parse_label_text(text, &fuzz_path("label_02.txt")) {
+        check_rows(&rows, text);
+    }
+    if let Ok(rows) = kitti::parse_detection_label_text(text, &fuzz_path("label_2.txt")) {
+        check_rows(&rows, text);
+    }
+}
+
+/// A calibration file as text; a calibration that reads maps boxes both ways.
+pub fn kitti_calib(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let Ok(calib) = Calib::parse(text, &fuzz_path("calib.txt")) else {
+        return;
+    };
+    assert!(
+        calib.is_invertible(),
+        "a calibration that reads is invertible"
+    );
+    let row = LabelRow {
+        h: 1.5,
+        w: 1.6,
+        l: 3.9,
+        x: 1.0,
+        y: 1.6,
+        z: 15.0,
+        rotation_y: 0.3,
+        ..LabelRow::dont_care(0, [0.0; 4])
+    };
+    for rect in [true, false] {
+        let b = calib.label_to_box(&row, rect);
+        let _ = calib.box_to_label_pose(&b, rect);
+        let _ = calib.project_to_image2([b.x, b.y, b.z], rect);
+    }
+}
+
+/// A velodyne scan's bytes.
+pub fn kitti_velodyne(data: &[u8]) {
+    match kitti::parse_velodyne(data, &fuzz_path("000000.bin")) {
+        Ok(cloud) => {
+            assert!(
+                data.len().is_multiple_of(16),
+                "a scan that reads is whole points"
+            );
+            assert_eq!(cloud.len(), data.len() / 16, "one point per 16 bytes");
+            assert!(cloud.points.iter().flatten().all(|v| v.is_finite()));
+        }
+        Err(e) => {
+            let m = e.to_string();
+            assert!(m.contains("000000.bin"), "the error names the file: {m}");
+        }
+    }
+}
+
+fn learned_config() -> &'static LearnedConfig {
+    static LEARNED: OnceLock<LearnedConfig> = OnceLock::new();
+    LEARNED.get_or_init(|| {
+        LearnedConfig::from_config(config()).expect("the embedded learned configuration")
+    })
+}
+
+/// A model manifest (`manifest.json`) as text: parsed, then checked against our configuration
+/// as a model directory is at start-up, short of reading the graph files.
+pub fn model_manifest(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let Ok(manifest) = Manifest::parse(text, fuzz_path("manifest.json")) else {
+        return;
+    };
+    let _ = manifest.dir();
+    let _ = manifest.graph("no-such-graph");
+    if let Ok(checked) = check_manifest(&manifest, learned_config()) {
+        assert!(checked.shape_points > 0);
+        assert!(checked.shape_points <= bevtrack::learned::manifest::MAX_TRAINED_POINTS);
+    }
+}
+
+/// Runs `harness` on every file of `corpus/<target>/` (the replay tests); panics naming each
+/// file whose run panicked, and when the corpus is missing or empty. Returns the file count.
+pub fn replay(corpus: &Path, target: &str, harness: fn(&[u8])) -> usize {
+    let dir = corpus.join(target);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("corpus {}: {e}", dir.display()))
+        .map(|entry| entry.map(|e| e.path()))
+        .collect::<Result<_, _>>()
+        .unwrap_or_else(|e| panic!("corpus {}: {e}", dir.display()));
+    files.retain(|p| p.is_file());
+    files.sort();
+    assert!(!files.is_empty(), "corpus {} is empty", dir.display());
+    let failed: Vec<String> = files
+        .iter()
+        .filter(|path| {
+            let data = std::fs::read(path)
+                .unwrap_or_else(|e| panic!("corpus file {}: {e}", path.display()));
+            std::panic::catch_unwind(|| harness(&data)).is_err()
+        })
+        .map(|path| path.display().to_string())
+        .collect();
+    assert!(
+        failed.is_empty(),
+        "{target}: {} of {} corpus files panicked: {failed:?}",
+        failed.len(),
+        files.len()
+    );
+    files.len()
+}
