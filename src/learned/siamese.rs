@@ -9,6 +9,11 @@ use crate::geometry::PointCloud;
 use crate::infer::{OnnxModel, Tensor};
 use crate::tracker::CandidateScorer;
 
+/// Shapes embedded per PointNet run. The network's activations grow with the batch (about
+/// 1 MB a shape for 512 points): one run over 4,097 shapes once took 3.6 GiB. The paper's 16
+/// candidates and the model fit in one chunk.
+pub const POINTNET_CHUNK: usize = 64;
+
 pub struct SiameseScorer {
     pointnet: OnnxModel,
     points: usize,
@@ -72,17 +77,37 @@ impl CandidateScorer for SiameseScorer {
             return Ok(Vec::new());
         }
         let t = Instant::now();
-        let batch = candidates.len() + 1;
-        let mut data = Vec::with_capacity(batch * self.points * 3);
-        for c in candidates {
-            self.push_shape(c, &mut data)?;
+        // The model shape last, as the trainer batches it; each chunk is one PointNet run.
+        let shapes: Vec<&PointCloud> = candidates.iter().chain([model]).collect();
+        let mut embeddings = Vec::with_capacity(shapes.len());
+        for chunk in shapes.chunks(POINTNET_CHUNK) {
+            self.embed(chunk, &mut embeddings)?;
         }
-        self.push_shape(model, &mut data)?;
-        let input = Tensor::new(vec![batch as i64, self.points as i64, 3], data)?;
-        let out = self.pointnet.run(&[input])?;
         record(&self.timings, Stage::PointNet, t);
         let t = Instant::now();
-        let embedding = out.into_iter().next().ok_or_else(|| {
+        let (model_embedding, rows) = embeddings
+            .split_last()
+            .ok_or_else(|| Error::Inference("the PointNet gave no embeddings".to_string()))?;
+        let scores = rows
+            .iter()
+            .map(|c| cosine_similarity(c, model_embedding))
+            .collect();
+        record(&self.timings, Stage::Postprocess, t);
+        Ok(scores)
+    }
+}
+
+impl SiameseScorer {
+    /// Appends one embedding per shape of `chunk`.
+    fn embed(&mut self, chunk: &[&PointCloud], out: &mut Vec<Vec<f32>>) -> Result<()> {
+        let batch = chunk.len();
+        let mut data = Vec::with_capacity(batch * self.points * 3);
+        for shape in chunk {
+            self.push_shape(shape, &mut data)?;
+        }
+        let input = Tensor::new(vec![batch as i64, self.points as i64, 3], data)?;
+        let result = self.pointnet.run(&[input])?;
+        let embedding = result.into_iter().next().ok_or_else(|| {
             Error::Inference(format!("{}: no output", self.pointnet.path().display()))
         })?;
         let dim = embedding.data.len() / batch;
@@ -93,14 +118,8 @@ impl CandidateScorer for SiameseScorer {
                 embedding.data.len()
             )));
         }
-        let rows: Vec<&[f32]> = embedding.data.chunks_exact(dim).collect();
-        let model_embedding = rows[candidates.len()];
-        let scores = rows[..candidates.len()]
-            .iter()
-            .map(|c| cosine_similarity(c, model_embedding))
-            .collect();
-        record(&self.timings, Stage::Postprocess, t);
-        Ok(scores)
+        out.extend(embedding.data.chunks_exact(dim).map(<[f32]>::to_vec));
+        Ok(())
     }
 }
 

@@ -4,6 +4,7 @@
 //! takes `&mut self`), and a batch never holds two frames of one session.
 
 use std::any::Any;
+use std::panic::AssertUnwindSafe;
 
 use crate::geometry::{Box3, PointCloud};
 
@@ -72,9 +73,47 @@ pub trait TrackerBackend: Send + Sync + 'static {
 }
 
 pub trait BackendWorker: Send {
+    /// Steps one frame of its session. Runs on a dedicated worker thread, never on the async
+    /// runtime.
+    fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError>;
+
     /// Steps every frame of a batch and returns one result per item, in order. Items belong to
-    /// distinct sessions. Runs on a dedicated worker thread, never on the async runtime.
-    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>>;
+    /// distinct sessions. The default steps them one after the other (on a CPU a batch costs
+    /// the sum of its frames), each under its own panic guard; a backend that runs a batch as
+    /// one (a GPU) overrides it, and a panic there fails every session of the batch.
+    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>> {
+        step_each(self, batch)
+    }
+}
+
+/// The answer for a session whose step panicked: its state may be half-updated, so the session
+/// is closed rather than stepped again.
+pub fn step_panicked(session_id: &str) -> ServiceError {
+    ServiceError::SessionFailed(format!(
+        "session {session_id:?} closed after an internal error (the tracker step panicked); start a new session"
+    ))
+}
+
+/// Steps each item with [`BackendWorker::step`], catching a panic per item so that only the
+/// session whose step panicked fails.
+pub fn step_each<W: BackendWorker + ?Sized>(
+    worker: &mut W,
+    batch: &mut [BatchItem<'_>],
+) -> Vec<Result<StepResult, ServiceError>> {
+    batch
+        .iter_mut()
+        .map(|item| {
+            // The item's state is what the panic may have left half-updated, and the session
+            // holding it is closed; the worker itself keeps nothing from a step.
+            std::panic::catch_unwind(AssertUnwindSafe(|| worker.step(item))).unwrap_or_else(|_| {
+                tracing::error!(
+                    session = item.session_id,
+                    "tracker step panicked; closing the session"
+                );
+                Err(step_panicked(item.session_id))
+            })
+        })
+        .collect()
 }
 
 /// The classical baseline (search space + Chamfer scorer): one [`SingleObjectTracker`] per
@@ -120,26 +159,21 @@ impl TrackerBackend for BaselineBackend {
 struct BaselineWorker;
 
 impl BackendWorker for BaselineWorker {
-    fn step_batch(&mut self, batch: &mut [BatchItem<'_>]) -> Vec<Result<StepResult, ServiceError>> {
-        batch
-            .iter_mut()
-            .map(|item| {
-                let tracker = item
-                    .state
-                    .downcast_mut::<SingleObjectTracker>()
-                    .ok_or_else(|| {
-                        ServiceError::Internal(format!(
-                            "session {} holds state of another backend",
-                            item.session_id
-                        ))
-                    })?;
-                let out = tracker.step(item.frame, item.oracle)?;
-                Ok(StepResult {
-                    pred: out.pred,
-                    score: out.score,
-                    candidates: out.candidates.into_iter().zip(out.scores).collect(),
-                })
-            })
-            .collect()
+    fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
+        let tracker = item
+            .state
+            .downcast_mut::<SingleObjectTracker>()
+            .ok_or_else(|| {
+                ServiceError::Internal(format!(
+                    "session {} holds state of another backend",
+                    item.session_id
+                ))
+            })?;
+        let out = tracker.step(item.frame, item.oracle)?;
+        Ok(StepResult {
+            pred: out.pred,
+            score: out.score,
+            candidates: out.candidates.into_iter().zip(out.scores).collect(),
+        })
     }
 }

@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::backend::{BackendWorker, BatchItem, StepResult, TrackerBackend};
+use super::backend::{BackendWorker, BatchItem, StepResult, TrackerBackend, step_panicked};
 use super::error::ServiceError;
 use super::metrics::Metrics;
 use super::session::Job;
@@ -248,7 +248,8 @@ fn run_batch(
                 oracle: job.oracle.as_ref(),
             })
             .collect();
-        // A panicking step must not take the worker (and every later frame) down with it.
+        // Backends catch a panic per frame; this catches one in a whole-batch step, which must
+        // not take the worker (and every later frame) down with it.
         std::panic::catch_unwind(AssertUnwindSafe(|| worker.step_batch(&mut items)))
     };
     let inference = started.elapsed();
@@ -266,13 +267,14 @@ fn run_batch(
                 .collect()
         }
         Err(_) => {
-            tracing::error!(worker = index, "tracker step panicked");
-            (0..n)
-                .map(|_| {
-                    Err(ServiceError::Internal(
-                        "the tracker step panicked".to_string(),
-                    ))
-                })
+            tracing::error!(
+                worker = index,
+                frames = n,
+                "batch step panicked; closing its sessions"
+            );
+            batch
+                .iter()
+                .map(|job| Err(step_panicked(&job.session.id)))
                 .collect()
         }
     };

@@ -8,15 +8,22 @@ use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 /// The paper's RPN setting: the top 16 proposals go to the 3D Siamese scorer.
 pub const DEFAULT_CANDIDATES: usize = 16;
 pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;
-pub const DEFAULT_MAX_QUEUE_SIZE: usize = 256;
+/// About a second of work for two workers; a frame queued further back would mostly miss its
+/// deadline, and every queued frame holds its points (up to 3.2 MB).
+pub const DEFAULT_MAX_QUEUE_SIZE: usize = 64;
 pub const DEFAULT_FRAME_TIMEOUT_MS: u64 = 5_000;
 pub const DEFAULT_MAX_SESSIONS: usize = 1024;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_MS: u64 = 30_000;
 /// A full HDL-64E frame has about 120–130k points.
 pub const DEFAULT_MAX_POINTS: usize = 200_000;
-/// Above tonic's 4 MiB default: 200k points × 4 × 4 bytes is 3.2 MB, with room for JSON
-/// arrays and base64 over HTTP.
-pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+/// Room in a message or body for everything besides its points (box, settings, ids).
+pub const MESSAGE_OVERHEAD_BYTES: usize = 64 * 1024;
+/// The longest JSON point row a client plausibly sends: four numbers of up to 24 characters
+/// (`-1.2345678901234567e-05`, Python's repr of a float32 cast to double) with brackets,
+/// commas and a space.
+pub const JSON_BYTES_PER_POINT: usize = 4 * 24 + 8;
+/// Bodies read and decoded at once; the others wait (TEI's permits).
+pub const DEFAULT_MAX_CONCURRENT_DECODES: usize = 4;
 pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
 /// The largest KITTI objects (trams, trucks) are under 20 m long.
 pub const DEFAULT_MAX_BOX_SIZE_M: f64 = 30.0;
@@ -74,9 +81,15 @@ pub struct ServiceSettings {
     /// Largest |x|, |y|, |z| (m) of a box centre a client sends.
     #[arg(long = "max-box-position", value_name = "M", default_value_t = DEFAULT_MAX_BOX_POSITION_M, env = "BEVTRACK_MAX_BOX_POSITION")]
     pub max_box_position_m: f64,
-    /// Largest gRPC message and HTTP body accepted.
-    #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES, env = "BEVTRACK_MAX_MESSAGE_BYTES")]
-    pub max_message_bytes: usize,
+    /// Largest gRPC message and HTTP body accepted (default: what `--max-points-per-frame`
+    /// points need, packed for gRPC — 16 bytes a point — and as JSON rows for HTTP —
+    /// 104 bytes a point — plus 64 KiB).
+    #[arg(long, env = "BEVTRACK_MAX_MESSAGE_BYTES")]
+    pub max_message_bytes: Option<usize>,
+    /// Request bodies and messages whose points are read and decoded at once; further ones
+    /// wait (up to their deadline) rather than allocate.
+    #[arg(long, default_value_t = DEFAULT_MAX_CONCURRENT_DECODES, env = "BEVTRACK_MAX_CONCURRENT_DECODES")]
+    pub max_concurrent_decodes: usize,
     /// When set, data-plane calls need `authorization: Bearer <key>` (health and metrics
     /// stay open).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
@@ -109,6 +122,7 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_box_size_m", &self.max_box_size_m)
             .field("max_box_position_m", &self.max_box_position_m)
             .field("max_message_bytes", &self.max_message_bytes)
+            .field("max_concurrent_decodes", &self.max_concurrent_decodes)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
@@ -134,7 +148,8 @@ impl Default for ServiceSettings {
             max_points_per_frame: DEFAULT_MAX_POINTS,
             max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
             max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
-            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            max_message_bytes: None,
+            max_concurrent_decodes: DEFAULT_MAX_CONCURRENT_DECODES,
             api_key: None,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
@@ -165,6 +180,31 @@ impl ServiceSettings {
             .max(1)
     }
 
+    /// The largest gRPC message: `--max-message-bytes`, else packed points plus overhead.
+    pub fn grpc_message_limit(&self) -> usize {
+        self.max_message_bytes.unwrap_or_else(|| {
+            self.max_points_per_frame
+                .saturating_mul(16)
+                .saturating_add(MESSAGE_OVERHEAD_BYTES)
+        })
+    }
+
+    /// The largest HTTP body: `--max-message-bytes`, else JSON point rows plus overhead.
+    pub fn http_body_limit(&self) -> usize {
+        self.max_message_bytes.unwrap_or_else(|| {
+            self.max_points_per_frame
+                .saturating_mul(JSON_BYTES_PER_POINT)
+                .saturating_add(MESSAGE_OVERHEAD_BYTES)
+        })
+    }
+
+    /// Frames admitted and not yet answered, server-wide: a full queue plus a batch per
+    /// worker. Each holds its decoded points, so this bounds their memory.
+    pub fn max_frames_in_flight(&self) -> usize {
+        self.max_queue_size
+            .saturating_add(self.workers().saturating_mul(self.max_batch_size))
+    }
+
     pub fn frame_timeout(&self) -> Duration {
         Duration::from_millis(self.frame_timeout_ms)
     }
@@ -181,7 +221,8 @@ impl ServiceSettings {
             ("--max-queue-size", self.max_queue_size),
             ("--max-sessions", self.max_sessions),
             ("--max-points-per-frame", self.max_points_per_frame),
-            ("--max-message-bytes", self.max_message_bytes),
+            ("--max-message-bytes", self.max_message_bytes.unwrap_or(1)),
+            ("--max-concurrent-decodes", self.max_concurrent_decodes),
         ];
         for (flag, v) in positive {
             if v == 0 {

@@ -34,6 +34,14 @@ pub enum ServiceError {
     Unauthenticated(String),
     #[error("{0}")]
     Internal(String),
+    /// A body or message larger than the server takes (HTTP 413; OUT_OF_RANGE, as tonic answers
+    /// an oversized gRPC message).
+    #[error("{0}")]
+    PayloadTooLarge(String),
+    /// The tracker step panicked: the session's state may be half-updated, so the session is
+    /// closed (INTERNAL) and the stream ends; other sessions go on.
+    #[error("{0}")]
+    SessionFailed(String),
     /// The tracker failed on one frame (INTERNAL): the stream survives, as a local evaluation
     /// records the failure and goes on.
     #[error("{0}")]
@@ -61,7 +69,10 @@ impl ServiceError {
             ServiceError::Unavailable(_) => tonic::Code::Unavailable,
             ServiceError::DeadlineExceeded(_) => tonic::Code::DeadlineExceeded,
             ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
-            ServiceError::Internal(_) | ServiceError::StepFailed(_) => tonic::Code::Internal,
+            ServiceError::PayloadTooLarge(_) => tonic::Code::OutOfRange,
+            ServiceError::Internal(_)
+            | ServiceError::StepFailed(_)
+            | ServiceError::SessionFailed(_) => tonic::Code::Internal,
         }
     }
 
@@ -76,9 +87,10 @@ impl ServiceError {
             ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ServiceError::DeadlineExceeded(_) => StatusCode::GATEWAY_TIMEOUT,
             ServiceError::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
-            ServiceError::Internal(_) | ServiceError::StepFailed(_) => {
-                StatusCode::INTERNAL_SERVER_ERROR
-            }
+            ServiceError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ServiceError::Internal(_)
+            | ServiceError::StepFailed(_)
+            | ServiceError::SessionFailed(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
 
@@ -88,6 +100,7 @@ impl ServiceError {
         matches!(
             self,
             ServiceError::InvalidArgument(_)
+                | ServiceError::PayloadTooLarge(_)
                 | ServiceError::FailedPrecondition(_)
                 | ServiceError::Overloaded { .. }
                 | ServiceError::DeadlineExceeded(_)
@@ -242,6 +255,16 @@ mod tests {
                 ServiceError::Unauthenticated("a".into()),
                 401,
                 tonic::Code::Unauthenticated,
+            ),
+            (
+                ServiceError::PayloadTooLarge("a".into()),
+                413,
+                tonic::Code::OutOfRange,
+            ),
+            (
+                ServiceError::SessionFailed("a".into()),
+                500,
+                tonic::Code::Internal,
             ),
         ];
         for (e, http, grpc) in cases {

@@ -18,7 +18,7 @@ use super::input::{
     validate_session_id, validate_top_k,
 };
 use super::proto::{self, track_request};
-use super::service::{FrameInput, Service, StartInput};
+use super::service::{FrameInput, FrameTicket, Service, StartInput};
 use super::session::{Session, TrackReply};
 use super::until_true;
 
@@ -113,6 +113,20 @@ fn frame_from_proto(
             .map(|b| box_from_proto("frame.oracle_box", Some(b), limits))
             .transpose()?,
     })
+}
+
+/// Admits a frame of `session` (see [`Service::admit_frame`]) and decodes it under the permit.
+async fn admit_and_decode(
+    svc: &Service,
+    session: Arc<Session>,
+    frame: proto::Frame,
+    top_k: Option<u32>,
+    received: Instant,
+    deadline: Instant,
+) -> Result<(FrameTicket, FrameInput), ServiceError> {
+    let (ticket, _permit) = svc.admit_frame(session, received, deadline).await?;
+    let input = frame_from_proto(frame, top_k, svc.limits())?;
+    Ok((ticket, input))
 }
 
 fn duration_us(d: Duration) -> u64 {
@@ -217,12 +231,16 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::CreateSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
+        let svc = &self.svc;
+        let received = Instant::now();
+        let deadline = svc.frame_deadline(received, grpc_deadline(request.metadata(), received));
         let start = request
             .into_inner()
             .start
             .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
-        let input = start_from_proto(start, self.svc.limits())?;
-        let session = self.svc.create_session(input).await?;
+        let _permit = svc.admit_decode(deadline).await?;
+        let input = start_from_proto(start, svc.limits())?;
+        let session = svc.create_session(input).await?;
         Ok(Response::new(session_info(&session)))
     }
 
@@ -231,20 +249,22 @@ impl proto::tracker_server::Tracker for TrackerService {
         request: Request<proto::TrackFrameRequest>,
     ) -> Result<Response<proto::TrackResponse>, Status> {
         let received = Instant::now();
-        let deadline = grpc_deadline(request.metadata(), received);
-        let req = request.into_inner();
+        let client_deadline = grpc_deadline(request.metadata(), received);
         let svc = &self.svc;
-        let (session, input) = svc
-            .session(&req.session_id)
-            .and_then(|session| {
-                let frame = req
-                    .frame
-                    .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
-                Ok((session, frame_from_proto(frame, req.top_k, svc.limits())?))
-            })
+        let deadline = svc.frame_deadline(received, client_deadline);
+        let req = request.into_inner();
+        let admitted = async {
+            let session = svc.session(&req.session_id)?;
+            let frame = req
+                .frame
+                .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
+            admit_and_decode(svc, session, frame, req.top_k, received, deadline).await
+        };
+        let (ticket, input) = admitted
+            .await
             .inspect_err(|e| svc.metrics.frame_rejected(e))?;
-        let track = svc.track(&session, input, received, deadline);
-        let reply = match deadline {
+        let track = svc.track(ticket, input, deadline);
+        let reply = match client_deadline {
             None => track.await?,
             Some(d) => tokio::time::timeout_at(d.into(), track)
                 .await
@@ -322,6 +342,8 @@ async fn open_stream_session(
         let reply = session.last_reply().await;
         return Ok(Some((session, reply)));
     }
+    let deadline = svc.frame_deadline(Instant::now(), None);
+    let _permit = svc.admit_decode(deadline).await?;
     let input = start_from_proto(start, svc.limits())?;
     let session = svc.create_session(input).await?;
     let reply = session.last_reply().await;
@@ -395,8 +417,10 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
             }
         };
         let seq = frame.seq;
-        let tracked = match frame_from_proto(frame, None, svc.limits()) {
-            Ok(input) => svc.track(&session, input, received, None).await,
+        let deadline = svc.frame_deadline(received, None);
+        let admitted = admit_and_decode(&svc, session.clone(), frame, None, received, deadline);
+        let tracked = match admitted.await {
+            Ok((ticket, input)) => svc.track(ticket, input, deadline).await,
             Err(e) => {
                 svc.metrics.frame_rejected(&e);
                 Err(e)

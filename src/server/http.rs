@@ -4,113 +4,22 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::rejection::JsonRejection;
+use axum::body::{Body, Bytes};
 use axum::extract::{DefaultBodyLimit, Path, Request, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use base64::Engine as _;
+use http_body_util::{BodyExt, LengthLimitError, Limited};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{Box3, PointCloud};
-
 use super::error::ServiceError;
-use super::grpc::{ApiKeyCheck, parse_class};
-use super::input::{
-    InputLimits, decode_packed, decode_rows, parse_choice, session_candidates, validate_box,
-    validate_session_id, validate_top_k,
-};
-use super::service::{FrameInput, Service, StartInput};
+use super::grpc::ApiKeyCheck;
+use super::input::InputLimits;
+use super::json_body::{JsonBox, parse_create_body, parse_frame_body};
+use super::service::Service;
 use super::session::{Session, TrackReply};
-
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JsonBox {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub l: f64,
-    pub w: f64,
-    pub h: f64,
-    pub yaw: f64,
-}
-
-impl From<&Box3> for JsonBox {
-    fn from(b: &Box3) -> JsonBox {
-        JsonBox {
-            x: b.x,
-            y: b.y,
-            z: b.z,
-            l: b.l,
-            w: b.w,
-            h: b.h,
-            yaw: b.yaw,
-        }
-    }
-}
-
-/// Points as base64 of packed little-endian f32 rows, or as JSON rows.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(untagged)]
-pub enum JsonPoints {
-    Packed {
-        data: String,
-        num_points: u32,
-        point_dim: u32,
-    },
-    Rows(Vec<Vec<f64>>),
-}
-
-fn decode_points(
-    field: &str,
-    p: &JsonPoints,
-    limits: InputLimits,
-) -> Result<PointCloud, ServiceError> {
-    match p {
-        JsonPoints::Packed {
-            data,
-            num_points,
-            point_dim,
-        } => {
-            let bytes = base64::engine::general_purpose::STANDARD
-                .decode(data)
-                .map_err(|e| {
-                    ServiceError::InvalidArgument(format!("{field}.data is not valid base64: {e}"))
-                })?;
-            decode_packed(field, &bytes, *num_points, *point_dim, limits)
-        }
-        JsonPoints::Rows(rows) => decode_rows(field, rows, limits),
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CreateSessionBody {
-    pub session_id: Option<String>,
-    pub object_class: Option<String>,
-    pub init_box: JsonBox,
-    pub init_points: JsonPoints,
-    pub seed: Option<u64>,
-    #[serde(default)]
-    pub top_k: u32,
-    /// Per-session tracker settings (CLI spellings); unset ones take the server's.
-    pub search: Option<String>,
-    pub candidates: Option<u32>,
-    pub aggregation: Option<String>,
-    pub scorer: Option<String>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FrameBody {
-    pub seq: u64,
-    #[serde(default)]
-    pub timestamp_us: i64,
-    pub points: JsonPoints,
-    pub top_k: Option<u32>,
-}
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct JsonSession {
@@ -199,41 +108,67 @@ impl From<&TrackReply> for JsonTrackResponse {
     }
 }
 
-fn json_body<T>(body: Result<Json<T>, JsonRejection>) -> Result<T, ServiceError> {
-    body.map(|Json(b)| b).map_err(|e| {
-        ServiceError::InvalidArgument(format!("malformed JSON body: {}", e.body_text()))
-    })
+/// Reads a JSON body of at most `limit` bytes. A declared length over the limit is refused
+/// before anything is read.
+async fn read_json_body(
+    headers: &HeaderMap,
+    body: Body,
+    limit: usize,
+) -> Result<Bytes, ServiceError> {
+    let is_json = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"));
+    if !is_json {
+        return Err(ServiceError::InvalidArgument(
+            "malformed JSON body: send it with `Content-Type: application/json`".to_string(),
+        ));
+    }
+    let too_large = || {
+        ServiceError::PayloadTooLarge(format!(
+            "the body is larger than the server's limit of {limit} bytes (set by --max-points-per-frame, or --max-message-bytes)"
+        ))
+    };
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit as u64) {
+        return Err(too_large());
+    }
+    match Limited::new(body, limit).collect().await {
+        Ok(collected) => Ok(collected.to_bytes()),
+        Err(e) if e.is::<LengthLimitError>() => Err(too_large()),
+        Err(e) => Err(ServiceError::InvalidArgument(format!(
+            "could not read the request body: {e}"
+        ))),
+    }
 }
 
-fn json_box(field: &str, b: JsonBox, limits: InputLimits) -> Result<Box3, ServiceError> {
-    validate_box(
-        field,
-        Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw),
-        limits,
-    )
+/// Reads and parses a body under a decode permit, the parse on a blocking thread: a 20 MB
+/// JSON body takes a core for a while and must not stall the runtime's other requests.
+async fn decode_body<T: Send + 'static>(
+    svc: &Service,
+    headers: &HeaderMap,
+    body: Body,
+    parse: fn(&[u8], InputLimits) -> Result<T, ServiceError>,
+) -> Result<T, ServiceError> {
+    let bytes = read_json_body(headers, body, svc.settings.http_body_limit()).await?;
+    let limits = svc.limits();
+    tokio::task::spawn_blocking(move || parse(&bytes, limits))
+        .await
+        .map_err(|e| ServiceError::Internal(format!("decoding the body failed: {e}")))?
 }
 
 async fn create_session(
     State(svc): State<Arc<Service>>,
-    body: Result<Json<CreateSessionBody>, JsonRejection>,
+    headers: HeaderMap,
+    body: Body,
 ) -> Result<(StatusCode, Json<JsonSession>), ServiceError> {
-    let body = json_body(body)?;
-    if let Some(id) = &body.session_id {
-        validate_session_id(id)?;
-    }
-    let class = parse_class("object_class", body.object_class.as_deref().unwrap_or(""))?;
-    let input = StartInput {
-        session_id: body.session_id,
-        class,
-        init_box: json_box("init_box", body.init_box, svc.limits())?,
-        points: decode_points("init_points", &body.init_points, svc.limits())?,
-        seed: body.seed,
-        top_k: validate_top_k("top_k", body.top_k)?,
-        search: parse_choice("search", body.search.as_deref())?,
-        candidates: body.candidates.map(session_candidates).transpose()?,
-        aggregation: parse_choice("aggregation", body.aggregation.as_deref())?,
-        scorer: parse_choice("scorer", body.scorer.as_deref())?,
-    };
+    let deadline = svc.frame_deadline(Instant::now(), None);
+    let _permit = svc.admit_decode(deadline).await?;
+    let input = decode_body(&svc, &headers, body, parse_create_body).await?;
     let session = svc.create_session(input).await?;
     Ok((StatusCode::CREATED, Json(JsonSession::from(&*session))))
 }
@@ -241,24 +176,22 @@ async fn create_session(
 async fn track_frame(
     State(svc): State<Arc<Service>>,
     Path(id): Path<String>,
-    body: Result<Json<FrameBody>, JsonRejection>,
+    headers: HeaderMap,
+    body: Body,
 ) -> Result<Json<JsonTrackResponse>, ServiceError> {
     let received = Instant::now();
-    let (session, input) = svc
-        .session(&id)
-        .and_then(|session| {
-            let b = json_body(body)?;
-            let input = FrameInput {
-                seq: b.seq,
-                timestamp_us: b.timestamp_us,
-                points: decode_points("points", &b.points, svc.limits())?,
-                top_k: b.top_k.map(|k| validate_top_k("top_k", k)).transpose()?,
-                oracle: None,
-            };
-            Ok((session, input))
-        })
+    let deadline = svc.frame_deadline(received, None);
+    let admitted = async {
+        let session = svc.session(&id)?;
+        let (ticket, permit) = svc.admit_frame(session, received, deadline).await?;
+        let input = decode_body(&svc, &headers, body, parse_frame_body).await?;
+        drop(permit);
+        Ok((ticket, input))
+    };
+    let (ticket, input) = admitted
+        .await
         .inspect_err(|e| svc.metrics.frame_rejected(e))?;
-    let reply = svc.track(&session, input, received, None).await?;
+    let reply = svc.track(ticket, input, deadline).await?;
     Ok(Json(JsonTrackResponse::from(&reply)))
 }
 
@@ -364,6 +297,8 @@ pub fn router(svc: Arc<Service>) -> Router {
         .merge(data_plane)
         .merge(open)
         .fallback(not_found_route)
-        .layer(DefaultBodyLimit::max(svc.settings.max_message_bytes))
+        // The data-plane handlers read their bodies themselves, under a decode permit and
+        // the limit the point limit sets.
+        .layer(DefaultBodyLimit::disable())
         .with_state(svc)
 }

@@ -59,6 +59,18 @@ fn check_finite(field: &str, index: usize, p: &[f32]) -> Result<(), ServiceError
     Ok(())
 }
 
+/// The bytes `num_points` packed rows of `point_dim` f32 take, once both are checked against
+/// the limits.
+pub fn packed_len(
+    field: &str,
+    num_points: u64,
+    point_dim: u64,
+    limits: InputLimits,
+) -> Result<usize, ServiceError> {
+    let (n, dim) = check_count_and_dim(field, num_points, point_dim, limits)?;
+    Ok(n * dim * 4)
+}
+
 /// Points from `num_points` rows of `point_dim` little-endian f32 (x, y, z[, intensity]);
 /// intensity is 0 when `point_dim` is 3.
 pub fn decode_packed(
@@ -68,8 +80,8 @@ pub fn decode_packed(
     point_dim: u32,
     limits: InputLimits,
 ) -> Result<PointCloud, ServiceError> {
-    let (n, dim) = check_count_and_dim(field, num_points.into(), point_dim.into(), limits)?;
-    let expected = n * dim * 4;
+    let expected = packed_len(field, num_points.into(), point_dim.into(), limits)?;
+    let (n, dim) = (num_points as usize, point_dim as usize);
     if data.len() != expected {
         return Err(ServiceError::InvalidArgument(format!(
             "{field}.data has {} bytes but num_points × point_dim × 4 = {n} × {dim} × 4 = {expected}",
@@ -88,30 +100,71 @@ pub fn decode_packed(
     Ok(PointCloud { points })
 }
 
-/// Points from JSON rows `[[x, y, z(, intensity)], ...]`; every row must have the same length.
-pub fn decode_rows(
-    field: &str,
-    rows: &[Vec<f64>],
+/// Collects JSON point rows one at a time as a parser reads them, so a body never holds more
+/// than the limit's worth of points: the row past the limit stops the parse.
+pub struct RowsBuilder<'a> {
+    field: &'a str,
     limits: InputLimits,
-) -> Result<PointCloud, ServiceError> {
-    let dim = rows.first().map_or(3, Vec::len);
-    let (_, dim) = check_count_and_dim(field, rows.len() as u64, dim as u64, limits)?;
-    let mut points = Vec::with_capacity(rows.len());
-    for (i, row) in rows.iter().enumerate() {
-        if row.len() != dim {
+    dim: Option<usize>,
+    points: Vec<[f32; 4]>,
+}
+
+/// Values a JSON point row may hold: x, y, z and optionally intensity.
+pub const MAX_ROW_VALUES: usize = 4;
+
+impl<'a> RowsBuilder<'a> {
+    pub fn new(field: &'a str, limits: InputLimits) -> RowsBuilder<'a> {
+        RowsBuilder {
+            field,
+            limits,
+            dim: None,
+            points: Vec::new(),
+        }
+    }
+
+    /// Adds row `values[..len]`; `len` may exceed [`MAX_ROW_VALUES`] (only the first values
+    /// are kept), which the first row's check of `point_dim` refuses.
+    pub fn push(&mut self, values: [f64; MAX_ROW_VALUES], len: usize) -> Result<(), ServiceError> {
+        let field = self.field;
+        let index = self.points.len();
+        let dim = match self.dim {
+            Some(dim) => dim,
+            None => {
+                let (_, dim) = check_count_and_dim(field, 1, len as u64, self.limits)?;
+                *self.dim.insert(dim)
+            }
+        };
+        if len != dim {
             return Err(ServiceError::InvalidArgument(format!(
-                "{field}: point {i} has {} values but point 0 has {dim}",
-                row.len()
+                "{field}: point {index} has {len} values but point 0 has {dim}"
+            )));
+        }
+        if index >= self.limits.max_points {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field} has more than the server's limit of {} points",
+                self.limits.max_points
             )));
         }
         let mut p = [0f32; 4];
-        for (v, x) in p.iter_mut().zip(row) {
+        for (v, x) in p.iter_mut().zip(&values[..dim]) {
             *v = *x as f32;
         }
-        check_finite(field, i, &p[..dim])?;
-        points.push(p);
+        check_finite(field, index, &p[..dim])?;
+        self.points.push(p);
+        Ok(())
     }
-    Ok(PointCloud { points })
+
+    pub fn finish(self) -> Result<PointCloud, ServiceError> {
+        check_count_and_dim(
+            self.field,
+            self.points.len() as u64,
+            self.dim.unwrap_or(3) as u64,
+            self.limits,
+        )?;
+        Ok(PointCloud {
+            points: self.points,
+        })
+    }
 }
 
 /// Packs points as little-endian f32 rows of `dim` values (the wire format clients send).
@@ -179,13 +232,23 @@ pub fn validate_box(field: &str, b: Box3, limits: InputLimits) -> Result<Box3, S
     Ok(b)
 }
 
-/// A client-chosen session id: non-empty printable ASCII without spaces, at most 128 bytes (it
-/// travels in URLs and `x-session-id` headers).
+/// The longest session id: ids travel in URLs and `x-session-id` headers.
+pub const MAX_SESSION_ID_BYTES: usize = 128;
+
+/// A client-chosen session id: non-empty printable ASCII without spaces or '/', at most
+/// [`MAX_SESSION_ID_BYTES`].
 pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
     let ok_char = |c: char| c.is_ascii_graphic() && c != '/';
-    if id.is_empty() || id.len() > 128 || !id.chars().all(ok_char) {
+    if id.is_empty() || id.len() > MAX_SESSION_ID_BYTES || !id.chars().all(ok_char) {
+        // The id is echoed only in part: a megabyte id would make a megabyte error header.
+        let shown: String = id.chars().take(40).collect();
+        let more = if shown.len() < id.len() {
+            format!("… ({} bytes)", id.len())
+        } else {
+            String::new()
+        };
         return Err(ServiceError::InvalidArgument(format!(
-            "session_id {id:?} must be 1 to 128 printable ASCII characters without spaces or '/'"
+            "session_id {shown:?}{more} must be 1 to {MAX_SESSION_ID_BYTES} printable ASCII characters without spaces or '/'"
         )));
     }
     Ok(())
@@ -273,20 +336,6 @@ mod tests {
         assert!(m.contains("point 0") && m.contains("non-finite y"), "{m}");
         let inf = encode_packed(&[[0.0, 0.0, 0.0, f32::INFINITY]], 4);
         assert!(err(decode_packed("f", &inf, 1, 4, LIMITS)).contains("intensity"));
-    }
-
-    #[test]
-    fn rows_need_a_consistent_dim() {
-        let ok = decode_rows("p", &[vec![1.0, 2.0, 3.0], vec![4.0, 5.0, 6.0]], LIMITS).unwrap();
-        assert_eq!(ok.points.len(), 2);
-        let m = err(decode_rows(
-            "p",
-            &[vec![1.0, 2.0, 3.0], vec![4.0, 5.0]],
-            LIMITS,
-        ));
-        assert!(m.contains("point 1 has 2 values"), "{m}");
-        assert!(err(decode_rows("p", &[vec![1.0, 2.0]], LIMITS)).contains("point_dim"));
-        assert!(err(decode_rows("p", &[], LIMITS)).contains("empty"));
     }
 
     fn box_error(b: Box3) -> String {

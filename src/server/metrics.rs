@@ -155,13 +155,15 @@ impl Outcome {
     pub fn of_error(e: &super::error::ServiceError) -> Outcome {
         use super::error::ServiceError as E;
         match e {
-            E::InvalidArgument(_) => Outcome::Invalid,
+            E::InvalidArgument(_) | E::PayloadTooLarge(_) => Outcome::Invalid,
             E::NotFound(_) => Outcome::NotFound,
             E::FailedPrecondition(_) | E::AlreadyExists(_) => Outcome::OutOfOrder,
             E::Overloaded { .. } => Outcome::Overloaded,
             E::DeadlineExceeded(_) => Outcome::Deadline,
             E::Unavailable(_) => Outcome::Unavailable,
-            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) => Outcome::Error,
+            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) | E::SessionFailed(_) => {
+                Outcome::Error
+            }
         }
     }
 }
@@ -198,6 +200,10 @@ pub struct Metrics {
     pub sessions_evicted_drain: Counter,
     /// New sessions refused because the server holds `max_sessions`.
     pub sessions_rejected: Counter,
+    /// Sessions closed because their tracker step panicked.
+    pub sessions_evicted_failed: Counter,
+    /// Waiting for a decode permit before a body or message is decoded.
+    pub decode_wait_seconds: Histogram,
     build_info: Vec<(&'static str, String)>,
 }
 
@@ -220,6 +226,8 @@ impl Metrics {
             sessions_evicted_idle: Counter::default(),
             sessions_evicted_drain: Counter::default(),
             sessions_rejected: Counter::default(),
+            sessions_evicted_failed: Counter::default(),
+            decode_wait_seconds: Histogram::new(&LATENCY_BUCKETS),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -275,6 +283,11 @@ impl Metrics {
             &mut out,
             "bevtrack_decode_duration_seconds",
             "Decoding and validating a frame's points.",
+        );
+        self.decode_wait_seconds.render(
+            &mut out,
+            "bevtrack_decode_wait_seconds",
+            "Time a request waited for a decode permit before its points were read.",
         );
         self.queue_seconds.render(
             &mut out,
@@ -335,9 +348,10 @@ impl Metrics {
         );
         let _ = writeln!(
             out,
-            "# HELP bevtrack_sessions_evicted_total Sessions removed by the server.\n# TYPE bevtrack_sessions_evicted_total counter\nbevtrack_sessions_evicted_total{{reason=\"idle\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"drain\"}} {}",
+            "# HELP bevtrack_sessions_evicted_total Sessions removed by the server.\n# TYPE bevtrack_sessions_evicted_total counter\nbevtrack_sessions_evicted_total{{reason=\"idle\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"drain\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"failed\"}} {}",
             self.sessions_evicted_idle.get(),
-            self.sessions_evicted_drain.get()
+            self.sessions_evicted_drain.get(),
+            self.sessions_evicted_failed.get()
         );
         counter(
             &mut out,

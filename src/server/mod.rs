@@ -19,6 +19,7 @@ pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod input;
+pub mod json_body;
 pub mod metrics;
 pub mod pool;
 pub mod proto;
@@ -150,8 +151,8 @@ pub async fn run_with_backend(
         .build_v1alpha()
         .map_err(|e| crate::Error::Server(format!("reflection: {e}")))?;
     let tracker = proto::tracker_server::TrackerServer::new(grpc::TrackerService::new(svc.clone()))
-        .max_decoding_message_size(settings.max_message_bytes)
-        .max_encoding_message_size(settings.max_message_bytes);
+        .max_decoding_message_size(settings.grpc_message_limit())
+        .max_encoding_message_size(settings.grpc_message_limit());
     let tracker =
         InterceptedService::new(tracker, grpc::ApiKeyCheck::new(settings.api_key.as_deref()));
 

@@ -182,36 +182,26 @@ struct PoolWorker {
 }
 
 impl BackendWorker for PoolWorker {
-    fn step_batch(
-        &mut self,
-        batch: &mut [BatchItem<'_>],
-    ) -> Vec<std::result::Result<StepResult, ServiceError>> {
-        // On a CPU a batch costs the sum of its frames (the graphs keep a dynamic batch axis for
-        // GPU execution providers), so frames are stepped one after the other.
-        batch
-            .iter_mut()
-            .map(|item| {
-                let session = item.state.downcast_mut::<PooledSession>().ok_or_else(|| {
-                    ServiceError::Internal(format!(
-                        "session {} holds state of another backend",
-                        item.session_id
-                    ))
-                })?;
-                let parts = Parts {
-                    proposals: session
-                        .lend_rpn
-                        .then_some(&mut self.rpn as &mut dyn ProposalGenerator),
-                    scorer: session
-                        .lend_scorer
-                        .then_some(&mut self.scorer as &mut dyn CandidateScorer),
-                };
-                let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
-                Ok(StepResult {
-                    pred: out.pred,
-                    score: out.score,
-                    candidates: out.candidates.into_iter().zip(out.scores).collect(),
-                })
-            })
-            .collect()
+    fn step(&mut self, item: &mut BatchItem<'_>) -> std::result::Result<StepResult, ServiceError> {
+        let session = item.state.downcast_mut::<PooledSession>().ok_or_else(|| {
+            ServiceError::Internal(format!(
+                "session {} holds state of another backend",
+                item.session_id
+            ))
+        })?;
+        let parts = Parts {
+            proposals: session
+                .lend_rpn
+                .then_some(&mut self.rpn as &mut dyn ProposalGenerator),
+            scorer: session
+                .lend_scorer
+                .then_some(&mut self.scorer as &mut dyn CandidateScorer),
+        };
+        let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
+        Ok(StepResult {
+            pred: out.pred,
+            score: out.score,
+            candidates: out.candidates.into_iter().zip(out.scores).collect(),
+        })
     }
 }

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{oneshot, watch};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
@@ -17,9 +17,11 @@ use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
 use super::error::ServiceError;
-use super::input::InputLimits;
+use super::input::{InputLimits, MAX_SESSION_CANDIDATES, validate_session_id};
 use super::metrics::{Metrics, Outcome};
-use super::session::{Job, Registry, Session, Timing, TrackReply, capacity_error, not_found};
+use super::session::{
+    Job, PendingFrame, Registry, Session, Timing, TrackReply, capacity_error, not_found,
+};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
@@ -52,6 +54,36 @@ pub struct FrameInput {
     pub oracle: Option<Box3>,
 }
 
+/// Frames of one session admitted at once: the one being stepped and the next, so a client
+/// may send frame n + 1 while n is in flight; more would only pile up decoded points.
+pub const MAX_PENDING_FRAMES_PER_SESSION: usize = 2;
+
+/// The most candidates a session may give the learned scorer: the PointNet embeds every
+/// candidate, about 0.35 ms each on one core, so 1,024 already take a worker for a third of a
+/// second per frame.
+pub const MAX_SIAMESE_CANDIDATES: usize = 1024;
+
+/// The right to read and decode one body or message (see `--max-concurrent-decodes`).
+pub struct DecodePermit {
+    _permit: OwnedSemaphorePermit,
+}
+
+/// An admitted frame: its place among the server's frames in flight and in its session's
+/// line, held until the frame is answered. [`Service::track`] takes one, so no transport can
+/// step a frame it did not admit.
+pub struct FrameTicket {
+    session: Arc<Session>,
+    received: Instant,
+    _in_flight: OwnedSemaphorePermit,
+    _pending: PendingFrame,
+}
+
+impl FrameTicket {
+    pub fn session(&self) -> &Arc<Session> {
+        &self.session
+    }
+}
+
 pub struct Service {
     pub settings: ServiceSettings,
     pub model: ModelInfo,
@@ -59,6 +91,8 @@ pub struct Service {
     backend: Arc<dyn TrackerBackend>,
     engine: Engine,
     registry: Registry,
+    decodes: Arc<Semaphore>,
+    frames_in_flight: Arc<Semaphore>,
     ready: AtomicBool,
     drain: watch::Sender<bool>,
     health: HealthReporter,
@@ -97,6 +131,8 @@ impl Service {
         let (drain, _) = watch::channel(false);
         Ok(Service {
             registry: Registry::new(settings.max_sessions),
+            decodes: Arc::new(Semaphore::new(settings.max_concurrent_decodes)),
+            frames_in_flight: Arc::new(Semaphore::new(settings.max_frames_in_flight())),
             settings,
             model,
             metrics,
@@ -170,7 +206,8 @@ impl Service {
                 top_k: None,
                 oracle: None,
             };
-            self.step(s, input, Instant::now(), None)
+            let now = Instant::now();
+            self.step(s, input, now, self.frame_deadline(now, None))
         });
         // Queued together, so the warm-up frames form one batch.
         for result in futures_util::future::join_all(frames).await {
@@ -207,6 +244,8 @@ impl Service {
     }
 
     pub fn evict_idle(&self) {
+        let failed = self.registry.remove_failed();
+        self.retired_failed(failed.len());
         let evicted = self
             .registry
             .evict_idle(self.settings.session_idle_timeout(), Instant::now());
@@ -215,6 +254,71 @@ impl Service {
             self.metrics.sessions_active.sub(evicted.len() as i64);
             tracing::info!(count = evicted.len(), "evicted idle sessions");
         }
+    }
+
+    fn retired_failed(&self, n: usize) {
+        self.metrics.sessions_evicted_failed.add(n as u64);
+        self.metrics.sessions_active.sub(n as i64);
+    }
+
+    /// Waits for a decode permit until `deadline`: concurrent large requests wait here
+    /// instead of each allocating its body and points at once.
+    pub async fn admit_decode(&self, deadline: Instant) -> Result<DecodePermit, ServiceError> {
+        let started = Instant::now();
+        let permit = tokio::time::timeout_at(deadline.into(), self.decodes.clone().acquire_owned())
+            .await
+            .map_err(|_| {
+                ServiceError::DeadlineExceeded(format!(
+                    "waited {} ms for one of the server's {} decode slots (--max-concurrent-decodes)",
+                    started.elapsed().as_millis(),
+                    self.settings.max_concurrent_decodes
+                ))
+            })?
+            .map_err(|_| ServiceError::Unavailable("the server is shutting down".to_string()))?;
+        self.metrics
+            .decode_wait_seconds
+            .observe_duration(started.elapsed());
+        Ok(DecodePermit { _permit: permit })
+    }
+
+    /// The deadline of a frame that arrived at `received`: the server's frame timeout, or the
+    /// client's deadline when that is sooner.
+    pub fn frame_deadline(&self, received: Instant, client: Option<Instant>) -> Instant {
+        let own = received + self.settings.frame_timeout();
+        client.map_or(own, |d| d.min(own))
+    }
+
+    /// Admits one frame of `session` before its points are decoded: refused at once when the
+    /// server holds its maximum of frames in flight or the session already has
+    /// [`MAX_PENDING_FRAMES_PER_SESSION`]; then waits for a decode permit.
+    pub async fn admit_frame(
+        &self,
+        session: Arc<Session>,
+        received: Instant,
+        deadline: Instant,
+    ) -> Result<(FrameTicket, DecodePermit), ServiceError> {
+        let pending = session
+            .reserve_frame(MAX_PENDING_FRAMES_PER_SESSION)
+            .ok_or_else(|| {
+                ServiceError::overloaded(format!(
+                    "session {:?} already has {MAX_PENDING_FRAMES_PER_SESSION} frames in flight; send the next frame once one is answered",
+                    session.id
+                ))
+            })?;
+        let in_flight = self.frames_in_flight.clone().try_acquire_owned().map_err(|_| {
+            ServiceError::overloaded(format!(
+                "the server holds its maximum of {} frames in flight (--max-queue-size plus a batch per worker); retry later",
+                self.settings.max_frames_in_flight()
+            ))
+        })?;
+        let decode = self.admit_decode(deadline).await?;
+        let ticket = FrameTicket {
+            session,
+            received,
+            _in_flight: in_flight,
+            _pending: pending,
+        };
+        Ok((ticket, decode))
     }
 
     fn admit_new_session(&self) -> Result<(), ServiceError> {
@@ -247,6 +351,9 @@ impl Service {
                 scorer: input.scorer.unwrap_or(server.scorer),
             }
         });
+        if let Some(o) = &options {
+            check_session_candidates(o)?;
+        }
         let start = SessionStart {
             init_box: input.init_box,
             points: input.points,
@@ -305,6 +412,7 @@ impl Service {
     }
 
     pub fn session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
+        validate_session_id(id)?;
         self.registry.get(id)
     }
 
@@ -313,6 +421,7 @@ impl Service {
     }
 
     pub fn close_session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
+        validate_session_id(id)?;
         let session = self.registry.remove(id)?;
         self.metrics.sessions_closed.inc();
         self.metrics.sessions_active.dec();
@@ -320,20 +429,20 @@ impl Service {
         Ok(session)
     }
 
-    /// One decoded, validated frame of `session`: records its outcome and latency whatever
+    /// One admitted, decoded and validated frame: records its outcome and latency whatever
     /// happens. Frames a transport rejects before this (unknown session, bad payload) are the
     /// transport's to count, through [`Metrics::frame_rejected`].
     pub async fn track(
         &self,
-        session: &Arc<Session>,
+        ticket: FrameTicket,
         input: FrameInput,
-        received: Instant,
-        deadline: Option<Instant>,
+        deadline: Instant,
     ) -> Result<TrackReply, ServiceError> {
+        let received = ticket.received;
         self.metrics
             .decode_seconds
             .observe_duration(received.elapsed());
-        let result = self.step(session, input, received, deadline).await;
+        let result = self.step(&ticket.session, input, received, deadline).await;
         match &result {
             Ok((reply, replayed)) => {
                 let outcome = if *replayed {
@@ -348,7 +457,14 @@ impl Service {
                         .observe(reply.timing.total.as_secs_f64());
                 }
             }
-            Err(e) => self.metrics.frame_rejected(e),
+            Err(e) => {
+                if matches!(e, ServiceError::SessionFailed(_))
+                    && self.registry.remove_exact(&ticket.session)
+                {
+                    self.retired_failed(1);
+                }
+                self.metrics.frame_rejected(e);
+            }
         }
         result.map(|(reply, _)| reply)
     }
@@ -359,15 +475,13 @@ impl Service {
         session: &Arc<Session>,
         input: FrameInput,
         received: Instant,
-        deadline: Option<Instant>,
+        deadline: Instant,
     ) -> Result<(TrackReply, bool), ServiceError> {
         if self.is_draining() {
             return Err(ServiceError::Unavailable(
                 "the server is draining; resume the session on another server".to_string(),
             ));
         }
-        let own_deadline = received + self.settings.frame_timeout();
-        let deadline = deadline.map_or(own_deadline, |d| d.min(own_deadline));
         let slot = tokio::time::timeout_at(deadline.into(), session.lock_slot())
             .await
             .map_err(|_| {
@@ -376,6 +490,9 @@ impl Service {
                     input.seq, session.id
                 ))
             })?;
+        if session.has_failed() {
+            return Err(super::backend::step_panicked(&session.id));
+        }
         if session.is_closed() {
             return Err(not_found(&session.id));
         }
@@ -412,4 +529,20 @@ impl Service {
             .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
         Ok((reply, false))
     }
+}
+
+/// The per-scorer bound on a session's candidates.
+fn check_session_candidates(o: &crate::tracker::TrackerOptions) -> Result<(), ServiceError> {
+    let max = match o.scorer {
+        ScorerKind::Siamese => MAX_SIAMESE_CANDIDATES,
+        ScorerKind::Chamfer => MAX_SESSION_CANDIDATES as usize,
+    };
+    if o.candidates > max {
+        return Err(ServiceError::InvalidArgument(format!(
+            "start.candidates = {} is more than the {} scorer takes per frame (at most {max})",
+            o.candidates,
+            format!("{:?}", o.scorer).to_lowercase()
+        )));
+    }
+    Ok(())
 }

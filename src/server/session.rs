@@ -7,7 +7,7 @@
 //! cannot leave the state half-updated.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -70,6 +70,19 @@ pub struct Session {
     slot: Arc<tokio::sync::Mutex<SessionSlot>>,
     summary: Mutex<Summary>,
     closed: AtomicBool,
+    /// Its step panicked: the state may be half-updated and is never stepped again.
+    failed: AtomicBool,
+    /// Frames admitted and not yet answered (see [`Session::reserve_frame`]).
+    pending: AtomicUsize,
+}
+
+/// A frame's place in its session's line, from admission to its answer.
+pub struct PendingFrame(Arc<Session>);
+
+impl Drop for PendingFrame {
+    fn drop(&mut self) {
+        self.0.pending.fetch_sub(1, Ordering::AcqRel);
+    }
 }
 
 /// A summary's fields are written together under the lock, so a poisoned lock still holds a
@@ -106,6 +119,8 @@ impl Session {
             })),
             summary: Mutex::new(summary),
             closed: AtomicBool::new(false),
+            failed: AtomicBool::new(false),
+            pending: AtomicUsize::new(0),
         }
     }
 
@@ -123,6 +138,27 @@ impl Session {
 
     fn mark_closed(&self) {
         self.closed.store(true, Ordering::Release);
+    }
+
+    pub fn has_failed(&self) -> bool {
+        self.failed.load(Ordering::Acquire)
+    }
+
+    fn mark_failed(&self) {
+        self.failed.store(true, Ordering::Release);
+        self.mark_closed();
+    }
+
+    /// Admits one more frame unless `max` are already waiting or in flight: frames of one
+    /// session apply one at a time, so a client that sends faster than that only piles up
+    /// decoded frames (a frame per millisecond on one session).
+    pub fn reserve_frame(self: &Arc<Self>, max: usize) -> Option<PendingFrame> {
+        self.pending
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .ok()
+            .map(|_| PendingFrame(self.clone()))
     }
 
     /// Waits for the session's previous frame to finish and takes its state.
@@ -180,6 +216,10 @@ impl Job {
         inference: Duration,
         batch_size: usize,
     ) {
+        if matches!(result, Err(ServiceError::SessionFailed(_))) {
+            // Marked before the slot is released, so no later frame steps the state.
+            self.session.mark_failed();
+        }
         let answer = result.map(|step| {
             let reply = TrackReply {
                 session_id: self.session.id.clone(),
@@ -296,6 +336,31 @@ impl Registry {
             .filter_map(|id| map.remove(id))
             .inspect(|s| s.mark_closed())
             .collect()
+    }
+
+    /// Removes `session` if it is still the one registered under its id (a failed session's
+    /// id may already have been reused).
+    pub fn remove_exact(&self, session: &Arc<Session>) -> bool {
+        let mut map = lock(&self.sessions);
+        let same = map
+            .get(&session.id)
+            .is_some_and(|held| Arc::ptr_eq(held, session));
+        if same {
+            map.remove(&session.id);
+            session.mark_closed();
+        }
+        same
+    }
+
+    /// Removes the sessions whose step panicked (their clients may never send again).
+    pub fn remove_failed(&self) -> Vec<Arc<Session>> {
+        let mut map = lock(&self.sessions);
+        let failed: Vec<Arc<str>> = map
+            .values()
+            .filter(|s| s.has_failed())
+            .map(|s| s.id.clone())
+            .collect();
+        failed.iter().filter_map(|id| map.remove(id)).collect()
     }
 
     pub fn remove_all(&self) -> Vec<Arc<Session>> {

@@ -229,9 +229,14 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
     nan.points[1][0] = f32::NAN;
     let cases: Vec<(Value, u16, &str)> = vec![
         (
-            json!({"seq": 1, "points": {"data": "***", "num_points": 2, "point_dim": 4}}),
+            json!({"seq": 1, "points": {"data": "*".repeat(44), "num_points": 2, "point_dim": 4}}),
             400,
             "not valid base64",
+        ),
+        (
+            json!({"seq": 1, "points": {"data": "***", "num_points": 2, "point_dim": 4}}),
+            400,
+            "3 base64 characters but num_points × point_dim × 4 = 32 bytes take 44",
         ),
         (
             json!({"seq": 1, "points": {"data": b64(encode_packed(&cloud.points, 4)), "num_points": 3, "point_dim": 4}}),
@@ -304,7 +309,7 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
         .unwrap();
     assert_eq!(
         metric(&text, "bevtrack_frames_total{outcome=\"invalid\"}"),
-        10.0
+        11.0
     );
     assert_eq!(
         metric(&text, "bevtrack_frames_total{outcome=\"out_of_order\"}"),

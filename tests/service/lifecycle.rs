@@ -161,7 +161,8 @@ async fn overload_is_refused_with_retry_after_and_recovers() {
     for id in &ids {
         client.clone().create_session(create(id)).await.unwrap();
     }
-    // One frame steps, one waits in the one-slot queue, the rest are refused at once.
+    // One frame steps, one waits in the one-slot queue, the rest are refused at once (the
+    // server admits a full queue plus one batch per worker).
     let calls = ids.iter().map(|id| {
         let mut c = client.clone();
         let request = frame_unary(id, 1, &tiny_cloud());
@@ -178,7 +179,7 @@ async fn overload_is_refused_with_retry_after_and_recovers() {
     for status in &refused {
         assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
         assert!(
-            status.message().contains("queue is full"),
+            status.message().contains("2 frames in flight"),
             "{}",
             status.message()
         );

@@ -10,6 +10,7 @@ mod bench_load;
 mod deploy_manifests;
 mod fleet_eval;
 mod grpc;
+mod hardening;
 mod http;
 mod learned;
 mod lifecycle;

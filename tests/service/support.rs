@@ -344,20 +344,27 @@ impl BackendWorker for SlowWorker {
         if !batch.iter().all(|i| i.session_id.starts_with("warm-up-")) {
             std::thread::sleep(self.delay);
         }
-        batch
-            .iter_mut()
-            .map(|item| {
-                let b = item.state.downcast_mut::<Box3>().unwrap();
-                *b = b.offset(0.5, 0.0, 0.0, 0.0);
-                Ok(StepResult {
-                    pred: *b,
-                    score: item.frame.points.len() as f32,
-                    candidates: vec![(*b, 1.0), (b.offset(1.0, 0.0, 0.0, 0.0), 0.5)],
-                })
-            })
-            .collect()
+        bevtrack::server::backend::step_each(self, batch)
+    }
+
+    fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
+        // A frame of this many points stands for a tracker bug: the step panics halfway,
+        // after it has moved the session's box.
+        let b = item.state.downcast_mut::<Box3>().unwrap();
+        *b = b.offset(0.5, 0.0, 0.0, 0.0);
+        if item.frame.points.len() == PANICKING_FRAME_POINTS {
+            panic!("a step that panics halfway");
+        }
+        Ok(StepResult {
+            pred: *b,
+            score: item.frame.points.len() as f32,
+            candidates: vec![(*b, 1.0), (b.offset(1.0, 0.0, 0.0, 0.0), 0.5)],
+        })
     }
 }
+
+/// The slow backend's step panics on a frame of exactly this many points.
+pub const PANICKING_FRAME_POINTS: usize = 4242;
 
 /// A bidi `Track` stream: the request sender and the response stream.
 pub struct TrackStream {
