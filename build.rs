@@ -15,6 +15,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         prost::Message::encode_to_vec(&fds),
     )?;
     tonic_prost_build::configure()
+        // Parse failures are the sender's error (src/server/codec.rs).
+        .codec_path("crate::server::codec::TrackerCodec")
         .build_client(true)
         .build_server(true)
         .compile_fds(fds)?;

@@ -6,6 +6,7 @@
 //!   `Track`, producing the same [`crate::eval::FrameRecord`]s as the local evaluator.
 //! - [`load`]: the load benchmark (frames/s, latency percentiles, batch sizes).
 
+pub mod attack;
 pub mod connect;
 pub mod eval;
 pub mod load;

@@ -410,6 +410,12 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
                 }
                 continue;
             }
+            Err(status) if status.code() == tonic::Code::InvalidArgument => {
+                // A message that did not parse (src/server/codec.rs) ends the stream with
+                // that status; the session stays, to be resumed.
+                let _ = tx.send(Err(status)).await;
+                return;
+            }
             Err(status) => {
                 // The client went away; the session stays until it is resumed or idles out.
                 tracing::debug!(session = %id, %status, "track stream broke");

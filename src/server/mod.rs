@@ -14,6 +14,7 @@
 
 pub mod backend;
 pub mod batcher;
+pub mod codec;
 pub mod config;
 pub mod error;
 pub mod grpc;

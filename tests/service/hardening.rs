@@ -274,3 +274,52 @@ async fn ids_and_candidate_counts_are_bounded() {
     );
     server.shutdown().await;
 }
+
+/// The whole adversarial suite beside a bystander, on the server's default (learned) tracker
+/// when the models are there: every answer is one its case allows, and the bystander's frames
+/// keep flowing with the boxes a quiet server gives.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_adversarial_suite_gets_its_answers_and_spares_the_bystander() {
+    use bevtrack::fleet::attack::{Scale, Target, measure};
+    let _cores = alone().await;
+    let models = crate::learned_support::models_dir("the adversarial suite on the learned tracker");
+    let settings = match &models {
+        Some(dir) => ServiceSettings {
+            workers: Some(2),
+            models: Some(dir.clone()),
+            ..ServiceSettings::default()
+        },
+        None => test_settings(),
+    };
+    let server = TestServer::start(settings).await;
+    server.wait_ready().await;
+    let url = format!("http://{}", server.grpc);
+    let fleet = bevtrack::fleet::Fleet::connect(&[url], None, Duration::from_secs(30))
+        .await
+        .unwrap();
+    let target = Target {
+        fleet,
+        http: server.http,
+        api_key: None,
+        learned: models.is_some(),
+    };
+    let figures = measure(&target, Scale::FULL, Duration::from_millis(50), 20)
+        .await
+        .unwrap();
+    for case in &figures.cases {
+        assert!(case.passed(), "{case:?}");
+    }
+    for run in [&figures.idle, &figures.attacked, &figures.reference] {
+        assert!(run.errors.is_empty(), "{:?}", run.errors);
+    }
+    assert!(
+        figures.attacked.boxes.len() >= 20,
+        "{:?}",
+        figures.attacked.boxes.len()
+    );
+    assert!(
+        figures.boxes_match(),
+        "the bystander's boxes changed under attack"
+    );
+    server.shutdown().await;
+}
