@@ -81,6 +81,10 @@ pub struct ServiceSettings {
     /// stay open).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
+    /// API keys of several tenants, one `TENANT KEY [sessions=N] [fps=N]` a line; reread on
+    /// SIGHUP. A session belongs to the tenant whose key created it (docs/serving.md#security).
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
     /// On SIGTERM / Ctrl-C: time between readiness going off and the listeners closing, so load
     /// balancers stop routing here first.
     #[arg(long, default_value_t = 0, env = "BEVTRACK_DRAIN_DELAY_MS")]
@@ -110,6 +114,7 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_box_position_m", &self.max_box_position_m)
             .field("max_message_bytes", &self.max_message_bytes)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
+            .field("api_keys_file", &self.api_keys_file)
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
             .finish()
@@ -136,6 +141,7 @@ impl Default for ServiceSettings {
             max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             api_key: None,
+            api_keys_file: None,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
         }

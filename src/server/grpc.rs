@@ -1,5 +1,5 @@
-//! The gRPC transport: the `bevtrack.v1.Tracker` service over [`Service`], and the Bearer
-//! API-key interceptor.
+//! The gRPC transport: the `bevtrack.v1.Tracker` service over [`Service`], and the
+//! interceptor that resolves the caller's tenant from its Bearer API key.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -12,6 +12,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
 
+use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
 use super::input::{
     InputLimits, decode_packed, parse_choice, session_candidates, validate_box,
@@ -196,6 +197,16 @@ fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> 
     received.checked_add(d.saturating_sub(DEADLINE_MARGIN))
 }
 
+/// The tenant [`Authenticate`] put on the request.
+fn caller<T>(request: &Request<T>) -> Result<Tenant, ServiceError> {
+    request.extensions().get::<Tenant>().cloned().ok_or_else(|| {
+        ServiceError::Internal(
+            "the request has no tenant: the Tracker service runs without its authentication interceptor"
+                .to_string(),
+        )
+    })
+}
+
 type ResponseStream =
     Pin<Box<dyn tokio_stream::Stream<Item = Result<proto::TrackResponse, Status>> + Send>>;
 
@@ -207,9 +218,10 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<Streaming<proto::TrackRequest>>,
     ) -> Result<Response<Self::TrackStream>, Status> {
+        let tenant = caller(&request)?;
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(4);
-        tokio::spawn(run_stream(self.svc.clone(), inbound, tx));
+        tokio::spawn(run_stream(self.svc.clone(), tenant, inbound, tx));
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
@@ -217,12 +229,13 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::CreateSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
+        let tenant = caller(&request)?;
         let start = request
             .into_inner()
             .start
             .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
         let input = start_from_proto(start, self.svc.limits())?;
-        let session = self.svc.create_session(input).await?;
+        let session = self.svc.create_session(&tenant, input).await?;
         Ok(Response::new(session_info(&session)))
     }
 
@@ -232,10 +245,11 @@ impl proto::tracker_server::Tracker for TrackerService {
     ) -> Result<Response<proto::TrackResponse>, Status> {
         let received = Instant::now();
         let deadline = grpc_deadline(request.metadata(), received);
+        let tenant = caller(&request)?;
         let req = request.into_inner();
         let svc = &self.svc;
         let (session, input) = svc
-            .session(&req.session_id)
+            .session_for(&tenant, &req.session_id)
             .and_then(|session| {
                 let frame = req
                     .frame
@@ -262,17 +276,21 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::GetSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
-        let session = self.svc.session(&request.into_inner().session_id)?;
+        let tenant = caller(&request)?;
+        let session = self
+            .svc
+            .session_for(&tenant, &request.into_inner().session_id)?;
         Ok(Response::new(session_info(&session)))
     }
 
     async fn list_sessions(
         &self,
-        _request: Request<proto::ListSessionsRequest>,
+        request: Request<proto::ListSessionsRequest>,
     ) -> Result<Response<proto::ListSessionsResponse>, Status> {
+        let tenant = caller(&request)?;
         let sessions = self
             .svc
-            .sessions()
+            .sessions_of(&tenant)
             .iter()
             .map(|s| session_info(s))
             .collect();
@@ -283,7 +301,10 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::CloseSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
-        let session = self.svc.close_session(&request.into_inner().session_id)?;
+        let tenant = caller(&request)?;
+        let session = self
+            .svc
+            .close_session(&tenant, &request.into_inner().session_id)?;
         Ok(Response::new(session_info(&session)))
     }
 }
@@ -299,6 +320,7 @@ fn draining_status() -> Status {
 /// Opens (or resumes) the stream's session from its first message.
 async fn open_stream_session(
     svc: &Service,
+    tenant: &Tenant,
     first: Result<Option<proto::TrackRequest>, Status>,
 ) -> Result<Option<(Arc<Session>, TrackReply)>, Status> {
     let start = match first? {
@@ -317,20 +339,25 @@ async fn open_stream_session(
         if svc.is_draining() {
             return Err(draining_status());
         }
-        let session = svc.session(&start.session_id)?;
+        let session = svc.session_for(tenant, &start.session_id)?;
         session.touch();
         let reply = session.last_reply().await;
         return Ok(Some((session, reply)));
     }
     let input = start_from_proto(start, svc.limits())?;
-    let session = svc.create_session(input).await?;
+    let session = svc.create_session(tenant, input).await?;
     let reply = session.last_reply().await;
     Ok(Some((session, reply)))
 }
 
 type Outbound = mpsc::Sender<Result<proto::TrackResponse, Status>>;
 
-async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackRequest>, tx: Outbound) {
+async fn run_stream(
+    svc: Arc<Service>,
+    tenant: Tenant,
+    mut inbound: Streaming<proto::TrackRequest>,
+    tx: Outbound,
+) {
     let drain = svc.drain_signal();
     let first = tokio::select! {
         _ = until_true(drain.clone()) => {
@@ -339,7 +366,7 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
         }
         m = inbound.message() => m,
     };
-    let (session, start_reply) = match open_stream_session(&svc, first).await {
+    let (session, start_reply) = match open_stream_session(&svc, &tenant, first).await {
         Ok(Some(opened)) => opened,
         Ok(None) => return,
         Err(status) => {
@@ -371,7 +398,7 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
             }))
             | Ok(None) => {
                 // End message or half-close: the client is done with the session.
-                let _ = svc.close_session(&id);
+                let _ = svc.close_session(&tenant, &id);
                 return;
             }
             Ok(Some(other)) => {
@@ -414,51 +441,33 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
     }
 }
 
-/// Checks `authorization: Bearer <key>` when an API key is configured.
+/// Resolves the caller's tenant from `authorization: Bearer <key>` and puts it on the request
+/// for the handlers; refuses a missing or unknown key when keys are configured.
 #[derive(Clone)]
-pub struct ApiKeyCheck {
-    key: Option<Arc<str>>,
+pub struct Authenticate {
+    auth: Arc<Auth>,
 }
 
-impl ApiKeyCheck {
-    pub fn new(key: Option<&str>) -> ApiKeyCheck {
-        ApiKeyCheck {
-            key: key.map(Arc::from),
-        }
-    }
-
-    /// Whether an `authorization` header value grants access.
-    pub fn allows(&self, header: Option<&str>) -> bool {
-        let Some(key) = &self.key else { return true };
-        let Some(token) = header.and_then(|h| h.strip_prefix("Bearer ")) else {
-            return false;
-        };
-        constant_time_eq(token.as_bytes(), key.as_bytes())
+impl Authenticate {
+    pub fn new(auth: Arc<Auth>) -> Authenticate {
+        Authenticate { auth }
     }
 }
 
-/// Equality whose time does not depend on where the inputs first differ.
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
-    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-impl tonic::service::Interceptor for ApiKeyCheck {
-    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+impl tonic::service::Interceptor for Authenticate {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
         let header = request
             .metadata()
             .get("authorization")
             .and_then(|v| v.to_str().ok());
-        if self.allows(header) {
-            Ok(request)
-        } else {
-            Err(ServiceError::Unauthenticated(
+        let Some(tenant) = self.auth.identify(header) else {
+            return Err(ServiceError::Unauthenticated(
                 "missing or wrong API key: send `authorization: Bearer <key>`".to_string(),
             )
-            .into())
-        }
+            .into());
+        };
+        request.extensions_mut().insert(tenant);
+        Ok(request)
     }
 }
 
@@ -487,14 +496,22 @@ mod tests {
     }
 
     #[test]
-    fn api_key_check() {
-        let open = ApiKeyCheck::new(None);
-        assert!(open.allows(None));
-        let locked = ApiKeyCheck::new(Some("s3cret"));
-        assert!(locked.allows(Some("Bearer s3cret")));
-        assert!(!locked.allows(Some("Bearer s3cret2")));
-        assert!(!locked.allows(Some("s3cret")));
-        assert!(!locked.allows(None));
+    fn the_interceptor_puts_the_callers_tenant_on_the_request() {
+        use tonic::service::Interceptor;
+        let settings = super::super::ServiceSettings {
+            api_key: Some("s3cret".into()),
+            ..Default::default()
+        };
+        let mut check = Authenticate::new(Arc::new(Auth::from_settings(&settings).unwrap()));
+        let mut request = Request::new(());
+        request
+            .metadata_mut()
+            .insert("authorization", "Bearer s3cret".parse().unwrap());
+        let request = check.call(request).unwrap();
+        assert_eq!(caller(&request).unwrap().name(), "default");
+        let refused = check.call(Request::new(())).unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::Unauthenticated);
+        assert!(caller(&Request::new(())).is_err());
     }
 
     #[test]

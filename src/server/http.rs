@@ -1,11 +1,11 @@
 //! The HTTP transport: JSON REST mirroring the unary gRPC API, health probes, model metadata
-//! and Prometheus metrics. Health, models and metrics stay open when an API key is set.
+//! and Prometheus metrics. Health, models and metrics stay open when API keys are set.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::extract::{DefaultBodyLimit, Extension, Path, Request, State};
 use axum::http::{StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -16,8 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Box3, PointCloud};
 
+use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
-use super::grpc::{ApiKeyCheck, parse_class};
+use super::grpc::parse_class;
 use super::input::{
     InputLimits, decode_packed, decode_rows, parse_choice, session_candidates, validate_box,
     validate_session_id, validate_top_k,
@@ -215,6 +216,7 @@ fn json_box(field: &str, b: JsonBox, limits: InputLimits) -> Result<Box3, Servic
 
 async fn create_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     body: Result<Json<CreateSessionBody>, JsonRejection>,
 ) -> Result<(StatusCode, Json<JsonSession>), ServiceError> {
     let body = json_body(body)?;
@@ -234,18 +236,19 @@ async fn create_session(
         aggregation: parse_choice("aggregation", body.aggregation.as_deref())?,
         scorer: parse_choice("scorer", body.scorer.as_deref())?,
     };
-    let session = svc.create_session(input).await?;
+    let session = svc.create_session(&tenant, input).await?;
     Ok((StatusCode::CREATED, Json(JsonSession::from(&*session))))
 }
 
 async fn track_frame(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
     body: Result<Json<FrameBody>, JsonRejection>,
 ) -> Result<Json<JsonTrackResponse>, ServiceError> {
     let received = Instant::now();
     let (session, input) = svc
-        .session(&id)
+        .session_for(&tenant, &id)
         .and_then(|session| {
             let b = json_body(body)?;
             let input = FrameInput {
@@ -264,16 +267,18 @@ async fn track_frame(
 
 async fn get_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<JsonSession>, ServiceError> {
-    Ok(Json(JsonSession::from(&*svc.session(&id)?)))
+    Ok(Json(JsonSession::from(&*svc.session_for(&tenant, &id)?)))
 }
 
 async fn close_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<JsonSession>, ServiceError> {
-    Ok(Json(JsonSession::from(&*svc.close_session(&id)?)))
+    Ok(Json(JsonSession::from(&*svc.close_session(&tenant, &id)?)))
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -281,9 +286,12 @@ pub struct JsonSessionList {
     pub sessions: Vec<JsonSession>,
 }
 
-async fn list_sessions(State(svc): State<Arc<Service>>) -> Json<JsonSessionList> {
+async fn list_sessions(
+    State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
+) -> Json<JsonSessionList> {
     let sessions = svc
-        .sessions()
+        .sessions_of(&tenant)
         .iter()
         .map(|s| JsonSession::from(&**s))
         .collect();
@@ -327,32 +335,31 @@ async fn not_found_route(request: Request) -> ServiceError {
     ))
 }
 
-async fn require_api_key(
-    State(check): State<ApiKeyCheck>,
-    request: Request,
-    next: Next,
-) -> Response {
+/// Resolves the caller's tenant (the handlers' `Extension<Tenant>`), or answers 401.
+async fn authenticate(State(auth): State<Arc<Auth>>, mut request: Request, next: Next) -> Response {
     let header = request
         .headers()
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
-    if check.allows(header) {
-        next.run(request).await
-    } else {
-        ServiceError::Unauthenticated(
+    match auth.identify(header) {
+        Some(tenant) => {
+            request.extensions_mut().insert(tenant);
+            next.run(request).await
+        }
+        None => ServiceError::Unauthenticated(
             "missing or wrong API key: send `Authorization: Bearer <key>`".to_string(),
         )
-        .into_response()
+        .into_response(),
     }
 }
 
 pub fn router(svc: Arc<Service>) -> Router {
-    let check = ApiKeyCheck::new(svc.settings.api_key.as_deref());
+    let auth = svc.auth.clone();
     let data_plane = Router::new()
         .route("/v1/sessions", post(create_session).get(list_sessions))
         .route("/v1/sessions/{id}", get(get_session).delete(close_session))
         .route("/v1/sessions/{id}/frames", post(track_frame))
-        .route_layer(middleware::from_fn_with_state(check, require_api_key));
+        .route_layer(middleware::from_fn_with_state(auth, authenticate));
     let open = Router::new()
         .route("/livez", get(live))
         .route("/v2/health/live", get(live))

@@ -6,12 +6,14 @@
 //! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
 //! - [`backend`]: what frames are stepped with; [`pool`]: the learned backend, whose workers own
 //!   the ONNX Runtime sessions.
+//! - [`auth`]: who is calling (API keys → tenants).
 //! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
 //! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
 //!
 //! [`run`] takes listeners that are already bound, so tests can bind port 0 and read the port
 //! back (mini-redis's pattern).
 
+pub mod auth;
 pub mod backend;
 pub mod batcher;
 pub mod config;
@@ -102,6 +104,24 @@ async fn reap_idle_sessions(svc: Arc<service::Service>) {
     }
 }
 
+/// Once at start: a listener others can reach, without a key, lets anyone use every session.
+fn warn_if_unprotected(auth: &auth::Auth, addrs: [std::net::SocketAddr; 2]) {
+    if !auth.ring().is_open() {
+        return;
+    }
+    let exposed: Vec<String> = addrs
+        .iter()
+        .filter(|a| !a.ip().is_loopback())
+        .map(|a| a.to_string())
+        .collect();
+    if !exposed.is_empty() {
+        tracing::warn!(
+            addresses = %exposed.join(", "),
+            "serving a non-loopback address without an API key: anyone who reaches it can read, feed and close every session; set --api-key or --api-keys-file"
+        );
+    }
+}
+
 /// Serves `backend` on the two listeners until `shutdown` resolves, then drains: readiness
 /// off (HTTP 503, grpc.health NOT_SERVING), no new sessions or frames, open streams end with
 /// UNAVAILABLE once their in-flight frame is answered, listeners close after
@@ -128,7 +148,10 @@ pub async fn run_with_backend(
         health_reporter,
     )?);
     svc.set_health(ServingStatus::NotServing).await;
-    tracing::info!(%grpc_addr, %http_addr, settings = ?settings, model = ?svc.model, "serving");
+    let tenants = svc.auth.ring().tenants();
+    tracing::info!(%grpc_addr, %http_addr, tenants, settings = ?settings, model = ?svc.model, "serving");
+    warn_if_unprotected(&svc.auth, [grpc_addr, http_addr]);
+    let key_reloads = auth::reload_on_sighup(svc.auth.clone())?;
 
     let warm_up = {
         let svc = svc.clone();
@@ -152,19 +175,18 @@ pub async fn run_with_backend(
     let tracker = proto::tracker_server::TrackerServer::new(grpc::TrackerService::new(svc.clone()))
         .max_decoding_message_size(settings.max_message_bytes)
         .max_encoding_message_size(settings.max_message_bytes);
-    let tracker =
-        InterceptedService::new(tracker, grpc::ApiKeyCheck::new(settings.api_key.as_deref()));
+    let tracker = InterceptedService::new(tracker, grpc::Authenticate::new(svc.auth.clone()));
 
     let (stop_tx, stop_rx) = watch::channel(false);
-    let grpc_server = tonic::transport::Server::builder()
+    let grpc_routes = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
-        .add_service(tracker)
-        .serve_with_incoming_shutdown(
-            TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
-            until_true(stop_rx.clone()),
-        );
+        .add_service(tracker);
+    let grpc_server = grpc_routes.serve_with_incoming_shutdown(
+        TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
+        until_true(stop_rx.clone()),
+    );
     let http_server = axum::serve(http_listener, http::router(svc.clone()))
         .with_graceful_shutdown(until_true(stop_rx));
     let mut grpc_task = tokio::spawn(grpc_server);
@@ -195,6 +217,9 @@ pub async fn run_with_backend(
     }
     reaper.abort();
     warm_up.abort();
+    if let Some(task) = key_reloads {
+        task.abort();
+    }
     let remaining = grace_end.saturating_duration_since(Instant::now());
     let stopped = {
         let svc = svc.clone();

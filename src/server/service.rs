@@ -13,6 +13,7 @@ use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind};
 
+use super::auth::{Auth, Tenant};
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
@@ -56,6 +57,7 @@ pub struct Service {
     pub settings: ServiceSettings,
     pub model: ModelInfo,
     pub metrics: Arc<Metrics>,
+    pub auth: Arc<Auth>,
     backend: Arc<dyn TrackerBackend>,
     engine: Engine,
     registry: Registry,
@@ -82,6 +84,7 @@ impl Service {
         backend: Arc<dyn TrackerBackend>,
         health: HealthReporter,
     ) -> Result<Service, ServiceError> {
+        let auth = Arc::new(Auth::from_settings(&settings)?);
         let model = backend.model_info();
         let metrics = Arc::new(Metrics::new(&model.backend, &model.version));
         let engine = Engine::start(
@@ -100,6 +103,7 @@ impl Service {
             settings,
             model,
             metrics,
+            auth,
             backend,
             engine,
             ready: AtomicBool::new(false),
@@ -159,7 +163,7 @@ impl Service {
                 aggregation: None,
                 scorer: None,
             };
-            sessions.push(self.build_session(input).await?);
+            sessions.push(self.build_session(Tenant::internal(), input).await?);
         }
         let frames = sessions.iter().map(|s| {
             let moved = s.summary().last_box.offset(0.4, 0.0, 0.0, 0.0);
@@ -231,7 +235,11 @@ impl Service {
         Ok(())
     }
 
-    async fn build_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
+    async fn build_session(
+        &self,
+        owner: Tenant,
+        input: StartInput,
+    ) -> Result<Arc<Session>, ServiceError> {
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
         let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
         let overridden = input.search.is_some()
@@ -270,6 +278,7 @@ impl Service {
         };
         Ok(Arc::new(Session::new(
             id,
+            owner,
             input.class,
             seed,
             input.top_k,
@@ -278,7 +287,11 @@ impl Service {
         )))
     }
 
-    pub async fn create_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
+    pub async fn create_session(
+        &self,
+        tenant: &Tenant,
+        input: StartInput,
+    ) -> Result<Arc<Session>, ServiceError> {
         self.admit_new_session()?;
         if let Some(id) = &input.session_id
             && self.registry.contains(id)
@@ -291,7 +304,7 @@ impl Service {
             self.metrics.sessions_rejected.inc();
             return Err(capacity_error(self.registry.max_sessions()));
         }
-        let session = self.build_session(input).await?;
+        let session = self.build_session(tenant.clone(), input).await?;
         if let Err(e) = self.registry.insert(session.clone()) {
             if matches!(e, ServiceError::Overloaded { .. }) {
                 self.metrics.sessions_rejected.inc();
@@ -304,16 +317,27 @@ impl Service {
         Ok(session)
     }
 
-    pub fn session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
-        self.registry.get(id)
+    /// Session `id` as `tenant` may see it: another tenant's session is as absent as a missing
+    /// one (the same NOT_FOUND), so ids do not leak across tenants. Every lookup on a caller's
+    /// behalf goes through here.
+    pub fn session_for(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
+        let session = self.registry.get(id)?;
+        if session.owner != *tenant {
+            return Err(not_found(id));
+        }
+        Ok(session)
     }
 
-    pub fn sessions(&self) -> Vec<Arc<Session>> {
-        self.registry.list()
+    /// The sessions of `tenant`, sorted by id.
+    pub fn sessions_of(&self, tenant: &Tenant) -> Vec<Arc<Session>> {
+        let mut sessions = self.registry.list();
+        sessions.retain(|s| s.owner == *tenant);
+        sessions
     }
 
-    pub fn close_session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
-        let session = self.registry.remove(id)?;
+    pub fn close_session(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
+        let session = self.session_for(tenant, id)?;
+        self.registry.remove_exact(&session)?;
         self.metrics.sessions_closed.inc();
         self.metrics.sessions_active.dec();
         tracing::debug!(session = %id, "session closed");

@@ -16,6 +16,7 @@ use tokio::sync::{OwnedMutexGuard, oneshot};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 
+use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
 use super::error::ServiceError;
 
@@ -64,6 +65,8 @@ pub struct Summary {
 
 pub struct Session {
     pub id: Arc<str>,
+    /// Who created it: only this tenant can see, feed or close it.
+    pub owner: Tenant,
     pub class: Option<ObjectClass>,
     pub seed: u64,
     pub top_k: u32,
@@ -81,6 +84,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Session {
     pub fn new(
         id: Arc<str>,
+        owner: Tenant,
         class: Option<ObjectClass>,
         seed: u64,
         top_k: u32,
@@ -96,6 +100,7 @@ impl Session {
         };
         Session {
             id,
+            owner,
             class,
             seed,
             top_k,
@@ -275,6 +280,19 @@ impl Registry {
         Ok(session)
     }
 
+    /// Removes exactly `session`: not another one created under its id since it was looked up.
+    pub fn remove_exact(&self, session: &Arc<Session>) -> Result<(), ServiceError> {
+        let mut map = lock(&self.sessions);
+        match map.get(&session.id) {
+            Some(s) if Arc::ptr_eq(s, session) => {
+                map.remove(&session.id);
+                session.mark_closed();
+                Ok(())
+            }
+            _ => Err(not_found(&session.id)),
+        }
+    }
+
     /// Sessions sorted by id.
     pub fn list(&self) -> Vec<Arc<Session>> {
         let mut all: Vec<_> = lock(&self.sessions).values().cloned().collect();
@@ -346,7 +364,19 @@ mod tests {
     }
 
     fn session(id: &str) -> Arc<Session> {
-        Arc::new(Session::new(id.into(), None, 1, 0, Box::new(()), reply(id)))
+        owned(id, Tenant::anonymous())
+    }
+
+    fn owned(id: &str, owner: Tenant) -> Arc<Session> {
+        Arc::new(Session::new(
+            id.into(),
+            owner,
+            None,
+            1,
+            0,
+            Box::new(()),
+            reply(id),
+        ))
     }
 
     #[test]
@@ -368,6 +398,23 @@ mod tests {
         r.insert(session("c")).unwrap();
         let ids: Vec<_> = r.list().iter().map(|s| s.id.to_string()).collect();
         assert_eq!(ids, ["b", "c"]);
+    }
+
+    #[test]
+    fn remove_exact_leaves_a_newer_session_of_the_id_alone() {
+        let r = Registry::new(8);
+        let internal = Tenant::internal();
+        r.insert(owned("a1", Tenant::anonymous())).unwrap();
+        let old = r.get("a1").unwrap();
+        r.remove("a1").unwrap();
+        r.insert(owned("a1", internal)).unwrap();
+        assert!(matches!(
+            r.remove_exact(&old),
+            Err(ServiceError::NotFound(_))
+        ));
+        let new = r.get("a1").unwrap();
+        r.remove_exact(&new).unwrap();
+        assert!(new.is_closed() && !r.contains("a1"));
     }
 
     #[tokio::test]
