@@ -85,6 +85,18 @@ pub struct ServiceSettings {
     /// SIGHUP. A session belongs to the tenant whose key created it (docs/serving.md#security).
     #[arg(long, value_name = "FILE", env = "BEVTRACK_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
+    /// Sessions one tenant may hold (default: a quarter of --max-sessions when several tenants
+    /// are configured, else all of them).
+    #[arg(long, value_name = "N", env = "BEVTRACK_MAX_SESSIONS_PER_TENANT")]
+    pub max_sessions_per_tenant: Option<usize>,
+    /// Frames per second one tenant may send over all its sessions (0: unlimited).
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 0,
+        env = "BEVTRACK_MAX_FRAMES_PER_SECOND_PER_TENANT"
+    )]
+    pub max_frames_per_second_per_tenant: u32,
     /// On SIGTERM / Ctrl-C: time between readiness going off and the listeners closing, so load
     /// balancers stop routing here first.
     #[arg(long, default_value_t = 0, env = "BEVTRACK_DRAIN_DELAY_MS")]
@@ -115,6 +127,11 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_message_bytes", &self.max_message_bytes)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
             .field("api_keys_file", &self.api_keys_file)
+            .field("max_sessions_per_tenant", &self.max_sessions_per_tenant)
+            .field(
+                "max_frames_per_second_per_tenant",
+                &self.max_frames_per_second_per_tenant,
+            )
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
             .finish()
@@ -142,6 +159,8 @@ impl Default for ServiceSettings {
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             api_key: None,
             api_keys_file: None,
+            max_sessions_per_tenant: None,
+            max_frames_per_second_per_tenant: 0,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
         }
@@ -220,6 +239,12 @@ impl ServiceSettings {
         if self.api_key.as_deref() == Some("") {
             return Err(crate::Error::InvalidArgument(
                 "--api-key / BEVTRACK_API_KEY is set but empty".into(),
+            ));
+        }
+        if self.max_sessions_per_tenant == Some(0) {
+            return Err(crate::Error::InvalidArgument(
+                "--max-sessions-per-tenant must be positive (leave it unset for the default)"
+                    .into(),
             ));
         }
         Ok(())

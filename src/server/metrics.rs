@@ -198,6 +198,9 @@ pub struct Metrics {
     pub sessions_evicted_drain: Counter,
     /// New sessions refused because the server holds `max_sessions`.
     pub sessions_rejected: Counter,
+    /// Refusals by a tenant's quota (docs/serving.md#quotas).
+    pub quota_rejected_sessions: Counter,
+    pub quota_rejected_frames: Counter,
     build_info: Vec<(&'static str, String)>,
 }
 
@@ -220,6 +223,8 @@ impl Metrics {
             sessions_evicted_idle: Counter::default(),
             sessions_evicted_drain: Counter::default(),
             sessions_rejected: Counter::default(),
+            quota_rejected_sessions: Counter::default(),
+            quota_rejected_frames: Counter::default(),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -345,6 +350,12 @@ impl Metrics {
             "New sessions refused at max_sessions.",
             self.sessions_rejected.get(),
         );
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_quota_rejected_total Requests refused by their tenant's quota.\n# TYPE bevtrack_quota_rejected_total counter\nbevtrack_quota_rejected_total{{quota=\"sessions\"}} {}\nbevtrack_quota_rejected_total{{quota=\"frames_per_second\"}} {}",
+            self.quota_rejected_sessions.get(),
+            self.quota_rejected_frames.get()
+        );
         let labels = self
             .build_info
             .iter()
@@ -388,7 +399,10 @@ mod tests {
     fn render_has_every_family_once() {
         let m = Metrics::new("baseline", "v\"1");
         m.frame(Outcome::Overloaded).inc();
+        m.quota_rejected_frames.add(2);
         let text = m.render();
+        assert!(text.contains("bevtrack_quota_rejected_total{quota=\"frames_per_second\"} 2\n"));
+        assert!(text.contains("bevtrack_quota_rejected_total{quota=\"sessions\"} 0\n"));
         assert!(text.contains("bevtrack_frames_total{outcome=\"overloaded\"} 1"));
         assert!(text.contains("model_version=\"v\\\"1\""));
         let types = text.lines().filter(|l| l.starts_with("# TYPE")).count();

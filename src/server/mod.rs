@@ -6,7 +6,7 @@
 //! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
 //! - [`backend`]: what frames are stepped with; [`pool`]: the learned backend, whose workers own
 //!   the ONNX Runtime sessions.
-//! - [`auth`]: who is calling (API keys → tenants).
+//! - [`auth`]: who is calling (API keys → tenants); [`quota`]: how much a tenant may use.
 //! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
 //! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
 //!
@@ -24,6 +24,7 @@ pub mod input;
 pub mod metrics;
 pub mod pool;
 pub mod proto;
+pub mod quota;
 pub mod service;
 pub mod session;
 pub mod synthetic;

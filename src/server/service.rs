@@ -20,6 +20,7 @@ use super::config::ServiceSettings;
 use super::error::ServiceError;
 use super::input::InputLimits;
 use super::metrics::{Metrics, Outcome};
+use super::quota::Quotas;
 use super::session::{Job, Registry, Session, Timing, TrackReply, capacity_error, not_found};
 
 /// The gRPC service name, also reported through grpc.health.v1.
@@ -58,6 +59,7 @@ pub struct Service {
     pub model: ModelInfo,
     pub metrics: Arc<Metrics>,
     pub auth: Arc<Auth>,
+    quotas: Quotas,
     backend: Arc<dyn TrackerBackend>,
     engine: Engine,
     registry: Registry,
@@ -87,6 +89,7 @@ impl Service {
         let auth = Arc::new(Auth::from_settings(&settings)?);
         let model = backend.model_info();
         let metrics = Arc::new(Metrics::new(&model.backend, &model.version));
+        let quotas = Quotas::new(&settings, auth.clone(), metrics.clone());
         let engine = Engine::start(
             backend.as_ref(),
             EngineConfig {
@@ -104,6 +107,7 @@ impl Service {
             model,
             metrics,
             auth,
+            quotas,
             backend,
             engine,
             ready: AtomicBool::new(false),
@@ -304,8 +308,15 @@ impl Service {
             self.metrics.sessions_rejected.inc();
             return Err(capacity_error(self.registry.max_sessions()));
         }
+        let quota = self.quotas.session_limit(tenant);
+        if self.registry.count_owned(tenant) >= quota.0 {
+            return Err(self.quotas.sessions_refused(tenant, quota));
+        }
         let session = self.build_session(tenant.clone(), input).await?;
-        if let Err(e) = self.registry.insert(session.clone()) {
+        let inserted = self.registry.insert_within(session.clone(), quota.0, || {
+            self.quotas.sessions_refused(tenant, quota)
+        });
+        if let Err(e) = inserted {
             if matches!(e, ServiceError::Overloaded { .. }) {
                 self.metrics.sessions_rejected.inc();
             }
@@ -390,6 +401,7 @@ impl Service {
                 "the server is draining; resume the session on another server".to_string(),
             ));
         }
+        self.quotas.admit_frame(&session.owner, Instant::now())?;
         let own_deadline = received + self.settings.frame_timeout();
         let deadline = deadline.map_or(own_deadline, |d| d.min(own_deadline));
         let slot = tokio::time::timeout_at(deadline.into(), session.lock_slot())

@@ -254,6 +254,18 @@ impl Registry {
     }
 
     pub fn insert(&self, session: Arc<Session>) -> Result<(), ServiceError> {
+        self.insert_within(session, usize::MAX, || capacity_error(usize::MAX))
+    }
+
+    /// [`Registry::insert`], also refusing with `owner_full()` when the session's owner holds
+    /// `owner_limit` sessions already: counted under the same lock as the capacity, so
+    /// concurrent creates cannot overshoot.
+    pub fn insert_within(
+        &self,
+        session: Arc<Session>,
+        owner_limit: usize,
+        owner_full: impl FnOnce() -> ServiceError,
+    ) -> Result<(), ServiceError> {
         let mut map = lock(&self.sessions);
         if map.contains_key(&session.id) {
             return Err(already_exists(&session.id));
@@ -261,8 +273,21 @@ impl Registry {
         if map.len() >= self.max_sessions {
             return Err(capacity_error(self.max_sessions));
         }
+        if owner_limit < self.max_sessions
+            && map.values().filter(|s| s.owner == session.owner).count() >= owner_limit
+        {
+            return Err(owner_full());
+        }
         map.insert(session.id.clone(), session);
         Ok(())
+    }
+
+    /// How many sessions `owner` holds.
+    pub fn count_owned(&self, owner: &Tenant) -> usize {
+        lock(&self.sessions)
+            .values()
+            .filter(|s| s.owner == *owner)
+            .count()
     }
 
     pub fn get(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
@@ -401,10 +426,23 @@ mod tests {
     }
 
     #[test]
-    fn remove_exact_leaves_a_newer_session_of_the_id_alone() {
+    fn an_owner_limit_counts_only_that_owners_sessions() {
         let r = Registry::new(8);
+        let full = || ServiceError::InvalidArgument("owner full".into());
         let internal = Tenant::internal();
-        r.insert(owned("a1", Tenant::anonymous())).unwrap();
+        r.insert_within(owned("a1", Tenant::anonymous()), 2, full)
+            .unwrap();
+        r.insert_within(owned("a2", Tenant::anonymous()), 2, full)
+            .unwrap();
+        assert_eq!(
+            r.insert_within(owned("a3", Tenant::anonymous()), 2, full),
+            Err(full())
+        );
+        r.insert_within(owned("i1", internal.clone()), 2, full)
+            .unwrap();
+        assert_eq!(r.count_owned(&Tenant::anonymous()), 2);
+        assert_eq!(r.count_owned(&internal), 1);
+        // remove_exact leaves a newer session of the same id alone.
         let old = r.get("a1").unwrap();
         r.remove("a1").unwrap();
         r.insert(owned("a1", internal)).unwrap();
