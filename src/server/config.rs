@@ -97,6 +97,12 @@ pub struct ServiceSettings {
         env = "BEVTRACK_MAX_FRAMES_PER_SECOND_PER_TENANT"
     )]
     pub max_frames_per_second_per_tenant: u32,
+    /// PEM certificate chain: both listeners serve TLS (needs --tls-key).
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
     /// On SIGTERM / Ctrl-C: time between readiness going off and the listeners closing, so load
     /// balancers stop routing here first.
     #[arg(long, default_value_t = 0, env = "BEVTRACK_DRAIN_DELAY_MS")]
@@ -132,6 +138,8 @@ impl std::fmt::Debug for ServiceSettings {
                 "max_frames_per_second_per_tenant",
                 &self.max_frames_per_second_per_tenant,
             )
+            .field("tls_cert", &self.tls_cert)
+            .field("tls_key", &self.tls_key)
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
             .finish()
@@ -161,6 +169,8 @@ impl Default for ServiceSettings {
             api_keys_file: None,
             max_sessions_per_tenant: None,
             max_frames_per_second_per_tenant: 0,
+            tls_cert: None,
+            tls_key: None,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
         }
@@ -246,6 +256,19 @@ impl ServiceSettings {
                 "--max-sessions-per-tenant must be positive (leave it unset for the default)"
                     .into(),
             ));
+        }
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(_), None) => {
+                return Err(crate::Error::InvalidArgument(
+                    "--tls-cert is set but --tls-key is not: give both PEM files, or neither to serve plaintext".into(),
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(crate::Error::InvalidArgument(
+                    "--tls-key is set but --tls-cert is not: give both PEM files, or neither to serve plaintext".into(),
+                ));
+            }
+            _ => {}
         }
         Ok(())
     }

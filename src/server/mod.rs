@@ -6,7 +6,8 @@
 //! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
 //! - [`backend`]: what frames are stepped with; [`pool`]: the learned backend, whose workers own
 //!   the ONNX Runtime sessions.
-//! - [`auth`]: who is calling (API keys → tenants); [`quota`]: how much a tenant may use.
+//! - [`auth`]: who is calling (API keys → tenants); [`quota`]: how much a tenant may use;
+//!   [`tls`]: TLS on both listeners.
 //! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
 //! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
 //!
@@ -28,6 +29,7 @@ pub mod quota;
 pub mod service;
 pub mod session;
 pub mod synthetic;
+pub mod tls;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -67,6 +69,10 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     config.settings.validate()?;
+    // run_with_backend reads these files again; reading them first fails a bad one before
+    // the models load.
+    tls::TlsConfig::from_settings(&config.settings)?;
+    auth::Auth::from_settings(&config.settings)?;
     let options = config.settings.tracker_options();
     let tracker = config.app.tracker.clone();
     let dir = config.settings.models_dir();
@@ -136,6 +142,7 @@ pub async fn run_with_backend(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     settings.validate()?;
+    let tls = tls::TlsConfig::from_settings(&settings)?;
     let grpc_addr = grpc_listener
         .local_addr()
         .map_err(|e| crate::Error::Server(e.to_string()))?;
@@ -150,7 +157,7 @@ pub async fn run_with_backend(
     )?);
     svc.set_health(ServingStatus::NotServing).await;
     let tenants = svc.auth.ring().tenants();
-    tracing::info!(%grpc_addr, %http_addr, tenants, settings = ?settings, model = ?svc.model, "serving");
+    tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), tenants, settings = ?settings, model = ?svc.model, "serving");
     warn_if_unprotected(&svc.auth, [grpc_addr, http_addr]);
     let key_reloads = auth::reload_on_sighup(svc.auth.clone())?;
 
@@ -184,14 +191,30 @@ pub async fn run_with_backend(
         .add_service(reflection)
         .add_service(reflection_v1alpha)
         .add_service(tracker);
-    let grpc_server = grpc_routes.serve_with_incoming_shutdown(
-        TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
-        until_true(stop_rx.clone()),
-    );
-    let http_server = axum::serve(http_listener, http::router(svc.clone()))
-        .with_graceful_shutdown(until_true(stop_rx));
-    let mut grpc_task = tokio::spawn(grpc_server);
-    let mut http_task = tokio::spawn(async move { http_server.await });
+    let grpc_stop = until_true(stop_rx.clone());
+    let mut grpc_task = match &tls {
+        None => tokio::spawn(grpc_routes.serve_with_incoming_shutdown(
+            TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
+            grpc_stop,
+        )),
+        Some(tls) => tokio::spawn(grpc_routes.serve_with_incoming_shutdown(
+            tls.grpc_listener(grpc_listener).into_incoming(),
+            grpc_stop,
+        )),
+    };
+    let app = http::router(svc.clone());
+    let http_stop = until_true(stop_rx);
+    let mut http_task = match &tls {
+        None => {
+            let server = axum::serve(http_listener, app).with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+        Some(tls) => {
+            let server = axum::serve(tls.http_listener(http_listener), app)
+                .with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+    };
 
     let failure = tokio::select! {
         _ = shutdown => None,
