@@ -13,3 +13,4 @@ mod grpc;
 mod http;
 mod learned;
 mod lifecycle;
+mod security;
