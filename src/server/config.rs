@@ -77,8 +77,8 @@ pub struct ServiceSettings {
     /// Largest gRPC message and HTTP body accepted.
     #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES, env = "BEVTRACK_MAX_MESSAGE_BYTES")]
     pub max_message_bytes: usize,
-    /// When set, data-plane calls need `authorization: Bearer <key>` (health and metrics
-    /// stay open).
+    /// The key of tenant `default`: data-plane calls need `authorization: Bearer <key>` once a
+    /// key is configured (health and metrics stay open).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
     /// API keys of several tenants, one `TENANT KEY [sessions=N] [fps=N]` a line; reread on
