@@ -90,10 +90,32 @@ pub struct ServiceSettings {
     /// wait (up to their deadline) rather than allocate.
     #[arg(long, default_value_t = DEFAULT_MAX_CONCURRENT_DECODES, env = "BEVTRACK_MAX_CONCURRENT_DECODES")]
     pub max_concurrent_decodes: usize,
-    /// When set, data-plane calls need `authorization: Bearer <key>` (health and metrics
-    /// stay open).
+    /// The key of tenant `default`: data-plane calls need `authorization: Bearer <key>` once a
+    /// key is configured (health and metrics stay open).
     #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
+    /// API keys of several tenants, one `TENANT KEY [sessions=N] [fps=N]` a line; reread on
+    /// SIGHUP. A session belongs to the tenant whose key created it (docs/serving.md#security).
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// Sessions one tenant may hold (default: a quarter of --max-sessions when several tenants
+    /// are configured, else all of them).
+    #[arg(long, value_name = "N", env = "BEVTRACK_MAX_SESSIONS_PER_TENANT")]
+    pub max_sessions_per_tenant: Option<usize>,
+    /// Frames per second one tenant may send over all its sessions (0: unlimited).
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 0,
+        env = "BEVTRACK_MAX_FRAMES_PER_SECOND_PER_TENANT"
+    )]
+    pub max_frames_per_second_per_tenant: u32,
+    /// PEM certificate chain: both listeners serve TLS (needs --tls-key).
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
+    #[arg(long, value_name = "FILE", env = "BEVTRACK_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
     /// On SIGTERM / Ctrl-C: time between readiness going off and the listeners closing, so load
     /// balancers stop routing here first.
     #[arg(long, default_value_t = 0, env = "BEVTRACK_DRAIN_DELAY_MS")]
@@ -124,6 +146,14 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_message_bytes", &self.max_message_bytes)
             .field("max_concurrent_decodes", &self.max_concurrent_decodes)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
+            .field("api_keys_file", &self.api_keys_file)
+            .field("max_sessions_per_tenant", &self.max_sessions_per_tenant)
+            .field(
+                "max_frames_per_second_per_tenant",
+                &self.max_frames_per_second_per_tenant,
+            )
+            .field("tls_cert", &self.tls_cert)
+            .field("tls_key", &self.tls_key)
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
             .finish()
@@ -151,6 +181,11 @@ impl Default for ServiceSettings {
             max_message_bytes: None,
             max_concurrent_decodes: DEFAULT_MAX_CONCURRENT_DECODES,
             api_key: None,
+            api_keys_file: None,
+            max_sessions_per_tenant: None,
+            max_frames_per_second_per_tenant: 0,
+            tls_cert: None,
+            tls_key: None,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
         }
@@ -256,6 +291,25 @@ impl ServiceSettings {
             return Err(crate::Error::InvalidArgument(
                 "--api-key / BEVTRACK_API_KEY is set but empty".into(),
             ));
+        }
+        if self.max_sessions_per_tenant == Some(0) {
+            return Err(crate::Error::InvalidArgument(
+                "--max-sessions-per-tenant must be positive (leave it unset for the default)"
+                    .into(),
+            ));
+        }
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(_), None) => {
+                return Err(crate::Error::InvalidArgument(
+                    "--tls-cert is set but --tls-key is not: give both PEM files, or neither to serve plaintext".into(),
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(crate::Error::InvalidArgument(
+                    "--tls-key is set but --tls-cert is not: give both PEM files, or neither to serve plaintext".into(),
+                ));
+            }
+            _ => {}
         }
         Ok(())
     }

@@ -1,11 +1,11 @@
 //! The HTTP transport: JSON REST mirroring the unary gRPC API, health probes, model metadata
-//! and Prometheus metrics. Health, models and metrics stay open when an API key is set.
+//! and Prometheus metrics. Health, models and metrics stay open when API keys are set.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use axum::body::{Body, Bytes};
-use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::extract::{DefaultBodyLimit, Extension, Path, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -14,8 +14,8 @@ use axum::{Json, Router};
 use http_body_util::{BodyExt, LengthLimitError, Limited};
 use serde::{Deserialize, Serialize};
 
+use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
-use super::grpc::ApiKeyCheck;
 use super::input::InputLimits;
 use super::json_body::{JsonBox, parse_create_body, parse_frame_body};
 use super::service::Service;
@@ -163,18 +163,20 @@ async fn decode_body<T: Send + 'static>(
 
 async fn create_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<(StatusCode, Json<JsonSession>), ServiceError> {
     let deadline = svc.frame_deadline(Instant::now(), None);
     let _permit = svc.admit_decode(deadline).await?;
     let input = decode_body(&svc, &headers, body, parse_create_body).await?;
-    let session = svc.create_session(input).await?;
+    let session = svc.create_session(&tenant, input).await?;
     Ok((StatusCode::CREATED, Json(JsonSession::from(&*session))))
 }
 
 async fn track_frame(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
     headers: HeaderMap,
     body: Body,
@@ -182,7 +184,7 @@ async fn track_frame(
     let received = Instant::now();
     let deadline = svc.frame_deadline(received, None);
     let admitted = async {
-        let session = svc.session(&id)?;
+        let session = svc.session_for(&tenant, &id)?;
         let (ticket, permit) = svc.admit_frame(session, received, deadline).await?;
         let input = decode_body(&svc, &headers, body, parse_frame_body).await?;
         drop(permit);
@@ -197,16 +199,18 @@ async fn track_frame(
 
 async fn get_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<JsonSession>, ServiceError> {
-    Ok(Json(JsonSession::from(&*svc.session(&id)?)))
+    Ok(Json(JsonSession::from(&*svc.session_for(&tenant, &id)?)))
 }
 
 async fn close_session(
     State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
     Path(id): Path<String>,
 ) -> Result<Json<JsonSession>, ServiceError> {
-    Ok(Json(JsonSession::from(&*svc.close_session(&id)?)))
+    Ok(Json(JsonSession::from(&*svc.close_session(&tenant, &id)?)))
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -214,9 +218,12 @@ pub struct JsonSessionList {
     pub sessions: Vec<JsonSession>,
 }
 
-async fn list_sessions(State(svc): State<Arc<Service>>) -> Json<JsonSessionList> {
+async fn list_sessions(
+    State(svc): State<Arc<Service>>,
+    Extension(tenant): Extension<Tenant>,
+) -> Json<JsonSessionList> {
     let sessions = svc
-        .sessions()
+        .sessions_of(&tenant)
         .iter()
         .map(|s| JsonSession::from(&**s))
         .collect();
@@ -260,32 +267,31 @@ async fn not_found_route(request: Request) -> ServiceError {
     ))
 }
 
-async fn require_api_key(
-    State(check): State<ApiKeyCheck>,
-    request: Request,
-    next: Next,
-) -> Response {
+/// Resolves the caller's tenant (the handlers' `Extension<Tenant>`), or answers 401.
+async fn authenticate(State(auth): State<Arc<Auth>>, mut request: Request, next: Next) -> Response {
     let header = request
         .headers()
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
-    if check.allows(header) {
-        next.run(request).await
-    } else {
-        ServiceError::Unauthenticated(
+    match auth.identify(header) {
+        Some(tenant) => {
+            request.extensions_mut().insert(tenant);
+            next.run(request).await
+        }
+        None => ServiceError::Unauthenticated(
             "missing or wrong API key: send `Authorization: Bearer <key>`".to_string(),
         )
-        .into_response()
+        .into_response(),
     }
 }
 
 pub fn router(svc: Arc<Service>) -> Router {
-    let check = ApiKeyCheck::new(svc.settings.api_key.as_deref());
+    let auth = svc.auth.clone();
     let data_plane = Router::new()
         .route("/v1/sessions", post(create_session).get(list_sessions))
         .route("/v1/sessions/{id}", get(get_session).delete(close_session))
         .route("/v1/sessions/{id}/frames", post(track_frame))
-        .route_layer(middleware::from_fn_with_state(check, require_api_key));
+        .route_layer(middleware::from_fn_with_state(auth, authenticate));
     let open = Router::new()
         .route("/livez", get(live))
         .route("/v2/health/live", get(live))

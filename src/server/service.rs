@@ -13,12 +13,14 @@ use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 use crate::tracker::{Aggregation, ScorerKind, SearchKind};
 
+use super::auth::{Auth, Tenant};
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
 use super::error::ServiceError;
 use super::input::{InputLimits, MAX_SESSION_CANDIDATES, validate_session_id};
 use super::metrics::{Metrics, Outcome};
+use super::quota::Quotas;
 use super::session::{
     Job, PendingFrame, Registry, Session, Timing, TrackReply, capacity_error, not_found,
 };
@@ -88,6 +90,8 @@ pub struct Service {
     pub settings: ServiceSettings,
     pub model: ModelInfo,
     pub metrics: Arc<Metrics>,
+    pub auth: Arc<Auth>,
+    quotas: Quotas,
     backend: Arc<dyn TrackerBackend>,
     engine: Engine,
     registry: Registry,
@@ -116,8 +120,10 @@ impl Service {
         backend: Arc<dyn TrackerBackend>,
         health: HealthReporter,
     ) -> Result<Service, ServiceError> {
+        let auth = Arc::new(Auth::from_settings(&settings)?);
         let model = backend.model_info();
         let metrics = Arc::new(Metrics::new(&model.backend, &model.version));
+        let quotas = Quotas::new(&settings, auth.clone(), metrics.clone());
         let engine = Engine::start(
             backend.as_ref(),
             EngineConfig {
@@ -136,6 +142,8 @@ impl Service {
             settings,
             model,
             metrics,
+            auth,
+            quotas,
             backend,
             engine,
             ready: AtomicBool::new(false),
@@ -195,7 +203,7 @@ impl Service {
                 aggregation: None,
                 scorer: None,
             };
-            sessions.push(self.build_session(input).await?);
+            sessions.push(self.build_session(Tenant::internal(), input).await?);
         }
         let frames = sessions.iter().map(|s| {
             let moved = s.summary().last_box.offset(0.4, 0.0, 0.0, 0.0);
@@ -297,6 +305,7 @@ impl Service {
         received: Instant,
         deadline: Instant,
     ) -> Result<(FrameTicket, DecodePermit), ServiceError> {
+        self.quotas.admit_frame(&session.owner, Instant::now())?;
         let pending = session
             .reserve_frame(MAX_PENDING_FRAMES_PER_SESSION)
             .ok_or_else(|| {
@@ -335,7 +344,11 @@ impl Service {
         Ok(())
     }
 
-    async fn build_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
+    async fn build_session(
+        &self,
+        owner: Tenant,
+        input: StartInput,
+    ) -> Result<Arc<Session>, ServiceError> {
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
         let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
         let overridden = input.search.is_some()
@@ -377,6 +390,7 @@ impl Service {
         };
         Ok(Arc::new(Session::new(
             id,
+            owner,
             input.class,
             seed,
             input.top_k,
@@ -385,7 +399,11 @@ impl Service {
         )))
     }
 
-    pub async fn create_session(&self, input: StartInput) -> Result<Arc<Session>, ServiceError> {
+    pub async fn create_session(
+        &self,
+        tenant: &Tenant,
+        input: StartInput,
+    ) -> Result<Arc<Session>, ServiceError> {
         self.admit_new_session()?;
         if let Some(id) = &input.session_id
             && self.registry.contains(id)
@@ -398,8 +416,15 @@ impl Service {
             self.metrics.sessions_rejected.inc();
             return Err(capacity_error(self.registry.max_sessions()));
         }
-        let session = self.build_session(input).await?;
-        if let Err(e) = self.registry.insert(session.clone()) {
+        let quota = self.quotas.session_limit(tenant);
+        if self.registry.count_owned(tenant) >= quota.0 {
+            return Err(self.quotas.sessions_refused(tenant, quota));
+        }
+        let session = self.build_session(tenant.clone(), input).await?;
+        let inserted = self.registry.insert_within(session.clone(), quota.0, || {
+            self.quotas.sessions_refused(tenant, quota)
+        });
+        if let Err(e) = inserted {
             if matches!(e, ServiceError::Overloaded { .. }) {
                 self.metrics.sessions_rejected.inc();
             }
@@ -411,18 +436,28 @@ impl Service {
         Ok(session)
     }
 
-    pub fn session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
+    /// Session `id` as `tenant` may see it: another tenant's session is as absent as a missing
+    /// one (the same NOT_FOUND), so ids do not leak across tenants. Every lookup on a caller's
+    /// behalf goes through here.
+    pub fn session_for(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
         validate_session_id(id)?;
-        self.registry.get(id)
+        let session = self.registry.get(id)?;
+        if session.owner != *tenant {
+            return Err(not_found(id));
+        }
+        Ok(session)
     }
 
-    pub fn sessions(&self) -> Vec<Arc<Session>> {
-        self.registry.list()
+    /// The sessions of `tenant`, sorted by id.
+    pub fn sessions_of(&self, tenant: &Tenant) -> Vec<Arc<Session>> {
+        let mut sessions = self.registry.list();
+        sessions.retain(|s| s.owner == *tenant);
+        sessions
     }
 
-    pub fn close_session(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
-        validate_session_id(id)?;
-        let session = self.registry.remove(id)?;
+    pub fn close_session(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
+        let session = self.session_for(tenant, id)?;
+        self.registry.remove_exact(&session)?;
         self.metrics.sessions_closed.inc();
         self.metrics.sessions_active.dec();
         tracing::debug!(session = %id, "session closed");
@@ -458,8 +493,9 @@ impl Service {
                 }
             }
             Err(e) => {
+                // A failed session's id may already name a new session: remove only this one.
                 if matches!(e, ServiceError::SessionFailed(_))
-                    && self.registry.remove_exact(&ticket.session)
+                    && self.registry.remove_exact(&ticket.session).is_ok()
                 {
                     self.retired_failed(1);
                 }

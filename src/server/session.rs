@@ -16,6 +16,7 @@ use tokio::sync::{OwnedMutexGuard, oneshot};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 
+use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
 use super::error::ServiceError;
 
@@ -64,6 +65,8 @@ pub struct Summary {
 
 pub struct Session {
     pub id: Arc<str>,
+    /// Who created it: only this tenant can see, feed or close it.
+    pub owner: Tenant,
     pub class: Option<ObjectClass>,
     pub seed: u64,
     pub top_k: u32,
@@ -94,6 +97,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Session {
     pub fn new(
         id: Arc<str>,
+        owner: Tenant,
         class: Option<ObjectClass>,
         seed: u64,
         top_k: u32,
@@ -109,6 +113,7 @@ impl Session {
         };
         Session {
             id,
+            owner,
             class,
             seed,
             top_k,
@@ -289,6 +294,18 @@ impl Registry {
     }
 
     pub fn insert(&self, session: Arc<Session>) -> Result<(), ServiceError> {
+        self.insert_within(session, usize::MAX, || capacity_error(usize::MAX))
+    }
+
+    /// [`Registry::insert`], also refusing with `owner_full()` when the session's owner holds
+    /// `owner_limit` sessions already: counted under the same lock as the capacity, so
+    /// concurrent creates cannot overshoot.
+    pub fn insert_within(
+        &self,
+        session: Arc<Session>,
+        owner_limit: usize,
+        owner_full: impl FnOnce() -> ServiceError,
+    ) -> Result<(), ServiceError> {
         let mut map = lock(&self.sessions);
         if map.contains_key(&session.id) {
             return Err(already_exists(&session.id));
@@ -296,8 +313,21 @@ impl Registry {
         if map.len() >= self.max_sessions {
             return Err(capacity_error(self.max_sessions));
         }
+        if owner_limit < self.max_sessions
+            && map.values().filter(|s| s.owner == session.owner).count() >= owner_limit
+        {
+            return Err(owner_full());
+        }
         map.insert(session.id.clone(), session);
         Ok(())
+    }
+
+    /// How many sessions `owner` holds.
+    pub fn count_owned(&self, owner: &Tenant) -> usize {
+        lock(&self.sessions)
+            .values()
+            .filter(|s| s.owner == *owner)
+            .count()
     }
 
     pub fn get(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
@@ -313,6 +343,19 @@ impl Registry {
             .ok_or_else(|| not_found(id))?;
         session.mark_closed();
         Ok(session)
+    }
+
+    /// Removes exactly `session`: not another one created under its id since it was looked up.
+    pub fn remove_exact(&self, session: &Arc<Session>) -> Result<(), ServiceError> {
+        let mut map = lock(&self.sessions);
+        match map.get(&session.id) {
+            Some(s) if Arc::ptr_eq(s, session) => {
+                map.remove(&session.id);
+                session.mark_closed();
+                Ok(())
+            }
+            _ => Err(not_found(&session.id)),
+        }
     }
 
     /// Sessions sorted by id.
@@ -336,20 +379,6 @@ impl Registry {
             .filter_map(|id| map.remove(id))
             .inspect(|s| s.mark_closed())
             .collect()
-    }
-
-    /// Removes `session` if it is still the one registered under its id (a failed session's
-    /// id may already have been reused).
-    pub fn remove_exact(&self, session: &Arc<Session>) -> bool {
-        let mut map = lock(&self.sessions);
-        let same = map
-            .get(&session.id)
-            .is_some_and(|held| Arc::ptr_eq(held, session));
-        if same {
-            map.remove(&session.id);
-            session.mark_closed();
-        }
-        same
     }
 
     /// Removes the sessions whose step panicked (their clients may never send again).
@@ -411,7 +440,19 @@ mod tests {
     }
 
     fn session(id: &str) -> Arc<Session> {
-        Arc::new(Session::new(id.into(), None, 1, 0, Box::new(()), reply(id)))
+        owned(id, Tenant::anonymous())
+    }
+
+    fn owned(id: &str, owner: Tenant) -> Arc<Session> {
+        Arc::new(Session::new(
+            id.into(),
+            owner,
+            None,
+            1,
+            0,
+            Box::new(()),
+            reply(id),
+        ))
     }
 
     #[test]
@@ -433,6 +474,36 @@ mod tests {
         r.insert(session("c")).unwrap();
         let ids: Vec<_> = r.list().iter().map(|s| s.id.to_string()).collect();
         assert_eq!(ids, ["b", "c"]);
+    }
+
+    #[test]
+    fn an_owner_limit_counts_only_that_owners_sessions() {
+        let r = Registry::new(8);
+        let full = || ServiceError::InvalidArgument("owner full".into());
+        let internal = Tenant::internal();
+        r.insert_within(owned("a1", Tenant::anonymous()), 2, full)
+            .unwrap();
+        r.insert_within(owned("a2", Tenant::anonymous()), 2, full)
+            .unwrap();
+        assert_eq!(
+            r.insert_within(owned("a3", Tenant::anonymous()), 2, full),
+            Err(full())
+        );
+        r.insert_within(owned("i1", internal.clone()), 2, full)
+            .unwrap();
+        assert_eq!(r.count_owned(&Tenant::anonymous()), 2);
+        assert_eq!(r.count_owned(&internal), 1);
+        // remove_exact leaves a newer session of the same id alone.
+        let old = r.get("a1").unwrap();
+        r.remove("a1").unwrap();
+        r.insert(owned("a1", internal)).unwrap();
+        assert!(matches!(
+            r.remove_exact(&old),
+            Err(ServiceError::NotFound(_))
+        ));
+        let new = r.get("a1").unwrap();
+        r.remove_exact(&new).unwrap();
+        assert!(new.is_closed() && !r.contains("a1"));
     }
 
     #[tokio::test]

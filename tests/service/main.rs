@@ -14,3 +14,4 @@ mod hardening;
 mod http;
 mod learned;
 mod lifecycle;
+mod security;
