@@ -178,10 +178,11 @@ async fn overload_is_refused_with_retry_after_and_recovers() {
     );
     for status in &refused {
         assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+        // Refused at admission, or (when a frame is answered in between) by the full queue.
+        let m = status.message();
         assert!(
-            status.message().contains("2 frames in flight"),
-            "{}",
-            status.message()
+            m.contains("2 frames in flight") || m.contains("queue is full"),
+            "{m}"
         );
         assert_eq!(status.metadata().get("retry-after").unwrap(), "1");
     }
