@@ -184,8 +184,15 @@ impl Target {
     }
 }
 
-/// Runs every case in turn; a case that cannot even be sent is an error.
-pub async fn run_suite(target: &Target, scale: Scale) -> Result<Vec<CaseReport>> {
+/// Runs every case in turn as `target`'s tenant; a case that cannot even be sent is an error.
+/// With `other`, a second tenant whose session `other_session` is live, the suite also tries
+/// that tenant's session and checks it can still open sessions once the attacker is at its
+/// quota.
+pub async fn run_suite(
+    target: &Target,
+    other: Option<(&Target, &str)>,
+    scale: Scale,
+) -> Result<Vec<CaseReport>> {
     let mut reports = Vec::new();
     macro_rules! case {
         ($name:expr, $expected:expr, $run:expr) => {{
@@ -262,11 +269,25 @@ pub async fn run_suite(target: &Target, scale: Scale) -> Result<Vec<CaseReport>>
         &[OK],
         hanging(target, scale.hanging)
     );
+    if let Some((_, session)) = other {
+        case!(
+            "another tenant's session by its id",
+            &["NOT_FOUND"],
+            foreign_session(target, session)
+        );
+    }
     case!(
         "sessions created and abandoned",
         &[OK, EXHAUSTED],
         abandoned(target, scale.abandoned_sessions)
     );
+    if let Some((other, _)) = other {
+        case!(
+            "another tenant opens a session after that",
+            &[OK],
+            other_tenant_creates(other)
+        );
+    }
     Ok(reports)
 }
 
@@ -706,6 +727,36 @@ async fn hanging(t: &Target, n: usize) -> Result<BTreeMap<String, u64>> {
     Ok(count(closed))
 }
 
+async fn foreign_session(t: &Target, id: &str) -> Result<BTreeMap<String, u64>> {
+    let get = t.fleet.request(
+        proto::GetSessionRequest {
+            session_id: id.to_string(),
+        },
+        None,
+    )?;
+    let mut resume = start(id, car_box());
+    resume.resume = true;
+    let (_tx, mut rx) = open_stream(t, vec![start_message(resume)]).await?;
+    let resumed = match rx.message().await {
+        Ok(_) => Ok(()),
+        Err(s) => Err(code_of(&s)),
+    };
+    let answers = vec![
+        grpc(t.client().get_session(get).await),
+        t.frame(id, frame(1_000_000, &small_cloud(10)), None).await,
+        resumed,
+        t.close(id).await,
+    ];
+    Ok(count(answers))
+}
+
+async fn other_tenant_creates(t: &Target) -> Result<BTreeMap<String, u64>> {
+    let id = "attack-other-tenant";
+    let created = t.create(start(id, car_box())).await;
+    let _ = t.close(id).await;
+    Ok(count([created]))
+}
+
 async fn abandoned(t: &Target, n: usize) -> Result<BTreeMap<String, u64>> {
     let mut answers = Vec::with_capacity(n);
     for i in 0..n {
@@ -846,15 +897,18 @@ impl AttackFigures {
 }
 
 /// The bystander alone for `idle_frames`, then beside the whole suite, then again alone as
-/// the reference for its boxes.
+/// the reference for its boxes. The bystander is `bystander`'s tenant; when that differs from
+/// the attacker's, the suite also tries the bystander's session.
 pub async fn measure(
-    t: &Target,
+    attacker: &Target,
+    bystander_target: &Target,
     scale: Scale,
     period: Duration,
     idle_frames: usize,
 ) -> Result<AttackFigures> {
+    let b = bystander_target;
     let idle = bystander(
-        t.clone(),
+        b.clone(),
         "bystander-idle".into(),
         idle_frames,
         period,
@@ -862,24 +916,26 @@ pub async fn measure(
     )
     .await?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let live = "bystander-attacked";
     let attacked = tokio::spawn(bystander(
-        t.clone(),
-        "bystander-attacked".into(),
+        b.clone(),
+        live.into(),
         usize::MAX,
         period,
         Some(stop_rx),
     ));
     // The bystander's session exists before the suite fills the session slots.
     tokio::time::sleep(period * 4).await;
-    let cases = run_suite(t, scale).await;
+    let other = (b.api_key != attacker.api_key).then_some((b, live));
+    let cases = run_suite(attacker, other, scale).await;
     stop_tx.send_replace(true);
     let attacked = attacked
         .await
         .map_err(|e| Error::Server(format!("the bystander task failed: {e}")))??;
     let cases = cases?;
-    clean_up(t).await?;
+    clean_up(attacker).await?;
     let reference = bystander(
-        t.clone(),
+        b.clone(),
         "bystander-reference".into(),
         attacked.boxes.len(),
         period,

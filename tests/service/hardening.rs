@@ -275,15 +275,22 @@ async fn ids_and_candidate_counts_are_bounded() {
     server.shutdown().await;
 }
 
-/// The whole adversarial suite beside a bystander, on the server's default (learned) tracker
-/// when the models are there: every answer is one its case allows, and the bystander's frames
-/// keep flowing with the boxes a quiet server gives.
+/// The whole adversarial suite beside a bystander of another tenant, on the server's default
+/// (learned) tracker when the models are there: every answer is one its case allows, and the
+/// bystander's frames keep flowing with the boxes a quiet server gives.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_adversarial_suite_gets_its_answers_and_spares_the_bystander() {
     use bevtrack::fleet::attack::{Scale, Target, measure};
     let _cores = alone().await;
+    let keys = tempfile::tempdir().unwrap();
+    let keys_file = keys.path().join("keys");
+    std::fs::write(
+        &keys_file,
+        "attacker attacker-key-0123456789\nbystander bystander-key-0123456789\n",
+    )
+    .unwrap();
     let models = crate::learned_support::models_dir("the adversarial suite on the learned tracker");
-    let settings = match &models {
+    let base = match &models {
         Some(dir) => ServiceSettings {
             workers: Some(2),
             models: Some(dir.clone()),
@@ -291,24 +298,59 @@ async fn the_adversarial_suite_gets_its_answers_and_spares_the_bystander() {
         },
         None => test_settings(),
     };
+    let settings = ServiceSettings {
+        api_keys_file: Some(keys_file),
+        ..base
+    };
     let server = TestServer::start(settings).await;
     server.wait_ready().await;
-    let url = format!("http://{}", server.grpc);
-    let fleet = bevtrack::fleet::Fleet::connect(&[url], None, Duration::from_secs(30))
-        .await
-        .unwrap();
-    let target = Target {
-        fleet,
-        http: server.http,
-        api_key: None,
-        learned: models.is_some(),
+    let target = |key: &str| {
+        let url = format!("http://{}", server.grpc);
+        let key = key.to_string();
+        let http = server.http;
+        let learned = models.is_some();
+        async move {
+            let fleet =
+                bevtrack::fleet::Fleet::connect(&[url], Some(key.clone()), Duration::from_secs(30))
+                    .await
+                    .unwrap();
+            Target {
+                fleet,
+                http,
+                api_key: Some(key),
+                learned,
+            }
+        }
     };
-    let figures = measure(&target, Scale::FULL, Duration::from_millis(50), 20)
-        .await
-        .unwrap();
+    let attacker = target("attacker-key-0123456789").await;
+    let bystander = target("bystander-key-0123456789").await;
+    let figures = measure(
+        &attacker,
+        &bystander,
+        Scale::FULL,
+        Duration::from_millis(50),
+        20,
+    )
+    .await
+    .unwrap();
+    let names: Vec<&str> = figures.cases.iter().map(|c| c.name).collect();
+    assert!(
+        names.contains(&"another tenant's session by its id"),
+        "{names:?}"
+    );
     for case in &figures.cases {
         assert!(case.passed(), "{case:?}");
     }
+    let abandoned = figures
+        .cases
+        .iter()
+        .find(|c| c.name == "sessions created and abandoned")
+        .unwrap();
+    assert_eq!(
+        abandoned.seen.get("OK"),
+        Some(&256),
+        "the tenant quota: {abandoned:?}"
+    );
     for run in [&figures.idle, &figures.attacked, &figures.reference] {
         assert!(run.errors.is_empty(), "{:?}", run.errors);
     }
