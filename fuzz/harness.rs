@@ -63,34 +63,32 @@ fn backend() -> &'static BaselineBackend {
     })
 }
 
-/// A client's mistake is INVALID_ARGUMENT with a message, never a server error.
+/// A client's mistake is a client error (4xx: INVALID_ARGUMENT, or 413 for too much) with a
+/// message, never a server error.
 fn assert_client_error(what: &str, e: &ServiceError) {
     assert!(
-        matches!(e, ServiceError::InvalidArgument(m) if !m.is_empty()),
-        "{what}: bad client input must be INVALID_ARGUMENT with a message, got {e:?}"
+        e.http_status().is_client_error() && !e.to_string().is_empty(),
+        "{what}: bad client input must be a client error with a message, got {e:?}"
     );
 }
 
 fn assert_points(what: &str, cloud: &PointCloud, announced: Option<&proto::PointCloud>) {
     let announced = announced.map_or(0, |p| p.num_points as usize);
     assert_eq!(cloud.len(), announced, "{what}: decoded point count");
-    assert!(
-        cloud.len() <= LIMITS.max_points,
-        "{what}: over the point limit"
-    );
-    assert!(
-        cloud.points.iter().flatten().all(|v| v.is_finite()),
-        "{what}: a decoded point is not finite"
-    );
+    assert_points_within_limits(what, cloud);
 }
 
 fn start_session(input: StartInput) -> Option<SessionState> {
-    let options = input
-        .tracker_options(SERVER_OPTIONS)
-        .map(|o| TrackerOptions {
+    let options = match input.tracker_options(SERVER_OPTIONS) {
+        Ok(options) => options.map(|o| TrackerOptions {
             candidates: o.candidates.min(MAX_CANDIDATES),
             ..o
-        });
+        }),
+        Err(e) => {
+            assert_client_error("start options", &e);
+            return None;
+        }
+    };
     let start = SessionStart {
         init_box: input.init_box,
         points: input.points,
@@ -145,28 +143,38 @@ pub fn track_request(data: &[u8]) {
                 let Some(state) = session.as_mut() else {
                     continue;
                 };
-                let mut batch = [BatchItem {
+                let mut item = BatchItem {
                     session_id: "fuzz",
                     state,
                     frame: &input.points,
                     oracle: input.oracle.as_ref(),
-                }];
-                let results = worker.step_batch(&mut batch);
-                assert_eq!(results.len(), 1, "one result per batch item");
-                for result in results {
-                    match result {
-                        Ok(step) => {
-                            assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
-                            assert!(step.score.is_finite(), "non-finite score {}", step.score);
-                            assert!(!step.candidates.is_empty(), "a step without candidates");
-                        }
-                        Err(e) => assert_client_error("step", &e),
+                };
+                // `step` itself, not `step_batch`, whose panic guard would turn a panic into an
+                // error answer.
+                match worker.step(&mut item) {
+                    Ok(step) => {
+                        assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+                        assert!(step.score.is_finite(), "non-finite score {}", step.score);
+                        assert!(!step.candidates.is_empty(), "a step without candidates");
                     }
+                    Err(e) => assert_client_error("step", &e),
                 }
             }
             Some(track_request::Kind::End(_)) | None => {}
         }
     }
+}
+
+fn assert_points_within_limits(what: &str, cloud: &PointCloud) {
+    assert!(!cloud.is_empty(), "{what}: an empty cloud passed");
+    assert!(
+        cloud.len() <= LIMITS.max_points,
+        "{what}: over the point limit"
+    );
+    assert!(
+        cloud.points.iter().flatten().all(|v| v.is_finite()),
+        "{what}: a decoded point is not finite"
+    );
 }
 
 fn fuzz_path(name: &str) -> PathBuf {

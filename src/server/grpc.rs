@@ -1,5 +1,5 @@
-//! The gRPC transport: the `bevtrack.v1.Tracker` service over [`Service`], and the Bearer
-//! API-key interceptor.
+//! The gRPC transport: the `bevtrack.v1.Tracker` service over [`Service`], and the
+//! interceptor that resolves the caller's tenant from its Bearer API key.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -12,13 +12,14 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
 
+use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
 use super::input::{
     InputLimits, decode_packed, parse_choice, session_candidates, validate_box,
     validate_session_id, validate_top_k,
 };
 use super::proto::{self, track_request};
-use super::service::{FrameInput, Service, StartInput};
+use super::service::{FrameInput, FrameTicket, Service, StartInput};
 use super::session::{Session, TrackReply};
 use super::until_true;
 
@@ -117,6 +118,20 @@ pub fn frame_from_proto(
     })
 }
 
+/// Admits a frame of `session` (see [`Service::admit_frame`]) and decodes it under the permit.
+async fn admit_and_decode(
+    svc: &Service,
+    session: Arc<Session>,
+    frame: proto::Frame,
+    top_k: Option<u32>,
+    received: Instant,
+    deadline: Instant,
+) -> Result<(FrameTicket, FrameInput), ServiceError> {
+    let (ticket, _permit) = svc.admit_frame(session, received, deadline).await?;
+    let input = frame_from_proto(frame, top_k, svc.limits())?;
+    Ok((ticket, input))
+}
+
 fn duration_us(d: Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
@@ -198,6 +213,16 @@ fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> 
     received.checked_add(d.saturating_sub(DEADLINE_MARGIN))
 }
 
+/// The tenant [`Authenticate`] put on the request.
+fn caller<T>(request: &Request<T>) -> Result<Tenant, ServiceError> {
+    request.extensions().get::<Tenant>().cloned().ok_or_else(|| {
+        ServiceError::Internal(
+            "the request has no tenant: the Tracker service runs without its authentication interceptor"
+                .to_string(),
+        )
+    })
+}
+
 type ResponseStream =
     Pin<Box<dyn tokio_stream::Stream<Item = Result<proto::TrackResponse, Status>> + Send>>;
 
@@ -209,9 +234,10 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<Streaming<proto::TrackRequest>>,
     ) -> Result<Response<Self::TrackStream>, Status> {
+        let tenant = caller(&request)?;
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(4);
-        tokio::spawn(run_stream(self.svc.clone(), inbound, tx));
+        tokio::spawn(run_stream(self.svc.clone(), tenant, inbound, tx));
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
@@ -219,12 +245,17 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::CreateSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
+        let svc = &self.svc;
+        let tenant = caller(&request)?;
+        let received = Instant::now();
+        let deadline = svc.frame_deadline(received, grpc_deadline(request.metadata(), received));
         let start = request
             .into_inner()
             .start
             .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
-        let input = start_from_proto(start, self.svc.limits())?;
-        let session = self.svc.create_session(input).await?;
+        let _permit = svc.admit_decode(deadline).await?;
+        let input = start_from_proto(start, svc.limits())?;
+        let session = svc.create_session(&tenant, input).await?;
         Ok(Response::new(session_info(&session)))
     }
 
@@ -233,20 +264,23 @@ impl proto::tracker_server::Tracker for TrackerService {
         request: Request<proto::TrackFrameRequest>,
     ) -> Result<Response<proto::TrackResponse>, Status> {
         let received = Instant::now();
-        let deadline = grpc_deadline(request.metadata(), received);
-        let req = request.into_inner();
+        let client_deadline = grpc_deadline(request.metadata(), received);
+        let tenant = caller(&request)?;
         let svc = &self.svc;
-        let (session, input) = svc
-            .session(&req.session_id)
-            .and_then(|session| {
-                let frame = req
-                    .frame
-                    .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
-                Ok((session, frame_from_proto(frame, req.top_k, svc.limits())?))
-            })
+        let deadline = svc.frame_deadline(received, client_deadline);
+        let req = request.into_inner();
+        let admitted = async {
+            let session = svc.session_for(&tenant, &req.session_id)?;
+            let frame = req
+                .frame
+                .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
+            admit_and_decode(svc, session, frame, req.top_k, received, deadline).await
+        };
+        let (ticket, input) = admitted
+            .await
             .inspect_err(|e| svc.metrics.frame_rejected(e))?;
-        let track = svc.track(&session, input, received, deadline);
-        let reply = match deadline {
+        let track = svc.track(ticket, input, deadline);
+        let reply = match client_deadline {
             None => track.await?,
             Some(d) => tokio::time::timeout_at(d.into(), track)
                 .await
@@ -264,17 +298,21 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::GetSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
-        let session = self.svc.session(&request.into_inner().session_id)?;
+        let tenant = caller(&request)?;
+        let session = self
+            .svc
+            .session_for(&tenant, &request.into_inner().session_id)?;
         Ok(Response::new(session_info(&session)))
     }
 
     async fn list_sessions(
         &self,
-        _request: Request<proto::ListSessionsRequest>,
+        request: Request<proto::ListSessionsRequest>,
     ) -> Result<Response<proto::ListSessionsResponse>, Status> {
+        let tenant = caller(&request)?;
         let sessions = self
             .svc
-            .sessions()
+            .sessions_of(&tenant)
             .iter()
             .map(|s| session_info(s))
             .collect();
@@ -285,7 +323,10 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<proto::CloseSessionRequest>,
     ) -> Result<Response<proto::SessionInfo>, Status> {
-        let session = self.svc.close_session(&request.into_inner().session_id)?;
+        let tenant = caller(&request)?;
+        let session = self
+            .svc
+            .close_session(&tenant, &request.into_inner().session_id)?;
         Ok(Response::new(session_info(&session)))
     }
 }
@@ -301,6 +342,7 @@ fn draining_status() -> Status {
 /// Opens (or resumes) the stream's session from its first message.
 async fn open_stream_session(
     svc: &Service,
+    tenant: &Tenant,
     first: Result<Option<proto::TrackRequest>, Status>,
 ) -> Result<Option<(Arc<Session>, TrackReply)>, Status> {
     let start = match first? {
@@ -319,20 +361,27 @@ async fn open_stream_session(
         if svc.is_draining() {
             return Err(draining_status());
         }
-        let session = svc.session(&start.session_id)?;
+        let session = svc.session_for(tenant, &start.session_id)?;
         session.touch();
         let reply = session.last_reply().await;
         return Ok(Some((session, reply)));
     }
+    let deadline = svc.frame_deadline(Instant::now(), None);
+    let _permit = svc.admit_decode(deadline).await?;
     let input = start_from_proto(start, svc.limits())?;
-    let session = svc.create_session(input).await?;
+    let session = svc.create_session(tenant, input).await?;
     let reply = session.last_reply().await;
     Ok(Some((session, reply)))
 }
 
 type Outbound = mpsc::Sender<Result<proto::TrackResponse, Status>>;
 
-async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackRequest>, tx: Outbound) {
+async fn run_stream(
+    svc: Arc<Service>,
+    tenant: Tenant,
+    mut inbound: Streaming<proto::TrackRequest>,
+    tx: Outbound,
+) {
     let drain = svc.drain_signal();
     let first = tokio::select! {
         _ = until_true(drain.clone()) => {
@@ -341,7 +390,7 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
         }
         m = inbound.message() => m,
     };
-    let (session, start_reply) = match open_stream_session(&svc, first).await {
+    let (session, start_reply) = match open_stream_session(&svc, &tenant, first).await {
         Ok(Some(opened)) => opened,
         Ok(None) => return,
         Err(status) => {
@@ -373,7 +422,7 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
             }))
             | Ok(None) => {
                 // End message or half-close: the client is done with the session.
-                let _ = svc.close_session(&id);
+                let _ = svc.close_session(&tenant, &id);
                 return;
             }
             Ok(Some(other)) => {
@@ -390,6 +439,12 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
                 }
                 continue;
             }
+            Err(status) if status.code() == tonic::Code::InvalidArgument => {
+                // A message that did not parse (src/server/codec.rs) ends the stream with
+                // that status; the session stays, to be resumed.
+                let _ = tx.send(Err(status)).await;
+                return;
+            }
             Err(status) => {
                 // The client went away; the session stays until it is resumed or idles out.
                 tracing::debug!(session = %id, %status, "track stream broke");
@@ -397,8 +452,10 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
             }
         };
         let seq = frame.seq;
-        let tracked = match frame_from_proto(frame, None, svc.limits()) {
-            Ok(input) => svc.track(&session, input, received, None).await,
+        let deadline = svc.frame_deadline(received, None);
+        let admitted = admit_and_decode(&svc, session.clone(), frame, None, received, deadline);
+        let tracked = match admitted.await {
+            Ok((ticket, input)) => svc.track(ticket, input, deadline).await,
             Err(e) => {
                 svc.metrics.frame_rejected(&e);
                 Err(e)
@@ -416,51 +473,33 @@ async fn run_stream(svc: Arc<Service>, mut inbound: Streaming<proto::TrackReques
     }
 }
 
-/// Checks `authorization: Bearer <key>` when an API key is configured.
+/// Resolves the caller's tenant from `authorization: Bearer <key>` and puts it on the request
+/// for the handlers; refuses a missing or unknown key when keys are configured.
 #[derive(Clone)]
-pub struct ApiKeyCheck {
-    key: Option<Arc<str>>,
+pub struct Authenticate {
+    auth: Arc<Auth>,
 }
 
-impl ApiKeyCheck {
-    pub fn new(key: Option<&str>) -> ApiKeyCheck {
-        ApiKeyCheck {
-            key: key.map(Arc::from),
-        }
-    }
-
-    /// Whether an `authorization` header value grants access.
-    pub fn allows(&self, header: Option<&str>) -> bool {
-        let Some(key) = &self.key else { return true };
-        let Some(token) = header.and_then(|h| h.strip_prefix("Bearer ")) else {
-            return false;
-        };
-        constant_time_eq(token.as_bytes(), key.as_bytes())
+impl Authenticate {
+    pub fn new(auth: Arc<Auth>) -> Authenticate {
+        Authenticate { auth }
     }
 }
 
-/// Equality whose time does not depend on where the inputs first differ.
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
-    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-impl tonic::service::Interceptor for ApiKeyCheck {
-    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+impl tonic::service::Interceptor for Authenticate {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
         let header = request
             .metadata()
             .get("authorization")
             .and_then(|v| v.to_str().ok());
-        if self.allows(header) {
-            Ok(request)
-        } else {
-            Err(ServiceError::Unauthenticated(
+        let Some(tenant) = self.auth.identify(header) else {
+            return Err(ServiceError::Unauthenticated(
                 "missing or wrong API key: send `authorization: Bearer <key>`".to_string(),
             )
-            .into())
-        }
+            .into());
+        };
+        request.extensions_mut().insert(tenant);
+        Ok(request)
     }
 }
 
@@ -489,14 +528,22 @@ mod tests {
     }
 
     #[test]
-    fn api_key_check() {
-        let open = ApiKeyCheck::new(None);
-        assert!(open.allows(None));
-        let locked = ApiKeyCheck::new(Some("s3cret"));
-        assert!(locked.allows(Some("Bearer s3cret")));
-        assert!(!locked.allows(Some("Bearer s3cret2")));
-        assert!(!locked.allows(Some("s3cret")));
-        assert!(!locked.allows(None));
+    fn the_interceptor_puts_the_callers_tenant_on_the_request() {
+        use tonic::service::Interceptor;
+        let settings = super::super::ServiceSettings {
+            api_key: Some("s3cret".into()),
+            ..Default::default()
+        };
+        let mut check = Authenticate::new(Arc::new(Auth::from_settings(&settings).unwrap()));
+        let mut request = Request::new(());
+        request
+            .metadata_mut()
+            .insert("authorization", "Bearer s3cret".parse().unwrap());
+        let request = check.call(request).unwrap();
+        assert_eq!(caller(&request).unwrap().name(), "default");
+        let refused = check.call(Request::new(())).unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::Unauthenticated);
+        assert!(caller(&Request::new(())).is_err());
     }
 
     #[test]

@@ -155,13 +155,15 @@ impl Outcome {
     pub fn of_error(e: &super::error::ServiceError) -> Outcome {
         use super::error::ServiceError as E;
         match e {
-            E::InvalidArgument(_) => Outcome::Invalid,
+            E::InvalidArgument(_) | E::PayloadTooLarge(_) => Outcome::Invalid,
             E::NotFound(_) => Outcome::NotFound,
             E::FailedPrecondition(_) | E::AlreadyExists(_) => Outcome::OutOfOrder,
             E::Overloaded { .. } => Outcome::Overloaded,
             E::DeadlineExceeded(_) => Outcome::Deadline,
             E::Unavailable(_) => Outcome::Unavailable,
-            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) => Outcome::Error,
+            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) | E::SessionFailed(_) => {
+                Outcome::Error
+            }
         }
     }
 }
@@ -198,6 +200,13 @@ pub struct Metrics {
     pub sessions_evicted_drain: Counter,
     /// New sessions refused because the server holds `max_sessions`.
     pub sessions_rejected: Counter,
+    /// Sessions closed because their tracker step panicked.
+    pub sessions_evicted_failed: Counter,
+    /// Waiting for a decode permit before a body or message is decoded.
+    pub decode_wait_seconds: Histogram,
+    /// Refusals by a tenant's quota (docs/serving.md#quotas).
+    pub quota_rejected_sessions: Counter,
+    pub quota_rejected_frames: Counter,
     build_info: Vec<(&'static str, String)>,
 }
 
@@ -220,6 +229,10 @@ impl Metrics {
             sessions_evicted_idle: Counter::default(),
             sessions_evicted_drain: Counter::default(),
             sessions_rejected: Counter::default(),
+            sessions_evicted_failed: Counter::default(),
+            decode_wait_seconds: Histogram::new(&LATENCY_BUCKETS),
+            quota_rejected_sessions: Counter::default(),
+            quota_rejected_frames: Counter::default(),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -275,6 +288,11 @@ impl Metrics {
             &mut out,
             "bevtrack_decode_duration_seconds",
             "Decoding and validating a frame's points.",
+        );
+        self.decode_wait_seconds.render(
+            &mut out,
+            "bevtrack_decode_wait_seconds",
+            "Time a request waited for a decode permit before its points were read.",
         );
         self.queue_seconds.render(
             &mut out,
@@ -335,15 +353,22 @@ impl Metrics {
         );
         let _ = writeln!(
             out,
-            "# HELP bevtrack_sessions_evicted_total Sessions removed by the server.\n# TYPE bevtrack_sessions_evicted_total counter\nbevtrack_sessions_evicted_total{{reason=\"idle\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"drain\"}} {}",
+            "# HELP bevtrack_sessions_evicted_total Sessions removed by the server.\n# TYPE bevtrack_sessions_evicted_total counter\nbevtrack_sessions_evicted_total{{reason=\"idle\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"drain\"}} {}\nbevtrack_sessions_evicted_total{{reason=\"failed\"}} {}",
             self.sessions_evicted_idle.get(),
-            self.sessions_evicted_drain.get()
+            self.sessions_evicted_drain.get(),
+            self.sessions_evicted_failed.get()
         );
         counter(
             &mut out,
             "bevtrack_sessions_rejected_total",
             "New sessions refused at max_sessions.",
             self.sessions_rejected.get(),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_quota_rejected_total Requests refused by their tenant's quota.\n# TYPE bevtrack_quota_rejected_total counter\nbevtrack_quota_rejected_total{{quota=\"sessions\"}} {}\nbevtrack_quota_rejected_total{{quota=\"frames_per_second\"}} {}",
+            self.quota_rejected_sessions.get(),
+            self.quota_rejected_frames.get()
         );
         let labels = self
             .build_info
@@ -388,7 +413,10 @@ mod tests {
     fn render_has_every_family_once() {
         let m = Metrics::new("baseline", "v\"1");
         m.frame(Outcome::Overloaded).inc();
+        m.quota_rejected_frames.add(2);
         let text = m.render();
+        assert!(text.contains("bevtrack_quota_rejected_total{quota=\"frames_per_second\"} 2\n"));
+        assert!(text.contains("bevtrack_quota_rejected_total{quota=\"sessions\"} 0\n"));
         assert!(text.contains("bevtrack_frames_total{outcome=\"overloaded\"} 1"));
         assert!(text.contains("model_version=\"v\\\"1\""));
         let types = text.lines().filter(|l| l.starts_with("# TYPE")).count();

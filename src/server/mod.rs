@@ -6,25 +6,32 @@
 //! - [`session`]: sessions and their registry; [`batcher`]: queue, dynamic batcher, workers.
 //! - [`backend`]: what frames are stepped with; [`pool`]: the learned backend, whose workers own
 //!   the ONNX Runtime sessions.
+//! - [`auth`]: who is calling (API keys → tenants); [`quota`]: how much a tenant may use;
+//!   [`tls`]: TLS on both listeners.
 //! - [`error`]: one error enum mapped to gRPC statuses and HTTP responses.
 //! - [`metrics`]: Prometheus text metrics; [`input`]: decoding and validation of client input.
 //!
 //! [`run`] takes listeners that are already bound, so tests can bind port 0 and read the port
 //! back (mini-redis's pattern).
 
+pub mod auth;
 pub mod backend;
 pub mod batcher;
+pub mod codec;
 pub mod config;
 pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod input;
+pub mod json_body;
 pub mod metrics;
 pub mod pool;
 pub mod proto;
+pub mod quota;
 pub mod service;
 pub mod session;
 pub mod synthetic;
+pub mod tls;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -64,6 +71,10 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     config.settings.validate()?;
+    // run_with_backend reads these files again; reading them first fails a bad one before
+    // the models load.
+    tls::TlsConfig::from_settings(&config.settings)?;
+    auth::Auth::from_settings(&config.settings)?;
     let options = config.settings.tracker_options();
     let tracker = config.app.tracker.clone();
     let dir = config.settings.models_dir();
@@ -102,6 +113,24 @@ async fn reap_idle_sessions(svc: Arc<service::Service>) {
     }
 }
 
+/// Once at start: a listener others can reach, without a key, lets anyone use every session.
+fn warn_if_unprotected(auth: &auth::Auth, addrs: [std::net::SocketAddr; 2]) {
+    if !auth.ring().is_open() {
+        return;
+    }
+    let exposed: Vec<String> = addrs
+        .iter()
+        .filter(|a| !a.ip().is_loopback())
+        .map(|a| a.to_string())
+        .collect();
+    if !exposed.is_empty() {
+        tracing::warn!(
+            addresses = %exposed.join(", "),
+            "serving a non-loopback address without an API key: anyone who reaches it can read, feed and close every session; set --api-key or --api-keys-file"
+        );
+    }
+}
+
 /// Serves `backend` on the two listeners until `shutdown` resolves, then drains: readiness
 /// off (HTTP 503, grpc.health NOT_SERVING), no new sessions or frames, open streams end with
 /// UNAVAILABLE once their in-flight frame is answered, listeners close after
@@ -115,6 +144,7 @@ pub async fn run_with_backend(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> crate::Result<()> {
     settings.validate()?;
+    let tls = tls::TlsConfig::from_settings(&settings)?;
     let grpc_addr = grpc_listener
         .local_addr()
         .map_err(|e| crate::Error::Server(e.to_string()))?;
@@ -128,7 +158,10 @@ pub async fn run_with_backend(
         health_reporter,
     )?);
     svc.set_health(ServingStatus::NotServing).await;
-    tracing::info!(%grpc_addr, %http_addr, settings = ?settings, model = ?svc.model, "serving");
+    let tenants = svc.auth.ring().tenants();
+    tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), tenants, settings = ?settings, model = ?svc.model, "serving");
+    warn_if_unprotected(&svc.auth, [grpc_addr, http_addr]);
+    let key_reloads = auth::reload_on_sighup(svc.auth.clone())?;
 
     let warm_up = {
         let svc = svc.clone();
@@ -150,25 +183,40 @@ pub async fn run_with_backend(
         .build_v1alpha()
         .map_err(|e| crate::Error::Server(format!("reflection: {e}")))?;
     let tracker = proto::tracker_server::TrackerServer::new(grpc::TrackerService::new(svc.clone()))
-        .max_decoding_message_size(settings.max_message_bytes)
-        .max_encoding_message_size(settings.max_message_bytes);
-    let tracker =
-        InterceptedService::new(tracker, grpc::ApiKeyCheck::new(settings.api_key.as_deref()));
+        .max_decoding_message_size(settings.grpc_message_limit())
+        .max_encoding_message_size(settings.grpc_message_limit());
+    let tracker = InterceptedService::new(tracker, grpc::Authenticate::new(svc.auth.clone()));
 
     let (stop_tx, stop_rx) = watch::channel(false);
-    let grpc_server = tonic::transport::Server::builder()
+    let grpc_routes = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
-        .add_service(tracker)
-        .serve_with_incoming_shutdown(
+        .add_service(tracker);
+    let grpc_stop = until_true(stop_rx.clone());
+    let mut grpc_task = match &tls {
+        None => tokio::spawn(grpc_routes.serve_with_incoming_shutdown(
             TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
-            until_true(stop_rx.clone()),
-        );
-    let http_server = axum::serve(http_listener, http::router(svc.clone()))
-        .with_graceful_shutdown(until_true(stop_rx));
-    let mut grpc_task = tokio::spawn(grpc_server);
-    let mut http_task = tokio::spawn(async move { http_server.await });
+            grpc_stop,
+        )),
+        Some(tls) => tokio::spawn(grpc_routes.serve_with_incoming_shutdown(
+            tls.grpc_listener(grpc_listener).into_incoming(),
+            grpc_stop,
+        )),
+    };
+    let app = http::router(svc.clone());
+    let http_stop = until_true(stop_rx);
+    let mut http_task = match &tls {
+        None => {
+            let server = axum::serve(http_listener, app).with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+        Some(tls) => {
+            let server = axum::serve(tls.http_listener(http_listener), app)
+                .with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+    };
 
     let failure = tokio::select! {
         _ = shutdown => None,
@@ -195,6 +243,9 @@ pub async fn run_with_backend(
     }
     reaper.abort();
     warm_up.abort();
+    if let Some(task) = key_reloads {
+        task.abort();
+    }
     let remaining = grace_end.saturating_duration_since(Instant::now());
     let stopped = {
         let svc = svc.clone();

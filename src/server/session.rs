@@ -7,7 +7,7 @@
 //! cannot leave the state half-updated.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -16,6 +16,7 @@ use tokio::sync::{OwnedMutexGuard, oneshot};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 
+use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
 use super::error::ServiceError;
 
@@ -64,12 +65,27 @@ pub struct Summary {
 
 pub struct Session {
     pub id: Arc<str>,
+    /// Who created it: only this tenant can see, feed or close it.
+    pub owner: Tenant,
     pub class: Option<ObjectClass>,
     pub seed: u64,
     pub top_k: u32,
     slot: Arc<tokio::sync::Mutex<SessionSlot>>,
     summary: Mutex<Summary>,
     closed: AtomicBool,
+    /// Its step panicked: the state may be half-updated and is never stepped again.
+    failed: AtomicBool,
+    /// Frames admitted and not yet answered (see [`Session::reserve_frame`]).
+    pending: AtomicUsize,
+}
+
+/// A frame's place in its session's line, from admission to its answer.
+pub struct PendingFrame(Arc<Session>);
+
+impl Drop for PendingFrame {
+    fn drop(&mut self) {
+        self.0.pending.fetch_sub(1, Ordering::AcqRel);
+    }
 }
 
 /// A summary's fields are written together under the lock, so a poisoned lock still holds a
@@ -81,6 +97,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Session {
     pub fn new(
         id: Arc<str>,
+        owner: Tenant,
         class: Option<ObjectClass>,
         seed: u64,
         top_k: u32,
@@ -96,6 +113,7 @@ impl Session {
         };
         Session {
             id,
+            owner,
             class,
             seed,
             top_k,
@@ -106,6 +124,8 @@ impl Session {
             })),
             summary: Mutex::new(summary),
             closed: AtomicBool::new(false),
+            failed: AtomicBool::new(false),
+            pending: AtomicUsize::new(0),
         }
     }
 
@@ -123,6 +143,27 @@ impl Session {
 
     fn mark_closed(&self) {
         self.closed.store(true, Ordering::Release);
+    }
+
+    pub fn has_failed(&self) -> bool {
+        self.failed.load(Ordering::Acquire)
+    }
+
+    fn mark_failed(&self) {
+        self.failed.store(true, Ordering::Release);
+        self.mark_closed();
+    }
+
+    /// Admits one more frame unless `max` are already waiting or in flight: frames of one
+    /// session apply one at a time, so a client that sends faster than that only piles up
+    /// decoded frames (a frame per millisecond on one session).
+    pub fn reserve_frame(self: &Arc<Self>, max: usize) -> Option<PendingFrame> {
+        self.pending
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .ok()
+            .map(|_| PendingFrame(self.clone()))
     }
 
     /// Waits for the session's previous frame to finish and takes its state.
@@ -180,6 +221,10 @@ impl Job {
         inference: Duration,
         batch_size: usize,
     ) {
+        if matches!(result, Err(ServiceError::SessionFailed(_))) {
+            // Marked before the slot is released, so no later frame steps the state.
+            self.session.mark_failed();
+        }
         let answer = result.map(|step| {
             let reply = TrackReply {
                 session_id: self.session.id.clone(),
@@ -249,6 +294,18 @@ impl Registry {
     }
 
     pub fn insert(&self, session: Arc<Session>) -> Result<(), ServiceError> {
+        self.insert_within(session, usize::MAX, || capacity_error(usize::MAX))
+    }
+
+    /// [`Registry::insert`], also refusing with `owner_full()` when the session's owner holds
+    /// `owner_limit` sessions already: counted under the same lock as the capacity, so
+    /// concurrent creates cannot overshoot.
+    pub fn insert_within(
+        &self,
+        session: Arc<Session>,
+        owner_limit: usize,
+        owner_full: impl FnOnce() -> ServiceError,
+    ) -> Result<(), ServiceError> {
         let mut map = lock(&self.sessions);
         if map.contains_key(&session.id) {
             return Err(already_exists(&session.id));
@@ -256,8 +313,21 @@ impl Registry {
         if map.len() >= self.max_sessions {
             return Err(capacity_error(self.max_sessions));
         }
+        if owner_limit < self.max_sessions
+            && map.values().filter(|s| s.owner == session.owner).count() >= owner_limit
+        {
+            return Err(owner_full());
+        }
         map.insert(session.id.clone(), session);
         Ok(())
+    }
+
+    /// How many sessions `owner` holds.
+    pub fn count_owned(&self, owner: &Tenant) -> usize {
+        lock(&self.sessions)
+            .values()
+            .filter(|s| s.owner == *owner)
+            .count()
     }
 
     pub fn get(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
@@ -273,6 +343,19 @@ impl Registry {
             .ok_or_else(|| not_found(id))?;
         session.mark_closed();
         Ok(session)
+    }
+
+    /// Removes exactly `session`: not another one created under its id since it was looked up.
+    pub fn remove_exact(&self, session: &Arc<Session>) -> Result<(), ServiceError> {
+        let mut map = lock(&self.sessions);
+        match map.get(&session.id) {
+            Some(s) if Arc::ptr_eq(s, session) => {
+                map.remove(&session.id);
+                session.mark_closed();
+                Ok(())
+            }
+            _ => Err(not_found(&session.id)),
+        }
     }
 
     /// Sessions sorted by id.
@@ -296,6 +379,17 @@ impl Registry {
             .filter_map(|id| map.remove(id))
             .inspect(|s| s.mark_closed())
             .collect()
+    }
+
+    /// Removes the sessions whose step panicked (their clients may never send again).
+    pub fn remove_failed(&self) -> Vec<Arc<Session>> {
+        let mut map = lock(&self.sessions);
+        let failed: Vec<Arc<str>> = map
+            .values()
+            .filter(|s| s.has_failed())
+            .map(|s| s.id.clone())
+            .collect();
+        failed.iter().filter_map(|id| map.remove(id)).collect()
     }
 
     pub fn remove_all(&self) -> Vec<Arc<Session>> {
@@ -346,7 +440,19 @@ mod tests {
     }
 
     fn session(id: &str) -> Arc<Session> {
-        Arc::new(Session::new(id.into(), None, 1, 0, Box::new(()), reply(id)))
+        owned(id, Tenant::anonymous())
+    }
+
+    fn owned(id: &str, owner: Tenant) -> Arc<Session> {
+        Arc::new(Session::new(
+            id.into(),
+            owner,
+            None,
+            1,
+            0,
+            Box::new(()),
+            reply(id),
+        ))
     }
 
     #[test]
@@ -368,6 +474,36 @@ mod tests {
         r.insert(session("c")).unwrap();
         let ids: Vec<_> = r.list().iter().map(|s| s.id.to_string()).collect();
         assert_eq!(ids, ["b", "c"]);
+    }
+
+    #[test]
+    fn an_owner_limit_counts_only_that_owners_sessions() {
+        let r = Registry::new(8);
+        let full = || ServiceError::InvalidArgument("owner full".into());
+        let internal = Tenant::internal();
+        r.insert_within(owned("a1", Tenant::anonymous()), 2, full)
+            .unwrap();
+        r.insert_within(owned("a2", Tenant::anonymous()), 2, full)
+            .unwrap();
+        assert_eq!(
+            r.insert_within(owned("a3", Tenant::anonymous()), 2, full),
+            Err(full())
+        );
+        r.insert_within(owned("i1", internal.clone()), 2, full)
+            .unwrap();
+        assert_eq!(r.count_owned(&Tenant::anonymous()), 2);
+        assert_eq!(r.count_owned(&internal), 1);
+        // remove_exact leaves a newer session of the same id alone.
+        let old = r.get("a1").unwrap();
+        r.remove("a1").unwrap();
+        r.insert(owned("a1", internal)).unwrap();
+        assert!(matches!(
+            r.remove_exact(&old),
+            Err(ServiceError::NotFound(_))
+        ));
+        let new = r.get("a1").unwrap();
+        r.remove_exact(&new).unwrap();
+        assert!(new.is_closed() && !r.contains("a1"));
     }
 
     #[tokio::test]

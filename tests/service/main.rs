@@ -11,6 +11,8 @@ mod deploy_manifests;
 mod fleet_eval;
 mod fuzz_replay;
 mod grpc;
+mod hardening;
 mod http;
 mod learned;
 mod lifecycle;
+mod security;
