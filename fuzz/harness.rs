@@ -21,7 +21,8 @@ use bevtrack::server::config::{
     DEFAULT_CANDIDATES, DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M,
 };
 use bevtrack::server::grpc::{frame_from_proto, start_from_proto};
-use bevtrack::server::input::InputLimits;
+use bevtrack::server::input::{InputLimits, validate_box, validate_session_id};
+use bevtrack::server::json_body::{parse_create_body, parse_frame_body};
 use bevtrack::server::proto::{self, TrackRequest, track_request};
 use bevtrack::server::service::StartInput;
 use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
@@ -162,6 +163,28 @@ pub fn track_request(data: &[u8]) {
             }
             Some(track_request::Kind::End(_)) | None => {}
         }
+    }
+}
+
+/// A REST JSON body, parsed as a `POST /v1/sessions` body and as a
+/// `POST /v1/sessions/{id}/frames` body by the server's parsers with the harness's limits.
+pub fn rest_body(data: &[u8]) {
+    match parse_create_body(data, LIMITS) {
+        Ok(start) => {
+            assert_points_within_limits("init_points", &start.points);
+            if let Some(id) = &start.session_id {
+                assert!(validate_session_id(id).is_ok(), "session id {id:?}");
+            }
+            assert!(validate_box("init_box", start.init_box, LIMITS).is_ok());
+            if let Err(e) = start.tracker_options(SERVER_OPTIONS) {
+                assert_client_error("create body options", &e);
+            }
+        }
+        Err(e) => assert_client_error("create body", &e),
+    }
+    match parse_frame_body(data, LIMITS) {
+        Ok(frame) => assert_points_within_limits("points", &frame.points),
+        Err(e) => assert_client_error("frame body", &e),
     }
 }
 

@@ -1,6 +1,7 @@
-//! The fuzz corpora of the service's request decoding, replayed through the fuzz harnesses
-//! themselves (fuzz/harness.rs) on the stable toolchain: every input the fuzzer kept, and every
-//! crash fixed, must still decode, validate and track without a panic or a server error.
+//! The fuzz corpora of the service's request decoding (Track stream messages, REST bodies),
+//! replayed through the fuzz harnesses themselves (fuzz/harness.rs) on the stable toolchain:
+//! every input the fuzzer kept, and every crash fixed, must still decode, validate and track
+//! without a panic or a server error.
 
 use std::path::Path;
 
@@ -15,4 +16,9 @@ fn corpus() -> &'static Path {
 #[test]
 fn fuzz_corpus_track_request() {
     harness::replay(corpus(), "track_request", harness::track_request);
+}
+
+#[test]
+fn fuzz_corpus_rest_body() {
+    harness::replay(corpus(), "rest_body", harness::rest_body);
 }
