@@ -3,12 +3,15 @@
 
 Valid inputs of each format, so the fuzzer starts from the code paths past the first check:
 Track streams (length-delimited TrackRequest messages: a start and frames of a car seen by
-the tracker), KITTI label lines, calibrations in both key spellings, velodyne records and the
+the tracker), REST JSON bodies (create and frame, rows and packed points), KITTI label lines, calibrations in both key spellings, velodyne records and the
 model manifests of models/. Run from anywhere; standard library only.
 """
 
+import base64
+import json
 import math
 import random
+import re
 import shutil
 import struct
 from pathlib import Path
@@ -133,6 +136,39 @@ def track_streams():
     yield "frame-without-start", delimited([frame(1, frames[1], 4), end()])
 
 
+# --- REST JSON bodies -------------------------------------------------------------------------
+
+
+def rest_bodies():
+    rng = random.Random(3)
+    car = (10.0, 2.0, -0.9, 3.9, 1.6, 1.5, 0.1)
+    names = ["x", "y", "z", "l", "w", "h", "yaw"]
+    box = {k: v for k, v in zip(names, car)}
+    pts = car_points(car, 12, rng)
+    rows = [[round(v, 3) for v in p] for p in pts]
+    packed = base64.b64encode(b"".join(struct.pack("<4f", *p) for p in pts)).decode()
+    packed3 = base64.b64encode(b"".join(struct.pack("<3f", *p[:3]) for p in pts)).decode()
+    yield "create-rows", json.dumps({
+        "session_id": "car-1", "object_class": "Car", "init_box": box, "init_points": rows,
+        "seed": 7, "top_k": 4,
+    })
+    yield "create-packed-overrides", json.dumps({
+        "object_class": "Pedestrian", "init_box": box,
+        "init_points": {"data": packed, "num_points": len(pts), "point_dim": 4},
+        "search": "exhaustive", "candidates": 8, "aggregation": "first-and-previous",
+        "scorer": "chamfer",
+    })
+    yield "create-learned", json.dumps({
+        "init_box": box, "init_points": [r[:3] for r in rows], "search": "rpn",
+        "scorer": "siamese", "candidates": 2000,
+    })
+    yield "frame-rows", json.dumps({"seq": 1, "timestamp_us": 100000, "points": rows})
+    yield "frame-packed3", json.dumps({
+        "seq": 2, "points": {"data": packed3, "num_points": len(pts), "point_dim": 3},
+        "top_k": 2,
+    })
+
+
 # --- KITTI text and binary files -------------------------------------------------------------
 
 VAN = ("0 0 Van 0 0 -1.793451 296.744956 161.752147 455.226042 292.372804 2.000000 1.823255 "
@@ -193,6 +229,17 @@ def velodyne_files():
     yield "empty", b""
 
 
+def manifest_seed(path: Path) -> bytes:
+    """A model manifest with the training machine's absolute paths (provenance only, never
+    read by the server) made relative."""
+    return relative_paths(path.read_bytes())
+
+
+def relative_paths(text: bytes) -> bytes:
+    """`"/work/runs/x.pt"` → `"runs/x.pt"`, `"/tmp/x.pt"` → `"tmp/x.pt"`."""
+    return re.sub(rb'"/(?:work/)?', b'"', text)
+
+
 def write(target: str, name: str, data) -> None:
     d = CORPUS / target
     d.mkdir(parents=True, exist_ok=True)
@@ -202,6 +249,8 @@ def write(target: str, name: str, data) -> None:
 def main() -> None:
     for name, data in track_streams():
         write("track_request", name, data)
+    for name, body in rest_bodies():
+        write("rest_body", name, body)
     for name, text in label_files():
         write("kitti_label", name, text)
     for name, text in calib_files():
@@ -209,9 +258,9 @@ def main() -> None:
     for name, data in velodyne_files():
         write("kitti_velodyne", name, data)
     models = FUZZ.parent / "models"
-    write("model_manifest", "models", (models / "manifest.json").read_bytes())
+    write("model_manifest", "models", manifest_seed(models / "manifest.json"))
     for m in sorted((models / "ablation").glob("*/manifest.json")):
-        write("model_manifest", f"ablation-{m.parent.name}", m.read_bytes())
+        write("model_manifest", f"ablation-{m.parent.name}", manifest_seed(m))
     shutil.rmtree(FUZZ / "__pycache__", ignore_errors=True)
 
 
