@@ -60,6 +60,10 @@ pub enum Bench {
     /// frames/s, round-trip p50/p99, mean batch size; batching on vs off (with --spawn); the
     /// 1-session gRPC latency against the in-process step.
     Load(LoadArgs),
+    /// The adversarial suite against a `bevtrack serve` child process: every case's answers,
+    /// the server's peak and settled resident memory, and a bystander session's latency idle
+    /// and under attack.
+    Attack(super::bench_attack::AttackArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -80,7 +84,7 @@ pub struct LoadArgs {
     #[arg(long, value_enum, default_value = "both")]
     pub batching: Batching,
     /// With --spawn: the servers' largest batch when batching is on.
-    #[arg(long, default_value_t = crate::server::config::DEFAULT_MAX_BATCH_SIZE)]
+    #[arg(long, default_value_t = 8)]
     pub max_batch_size: usize,
     /// With --spawn: worker threads of each server (default: one per core).
     #[arg(long)]
@@ -130,6 +134,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         } => bench_eval(config, &data, &split, class, candidates, frames),
         Bench::Learned(args) => bench_learned(config, &args),
         Bench::Load(args) => bench_load(&args, config),
+        Bench::Attack(args) => super::bench_attack::run(&args),
     }
 }
 
@@ -379,8 +384,15 @@ async fn spawn_server(
 
 /// This process's resident set (VmRSS), MiB; None where /proc is not there.
 fn resident_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    proc_status_mib("self", "VmRSS")
+}
+
+/// A memory figure of `/proc/<pid>/status` (VmRSS: resident now, VmHWM: the peak) in MiB.
+pub(crate) fn proc_status_mib(pid: &str, field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status
+        .lines()
+        .find(|l| l.strip_prefix(field).is_some_and(|r| r.starts_with(':')))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
 }

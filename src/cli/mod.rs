@@ -1,6 +1,7 @@
 //! The `bevtrack` command line: one module per subcommand, each a thin layer over the library.
 
 pub mod bench;
+mod bench_attack;
 pub mod common;
 pub mod eval;
 pub mod experiment;

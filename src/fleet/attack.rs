@@ -59,6 +59,8 @@ pub struct CaseReport {
     pub expected: &'static [&'static str],
     pub seen: BTreeMap<String, u64>,
     pub seconds: f64,
+    /// When the case ran, to read the bystander's latency during it.
+    pub began: Instant,
 }
 
 impl CaseReport {
@@ -203,6 +205,7 @@ pub async fn run_suite(
                 expected: $expected,
                 seen,
                 seconds: started.elapsed().as_secs_f64(),
+                began: started,
             };
             tracing::info!(case = report.name, seen = ?report.seen, passed = report.passed(), "attack case");
             reports.push(report);
@@ -772,6 +775,8 @@ async fn abandoned(t: &Target, n: usize) -> Result<BTreeMap<String, u64>> {
 #[derive(Debug, Clone, Default)]
 pub struct BystanderRun {
     pub latencies_ms: Vec<f64>,
+    /// When each answered frame was sent.
+    pub sent: Vec<Instant>,
     pub boxes: Vec<Box3>,
     /// In-band or stream errors (a bystander should see none).
     pub errors: Vec<String>,
@@ -779,7 +784,18 @@ pub struct BystanderRun {
 
 impl BystanderRun {
     pub fn p99_ms(&self) -> f64 {
-        let mut sorted = self.latencies_ms.clone();
+        self.p99_between(None, None)
+    }
+
+    /// The p99 of the frames sent in [from, to).
+    pub fn p99_between(&self, from: Option<Instant>, to: Option<Instant>) -> f64 {
+        let mut sorted: Vec<f64> = self
+            .latencies_ms
+            .iter()
+            .zip(&self.sent)
+            .filter(|(_, t)| from.is_none_or(|f| **t >= f) && to.is_none_or(|e| **t < e))
+            .map(|(l, _)| *l)
+            .collect();
         sorted.sort_by(f64::total_cmp);
         super::load::quantile(&sorted, 0.99)
     }
@@ -838,6 +854,7 @@ pub async fn bystander(
         match rx.message().await {
             Ok(Some(r)) => {
                 run.latencies_ms.push(sent.elapsed().as_secs_f64() * 1e3);
+                run.sent.push(sent);
                 match (r.error, r.r#box) {
                     (None, Some(b)) => {
                         run.boxes

@@ -9,7 +9,7 @@
 //! instead of stepped. Workers are plain threads, so the CPU-bound tracker step never runs on
 //! the async runtime.
 
-use std::collections::{HashSet, VecDeque};
+use std::collections::HashSet;
 use std::panic::AssertUnwindSafe;
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use super::backend::{BackendWorker, BatchItem, StepResult, TrackerBackend, step_panicked};
 use super::error::ServiceError;
+use super::fair::FairQueue;
 use super::metrics::Metrics;
 use super::session::Job;
 
@@ -142,8 +143,8 @@ fn batcher_loop(
     metrics: &Metrics,
 ) {
     let max_batch = config.max_batch_size.max(1);
-    // Frames held back because their session already had a frame in the batch being formed.
-    let mut deferred: VecDeque<Job> = VecDeque::new();
+    // Frames taken off the channel and not yet batched, in their tenants' turns.
+    let mut waiting = FairQueue::default();
     // A worker whose batch turned out to be all stale: still idle, use it for the next one.
     let mut idle_worker: Option<usize> = None;
     loop {
@@ -154,39 +155,30 @@ fn batcher_loop(
                 Err(_) => return,
             },
         };
-        let first = match deferred.pop_front() {
-            Some(job) => job,
-            None => match queue.recv() {
-                Ok(job) => job,
+        if waiting.is_empty() {
+            match queue.recv() {
+                Ok(job) => waiting.push(job),
                 Err(_) => return,
-            },
-        };
-        let mut batch = vec![first];
+            }
+        }
+        waiting.extend(queue.try_iter());
         let mut in_batch: HashSet<Arc<str>> = HashSet::new();
-        in_batch.insert(batch[0].session.id.clone());
-        let mut held_back = Vec::new();
+        let mut batch = Vec::with_capacity(max_batch);
         let window_end = Instant::now() + config.max_queue_delay;
         while batch.len() < max_batch {
-            let next = match deferred.pop_front() {
-                Some(job) => Some(job),
-                None => {
-                    let wait = window_end.saturating_duration_since(Instant::now());
-                    if wait.is_zero() {
-                        queue.try_recv().ok()
-                    } else {
-                        queue.recv_timeout(wait).ok()
-                    }
-                }
-            };
-            let Some(job) = next else { break };
-            if in_batch.insert(job.session.id.clone()) {
+            if let Some(job) = waiting.pop(&in_batch) {
+                in_batch.insert(job.session.id.clone());
                 batch.push(job);
-            } else {
-                held_back.push(job);
+                continue;
+            }
+            // Nothing else can join: wait for more within the batching window, if any.
+            let wait = window_end.saturating_duration_since(Instant::now());
+            match queue.recv_timeout(wait) {
+                Ok(job) => waiting.push(job),
+                Err(_) => break,
             }
         }
         metrics.queue_depth.sub(batch.len() as i64);
-        deferred.extend(held_back);
 
         let now = Instant::now();
         let (live, stale): (Vec<Job>, Vec<Job>) = batch.into_iter().partition(|j| j.deadline > now);

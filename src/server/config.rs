@@ -7,7 +7,11 @@ use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 /// The paper's RPN setting: the top 16 proposals go to the 3D Siamese scorer.
 pub const DEFAULT_CANDIDATES: usize = 16;
-pub const DEFAULT_MAX_BATCH_SIZE: usize = 8;
+/// One: the CPU backends step a batch frame by frame, so a batch only lets one worker hold
+/// frames another could step, and makes every other session wait for a whole batch
+/// (`bench attack`: a bystander's p99 went to 1.4 s behind batches of 8). GPU backends,
+/// where a batch costs about one frame, want more.
+pub const DEFAULT_MAX_BATCH_SIZE: usize = 1;
 /// About a second of work for two workers; a frame queued further back would mostly miss its
 /// deadline, and every queued frame holds its points (up to 3.2 MB).
 pub const DEFAULT_MAX_QUEUE_SIZE: usize = 64;
@@ -22,8 +26,9 @@ pub const MESSAGE_OVERHEAD_BYTES: usize = 64 * 1024;
 /// (`-1.2345678901234567e-05`, Python's repr of a float32 cast to double) with brackets,
 /// commas and a space.
 pub const JSON_BYTES_PER_POINT: usize = 4 * 24 + 8;
-/// Bodies read and decoded at once; the others wait (TEI's permits).
-pub const DEFAULT_MAX_CONCURRENT_DECODES: usize = 4;
+/// Bodies read and decoded at once; the others wait (TEI's permits). Two, one per core of the machines this is built for: a decode is CPU work on a blocking
+/// thread, and more at once only take the cores from the workers.
+pub const DEFAULT_MAX_CONCURRENT_DECODES: usize = 2;
 pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
 /// The largest KITTI objects (trams, trucks) are under 20 m long.
 pub const DEFAULT_MAX_BOX_SIZE_M: f64 = 30.0;

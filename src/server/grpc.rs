@@ -116,16 +116,15 @@ fn frame_from_proto(
     })
 }
 
-/// Admits a frame of `session` (see [`Service::admit_frame`]) and decodes it under the permit.
-async fn admit_and_decode(
+/// Admits a frame of `session` (see [`Service::admit_frame`]) and decodes it.
+fn admit_and_decode(
     svc: &Service,
     session: Arc<Session>,
     frame: proto::Frame,
     top_k: Option<u32>,
     received: Instant,
-    deadline: Instant,
 ) -> Result<(FrameTicket, FrameInput), ServiceError> {
-    let (ticket, _permit) = svc.admit_frame(session, received, deadline).await?;
+    let ticket = svc.admit_frame(session, received)?;
     let input = frame_from_proto(frame, top_k, svc.limits())?;
     Ok((ticket, input))
 }
@@ -245,13 +244,10 @@ impl proto::tracker_server::Tracker for TrackerService {
     ) -> Result<Response<proto::SessionInfo>, Status> {
         let svc = &self.svc;
         let tenant = caller(&request)?;
-        let received = Instant::now();
-        let deadline = svc.frame_deadline(received, grpc_deadline(request.metadata(), received));
         let start = request
             .into_inner()
             .start
             .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
-        let _permit = svc.admit_decode(deadline).await?;
         let input = start_from_proto(start, svc.limits())?;
         let session = svc.create_session(&tenant, input).await?;
         Ok(Response::new(session_info(&session)))
@@ -267,16 +263,14 @@ impl proto::tracker_server::Tracker for TrackerService {
         let svc = &self.svc;
         let deadline = svc.frame_deadline(received, client_deadline);
         let req = request.into_inner();
-        let admitted = async {
+        let admitted = {
             let session = svc.session_for(&tenant, &req.session_id)?;
             let frame = req
                 .frame
                 .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
-            admit_and_decode(svc, session, frame, req.top_k, received, deadline).await
+            admit_and_decode(svc, session, frame, req.top_k, received)
         };
-        let (ticket, input) = admitted
-            .await
-            .inspect_err(|e| svc.metrics.frame_rejected(e))?;
+        let (ticket, input) = admitted.inspect_err(|e| svc.metrics.frame_rejected(e))?;
         let track = svc.track(ticket, input, deadline);
         let reply = match client_deadline {
             None => track.await?,
@@ -364,8 +358,6 @@ async fn open_stream_session(
         let reply = session.last_reply().await;
         return Ok(Some((session, reply)));
     }
-    let deadline = svc.frame_deadline(Instant::now(), None);
-    let _permit = svc.admit_decode(deadline).await?;
     let input = start_from_proto(start, svc.limits())?;
     let session = svc.create_session(tenant, input).await?;
     let reply = session.last_reply().await;
@@ -451,8 +443,8 @@ async fn run_stream(
         };
         let seq = frame.seq;
         let deadline = svc.frame_deadline(received, None);
-        let admitted = admit_and_decode(&svc, session.clone(), frame, None, received, deadline);
-        let tracked = match admitted.await {
+        let admitted = admit_and_decode(&svc, session.clone(), frame, None, received);
+        let tracked = match admitted {
             Ok((ticket, input)) => svc.track(ticket, input, deadline).await,
             Err(e) => {
                 svc.metrics.frame_rejected(&e);

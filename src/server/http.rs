@@ -185,7 +185,8 @@ async fn track_frame(
     let deadline = svc.frame_deadline(received, None);
     let admitted = async {
         let session = svc.session_for(&tenant, &id)?;
-        let (ticket, permit) = svc.admit_frame(session, received, deadline).await?;
+        let ticket = svc.admit_frame(session, received)?;
+        let permit = svc.admit_decode(deadline).await?;
         let input = decode_body(&svc, &headers, body, parse_frame_body).await?;
         drop(permit);
         Ok((ticket, input))

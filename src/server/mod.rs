@@ -20,6 +20,7 @@ pub mod batcher;
 pub mod codec;
 pub mod config;
 pub mod error;
+pub mod fair;
 pub mod grpc;
 pub mod http;
 pub mod input;
@@ -107,9 +108,31 @@ async fn reap_idle_sessions(svc: Arc<service::Service>) {
         .clamp(Duration::from_millis(10), Duration::from_secs(1));
     let mut tick = tokio::time::interval(every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut trimmed_at = None;
     loop {
         tick.tick().await;
         svc.evict_idle();
+        // Once the work since the last trim is done, give what it freed back to the system.
+        let work = (
+            svc.metrics.inference_count.get(),
+            svc.metrics.sessions_started.get(),
+        );
+        let idle = svc.metrics.queue_depth.get() == 0 && svc.metrics.workers_busy.get() == 0;
+        if idle && trimmed_at != Some(work) {
+            trimmed_at = Some(work);
+            tokio::task::spawn_blocking(return_freed_memory);
+        }
+    }
+}
+
+/// glibc keeps the heap a spike freed (large bodies, frames, the PointNet's scratch) in its
+/// arenas, so resident memory stays at the spike's level (`bench attack`: 358 MiB after the
+/// suite, from 179 MiB ready); trimming hands the free pages back.
+fn return_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free memory of the allocator's own arenas.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
 

@@ -182,11 +182,12 @@ impl Service {
             .await;
     }
 
-    /// Runs one batch of synthetic sessions through the whole path (backend start, queue,
-    /// batcher, workers), then reports ready.
+    /// Runs four synthetic sessions' frames through the whole path (backend start, queue,
+    /// batcher, workers) at once — a batch where batching is on, and a frame for each of up
+    /// to four workers where it is not — then reports ready.
     pub async fn warm_up(&self) -> Result<(), ServiceError> {
         let started = Instant::now();
-        let n = self.settings.max_batch_size.clamp(1, 4);
+        let n = 4;
         let mut sessions = Vec::with_capacity(n);
         for i in 0..n {
             let init = Box3::new([8.0 + 3.0 * i as f64, -4.0, -0.9], [4.0, 1.7, 1.5], 0.0);
@@ -269,8 +270,10 @@ impl Service {
         self.metrics.sessions_active.sub(n as i64);
     }
 
-    /// Waits for a decode permit until `deadline`: concurrent large requests wait here
-    /// instead of each allocating its body and points at once.
+    /// Waits for a decode permit until `deadline`: concurrent large HTTP bodies wait here
+    /// instead of each being read and parsed at once. (A gRPC message is in memory by the
+    /// time the service sees it, bounded by the message limit and frame admission; making
+    /// it wait would only queue small frames behind large bodies.)
     pub async fn admit_decode(&self, deadline: Instant) -> Result<DecodePermit, ServiceError> {
         let started = Instant::now();
         let permit = tokio::time::timeout_at(deadline.into(), self.decodes.clone().acquire_owned())
@@ -298,13 +301,12 @@ impl Service {
 
     /// Admits one frame of `session` before its points are decoded: refused at once when the
     /// server holds its maximum of frames in flight or the session already has
-    /// [`MAX_PENDING_FRAMES_PER_SESSION`]; then waits for a decode permit.
-    pub async fn admit_frame(
+    /// [`MAX_PENDING_FRAMES_PER_SESSION`] (or its tenant is over its frame rate).
+    pub fn admit_frame(
         &self,
         session: Arc<Session>,
         received: Instant,
-        deadline: Instant,
-    ) -> Result<(FrameTicket, DecodePermit), ServiceError> {
+    ) -> Result<FrameTicket, ServiceError> {
         self.quotas.admit_frame(&session.owner, Instant::now())?;
         let pending = session
             .reserve_frame(MAX_PENDING_FRAMES_PER_SESSION)
@@ -320,14 +322,12 @@ impl Service {
                 self.settings.max_frames_in_flight()
             ))
         })?;
-        let decode = self.admit_decode(deadline).await?;
-        let ticket = FrameTicket {
+        Ok(FrameTicket {
             session,
             received,
             _in_flight: in_flight,
             _pending: pending,
-        };
-        Ok((ticket, decode))
+        })
     }
 
     fn admit_new_session(&self) -> Result<(), ServiceError> {

@@ -1,0 +1,173 @@
+//! The batcher's waiting frames, served round-robin by tenant: a tenant with hundreds of
+//! frames queued takes one turn like a tenant with one, so a client that floods the server
+//! delays its own frames, not everyone's. Within a tenant frames keep their arrival order.
+
+use std::collections::{HashSet, VecDeque};
+use std::sync::Arc;
+
+use super::auth::Tenant;
+use super::session::Job;
+
+#[derive(Default)]
+pub struct FairQueue {
+    /// One lane per tenant with frames waiting; the front lane has the next turn.
+    lanes: VecDeque<(Tenant, VecDeque<Job>)>,
+    len: usize,
+}
+
+impl FairQueue {
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn push(&mut self, job: Job) {
+        self.len += 1;
+        let owner = &job.session.owner;
+        match self.lanes.iter_mut().find(|(t, _)| t == owner) {
+            Some((_, lane)) => lane.push_back(job),
+            None => self.lanes.push_back((owner.clone(), VecDeque::from([job]))),
+        }
+    }
+
+    pub fn extend(&mut self, jobs: impl IntoIterator<Item = Job>) {
+        for job in jobs {
+            self.push(job);
+        }
+    }
+
+    /// The oldest frame of the next tenant in turn whose session is not in `busy`; that tenant
+    /// then goes to the back. Frames of a busy session stay, in order, for a later batch.
+    pub fn pop(&mut self, busy: &HashSet<Arc<str>>) -> Option<Job> {
+        for _ in 0..self.lanes.len() {
+            let (tenant, mut lane) = self.lanes.pop_front()?;
+            let found = lane.iter().position(|j| !busy.contains(&j.session.id));
+            let job = found.and_then(|i| lane.remove(i));
+            if !lane.is_empty() {
+                self.lanes.push_back((tenant, lane));
+            }
+            if let Some(job) = job {
+                self.len -= 1;
+                return Some(job);
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Instant;
+
+    use super::*;
+    use crate::geometry::{Box3, PointCloud};
+    use crate::server::session::{Session, Timing, TrackReply};
+
+    fn session(id: &str, owner: Tenant) -> Arc<Session> {
+        let reply = TrackReply {
+            session_id: id.into(),
+            seq: 0,
+            timestamp_us: 0,
+            pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
+            score: 1.0,
+            candidates: Vec::new(),
+            num_candidates: 0,
+            timing: Timing::default(),
+            batch_size: 0,
+        };
+        Arc::new(Session::new(
+            id.into(),
+            owner,
+            None,
+            1,
+            0,
+            Box::new(()),
+            reply,
+        ))
+    }
+
+    async fn job(session: &Arc<Session>, seq: u64) -> Job {
+        let now = Instant::now();
+        Job {
+            session: session.clone(),
+            // Not the session's lock discipline: the queue never looks at the slot.
+            slot: Arc::new(tokio::sync::Mutex::new(session_slot()))
+                .lock_owned()
+                .await,
+            frame: PointCloud::default(),
+            oracle: None,
+            seq,
+            timestamp_us: 0,
+            top_k: 0,
+            received: now,
+            enqueued: now,
+            deadline: now,
+            reply: tokio::sync::oneshot::channel().0,
+        }
+    }
+
+    fn session_slot() -> crate::server::session::SessionSlot {
+        crate::server::session::SessionSlot {
+            state: Box::new(()),
+            last_seq: 0,
+            last_reply: TrackReply {
+                session_id: "x".into(),
+                seq: 0,
+                timestamp_us: 0,
+                pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
+                score: 1.0,
+                candidates: Vec::new(),
+                num_candidates: 0,
+                timing: Timing::default(),
+                batch_size: 0,
+            },
+        }
+    }
+
+    #[tokio::test]
+    async fn tenants_take_turns_and_sessions_keep_their_order() {
+        let flooder: Vec<_> = (0..3)
+            .map(|i| session(&format!("flood-{i}"), Tenant::anonymous()))
+            .collect();
+        let quiet = session("quiet", Tenant::internal());
+        let mut q = FairQueue::default();
+        for s in &flooder {
+            q.push(job(s, 1).await);
+            q.push(job(s, 2).await);
+        }
+        q.push(job(&quiet, 1).await);
+        assert_eq!(q.len(), 7);
+        let none = HashSet::new();
+        let order: Vec<(String, u64)> = std::iter::from_fn(|| q.pop(&none))
+            .map(|j| (j.session.id.to_string(), j.seq))
+            .collect();
+        // The quiet tenant's one frame goes second, not after the flood's six.
+        assert_eq!(order[0], ("flood-0".to_string(), 1));
+        assert_eq!(order[1], ("quiet".to_string(), 1));
+        let flood_0: Vec<u64> = order
+            .iter()
+            .filter(|(id, _)| id == "flood-0")
+            .map(|(_, seq)| *seq)
+            .collect();
+        assert_eq!(flood_0, [1, 2]);
+        assert!(q.is_empty());
+    }
+
+    #[tokio::test]
+    async fn a_busy_session_is_skipped_not_reordered() {
+        let a = session("a", Tenant::anonymous());
+        let b = session("b", Tenant::anonymous());
+        let mut q = FairQueue::default();
+        q.extend([job(&a, 1).await, job(&a, 2).await, job(&b, 1).await]);
+        let busy: HashSet<Arc<str>> = HashSet::from(["a".into()]);
+        assert_eq!(&*q.pop(&busy).unwrap().session.id, "b");
+        assert!(q.pop(&busy).is_none(), "only a's frames are left");
+        let seqs: Vec<u64> = std::iter::from_fn(|| q.pop(&HashSet::new()))
+            .map(|j| j.seq)
+            .collect();
+        assert_eq!(seqs, [1, 2]);
+    }
+}
