@@ -72,6 +72,10 @@ fn our_value(config: &LearnedConfig, section: &str, key: &str) -> Option<f64> {
     })
 }
 
+/// The most points per shape a manifest may declare (`config.siamese3d.points`; the paper uses
+/// 2,048): the tracker allocates that many per candidate and frame.
+pub const MAX_TRAINED_POINTS: usize = 65_536;
+
 /// The lowercase hex sha256 of a file.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes)
@@ -85,7 +89,13 @@ impl Manifest {
     pub fn read(dir: &Path) -> Result<Manifest> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let mut manifest: Manifest = serde_json::from_str(&text)
+        Manifest::parse(&text, path)
+    }
+
+    /// Parses the text of a manifest as [`Manifest::read`] does; `path` is where it lives (graph
+    /// files are found beside it) and names it in errors.
+    pub fn parse(text: &str, path: PathBuf) -> Result<Manifest> {
+        let mut manifest: Manifest = serde_json::from_str(text)
             .map_err(|e| Error::parse(&path, e.line(), format!("not a model manifest: {e}")))?;
         manifest.path = path;
         if manifest.format != 1 {
@@ -118,18 +128,28 @@ impl Manifest {
         self.config.get(section)?.get(key)
     }
 
-    /// The PointNet input size the model was trained with (`config.siamese3d.points`).
+    /// The PointNet input size the model was trained with (`config.siamese3d.points`), at most
+    /// [`MAX_TRAINED_POINTS`]: every candidate of every frame is resampled to this many points.
     pub fn trained_points(&self) -> Result<usize> {
-        self.config_value("siamese3d", "points")
+        let n = self
+            .config_value("siamese3d", "points")
             .and_then(serde_json::Value::as_u64)
             .filter(|&n| n > 0)
-            .map(|n| n as usize)
             .ok_or_else(|| {
                 Error::invalid_file(
                     &self.path,
                     "config.siamese3d.points is missing or not a positive integer",
                 )
-            })
+            })?;
+        if n > MAX_TRAINED_POINTS as u64 {
+            return Err(Error::invalid_file(
+                &self.path,
+                format!(
+                    "config.siamese3d.points = {n} is more than the {MAX_TRAINED_POINTS} points a shape may have"
+                ),
+            ));
+        }
+        Ok(n as usize)
     }
 
     /// Rejects an export whose rasters, anchors or crops differ from ours, naming the key and
@@ -177,5 +197,51 @@ impl Manifest {
             ));
         }
         Ok((path, bytes))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_points(points: &str) -> Manifest {
+        let text = format!(
+            r#"{{"format": 1, "graphs": {{}}, "config": {{"siamese3d": {{"points": {points}}}}}}}"#
+        );
+        Manifest::parse(&text, PathBuf::from("m/manifest.json")).expect("parses")
+    }
+
+    #[test]
+    fn trained_points_are_positive_and_capped() {
+        assert_eq!(with_points("512").trained_points().expect("512"), 512);
+        let max = MAX_TRAINED_POINTS.to_string();
+        assert!(with_points(&max).trained_points().is_ok());
+        for bad in ["0", "-3", "1.5", "\"512\""] {
+            let e = with_points(bad).trained_points().unwrap_err().to_string();
+            assert!(
+                e.contains("m/manifest.json") && e.contains("positive"),
+                "{e}"
+            );
+        }
+        let e = with_points("1000000000000")
+            .trained_points()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("1000000000000") && e.contains("65536"), "{e}");
+    }
+
+    #[test]
+    fn parse_errors_name_the_file_and_line() {
+        let e = Manifest::parse("{\n\"format\": 1,\n}", PathBuf::from("m/manifest.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("m/manifest.json:3:"), "{e}");
+        let e = Manifest::parse(
+            r#"{"format": 2, "graphs": {}, "config": {}}"#,
+            PathBuf::from("m/manifest.json"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("format 2"), "{e}");
     }
 }
