@@ -14,6 +14,7 @@
 //! [`run`] takes listeners that are already bound, so tests can bind port 0 and read the port
 //! back (mini-redis's pattern).
 
+pub mod admission;
 pub mod auth;
 pub mod backend;
 pub mod batcher;
@@ -209,6 +210,9 @@ pub async fn run_with_backend(
         .max_decoding_message_size(settings.grpc_message_limit())
         .max_encoding_message_size(settings.grpc_message_limit());
     let tracker = InterceptedService::new(tracker, grpc::Authenticate::new(svc.auth.clone()));
+    // Twice the frames that may be in flight: frame admission refuses the excess at once
+    // (RESOURCE_EXHAUSTED), and this only bounds how many messages wait to be refused.
+    let tracker = admission::UnaryAdmission::new(tracker, 2 * settings.max_frames_in_flight());
 
     let (stop_tx, stop_rx) = watch::channel(false);
     let grpc_routes = tonic::transport::Server::builder()

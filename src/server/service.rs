@@ -207,12 +207,16 @@ impl Service {
             .await;
     }
 
-    /// Runs four synthetic sessions' frames through the whole path (backend start, queue,
-    /// batcher, workers) at once — a batch where batching is on, and a frame for each of up
-    /// to four workers where it is not — then reports ready.
+    /// Runs synthetic sessions' frames through the whole path (backend start, queue, batcher,
+    /// workers) at once — a frame for each worker, or a whole batch where batching is on, up
+    /// to four — then reports ready.
     pub async fn warm_up(&self) -> Result<(), ServiceError> {
         let started = Instant::now();
-        let n = 4;
+        let n = self
+            .settings
+            .workers()
+            .max(self.settings.max_batch_size)
+            .clamp(1, 4);
         let mut sessions = Vec::with_capacity(n);
         for i in 0..n {
             let init = Box3::new([8.0 + 3.0 * i as f64, -4.0, -0.9], [4.0, 1.7, 1.5], 0.0);

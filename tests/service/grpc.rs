@@ -232,8 +232,8 @@ async fn thirty_two_concurrent_streams_are_tracked_independently() {
         .await
         .unwrap();
     assert_eq!(metric(&text, "bevtrack_sessions_started_total"), 32.0);
-    // 4 warm-up frames + 32 × 4.
-    assert_eq!(metric(&text, "bevtrack_inference_count_total"), 4.0 + 128.0);
+    // A warm-up frame per worker (2) + 32 × 4.
+    assert_eq!(metric(&text, "bevtrack_inference_count_total"), 2.0 + 128.0);
     server.shutdown().await;
 }
 

@@ -528,8 +528,8 @@ async fn metrics_health_and_models() {
             "{h}"
         );
     }
-    // Warm-up (4) + 3 tracked frames went through the workers.
-    assert_eq!(get("bevtrack_inference_count_total", None), 7.0);
+    // Warm-up (a frame per worker: 2) + 3 tracked frames went through the workers.
+    assert_eq!(get("bevtrack_inference_count_total", None), 5.0);
     assert_eq!(get("bevtrack_frame_duration_seconds_count", None), 3.0);
     server.shutdown().await;
 }
