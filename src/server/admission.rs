@@ -63,3 +63,59 @@ where
 impl<S: NamedService> NamedService for UnaryAdmission<S> {
     const NAME: &'static str = S::NAME;
 }
+
+#[cfg(test)]
+mod tests {
+    use std::convert::Infallible;
+    use std::future::Future;
+    use std::pin::Pin;
+    use std::time::Duration;
+
+    use super::*;
+
+    /// A service whose calls finish only when their gate opens.
+    #[derive(Clone)]
+    struct Gated(Arc<tokio::sync::Notify>);
+
+    impl Service<axum::http::Request<()>> for Gated {
+        type Response = &'static str;
+        type Error = Infallible;
+        type Future = Pin<Box<dyn Future<Output = Result<&'static str, Infallible>> + Send>>;
+
+        fn poll_ready(&mut self, _cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn call(&mut self, _r: axum::http::Request<()>) -> Self::Future {
+            let gate = self.0.clone();
+            Box::pin(async move {
+                gate.notified().await;
+                Ok("done")
+            })
+        }
+    }
+
+    fn request(path: &str) -> axum::http::Request<()> {
+        axum::http::Request::builder().uri(path).body(()).unwrap()
+    }
+
+    #[tokio::test]
+    async fn unary_calls_past_the_permits_wait_and_streams_do_not() {
+        let gate = Arc::new(tokio::sync::Notify::new());
+        let mut admission = UnaryAdmission::new(Gated(gate.clone()), 1);
+        let first = tokio::spawn(admission.call(request("/bevtrack.v1.Tracker/TrackFrame")));
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let second = tokio::spawn(admission.call(request("/bevtrack.v1.Tracker/TrackFrame")));
+        let stream = tokio::spawn(admission.call(request(STREAMING_PATH)));
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        // The stream and the first call are at the service; the second waits for the permit,
+        // so this gate opening does not reach it.
+        gate.notify_waiters();
+        assert_eq!(stream.await.unwrap(), Ok("done"));
+        assert_eq!(first.await.unwrap(), Ok("done"));
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert!(!second.is_finished(), "the second call passed the permit");
+        gate.notify_waiters();
+        assert_eq!(second.await.unwrap(), Ok("done"));
+    }
+}
