@@ -546,7 +546,7 @@ async fn unparsable_grpc(t: &Target) -> Result<BTreeMap<String, u64>> {
         .await
         .map_err(|e| Error::Server(format!("cannot connect to {url}: {e}")))?;
     let mut raw = tonic::client::Grpc::new(channel);
-    let path = http_path("/bevtrack.v1.Tracker/TrackFrame")?;
+    let path = axum::http::uri::PathAndQuery::from_static("/bevtrack.v1.Tracker/TrackFrame");
     let request = t.fleet.request(
         NotUtf8Request {
             session_id: vec![0xff, 0xfe, 0x00],
@@ -559,10 +559,6 @@ async fn unparsable_grpc(t: &Target) -> Result<BTreeMap<String, u64>> {
         .map_err(|e| Error::Server(format!("the channel is not ready: {e}")))?;
     let answer = grpc(raw.unary(request, path, codec).await);
     Ok(count([answer]))
-}
-
-fn http_path(p: &'static str) -> Result<axum::http::uri::PathAndQuery> {
-    Ok(axum::http::uri::PathAndQuery::from_static(p))
 }
 
 async fn flood(t: &Target, how_long: Duration) -> Result<BTreeMap<String, u64>> {

@@ -79,17 +79,23 @@ impl CandidateScorer for SiameseScorer {
         let t = Instant::now();
         // The model shape last, as the trainer batches it; each chunk is one PointNet run.
         let shapes: Vec<&PointCloud> = candidates.iter().chain([model]).collect();
-        let mut embeddings = Vec::with_capacity(shapes.len());
+        // One flat buffer of every embedding, `dim` values each, filled chunk by chunk.
+        let mut embeddings = Vec::new();
+        let mut dim = 0;
         for chunk in shapes.chunks(POINTNET_CHUNK) {
-            self.embed(chunk, &mut embeddings)?;
+            dim = self.embed(chunk, &mut embeddings)?;
+        }
+        if embeddings.len() != shapes.len() * dim {
+            return Err(Error::Inference(format!(
+                "{}: embeddings of different lengths across batches",
+                self.pointnet.path().display()
+            )));
         }
         record(&self.timings, Stage::PointNet, t);
         let t = Instant::now();
-        let (model_embedding, rows) = embeddings
-            .split_last()
-            .ok_or_else(|| Error::Inference("the PointNet gave no embeddings".to_string()))?;
+        let (rows, model_embedding) = embeddings.split_at(candidates.len() * dim);
         let scores = rows
-            .iter()
+            .chunks_exact(dim)
             .map(|c| cosine_similarity(c, model_embedding))
             .collect();
         record(&self.timings, Stage::Postprocess, t);
@@ -98,8 +104,8 @@ impl CandidateScorer for SiameseScorer {
 }
 
 impl SiameseScorer {
-    /// Appends one embedding per shape of `chunk`.
-    fn embed(&mut self, chunk: &[&PointCloud], out: &mut Vec<Vec<f32>>) -> Result<()> {
+    /// Appends one embedding per shape of `chunk` and returns the embedding's length.
+    fn embed(&mut self, chunk: &[&PointCloud], out: &mut Vec<f32>) -> Result<usize> {
         let batch = chunk.len();
         let mut data = Vec::with_capacity(batch * self.points * 3);
         for shape in chunk {
@@ -118,8 +124,8 @@ impl SiameseScorer {
                 embedding.data.len()
             )));
         }
-        out.extend(embedding.data.chunks_exact(dim).map(<[f32]>::to_vec));
-        Ok(())
+        out.extend_from_slice(&embedding.data);
+        Ok(dim)
     }
 }
 

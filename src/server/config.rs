@@ -26,8 +26,9 @@ pub const MESSAGE_OVERHEAD_BYTES: usize = 64 * 1024;
 /// (`-1.2345678901234567e-05`, Python's repr of a float32 cast to double) with brackets,
 /// commas and a space.
 pub const JSON_BYTES_PER_POINT: usize = 4 * 24 + 8;
-/// Bodies read and decoded at once; the others wait (TEI's permits). Two, one per core of the machines this is built for: a decode is CPU work on a blocking
-/// thread, and more at once only take the cores from the workers.
+/// HTTP bodies read and parsed at once; the others wait (TEI's permits). Two, one per core
+/// of the machines this is built for: a parse is CPU work on a blocking thread, and more at
+/// once only take the cores from the workers.
 pub const DEFAULT_MAX_CONCURRENT_DECODES: usize = 2;
 pub const DEFAULT_SHUTDOWN_GRACE_MS: u64 = 10_000;
 /// The largest KITTI objects (trams, trucks) are under 20 m long.

@@ -225,12 +225,7 @@ async fn thirty_two_concurrent_streams_are_tracked_independently() {
         // Same data and seed in every session: batching must not mix their states.
         assert_eq!(t.await.unwrap(), expected);
     }
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert_eq!(metric(&text, "bevtrack_sessions_started_total"), 32.0);
     // A warm-up frame per worker (2) + 32 × 4.
     assert_eq!(metric(&text, "bevtrack_inference_count_total"), 2.0 + 128.0);

@@ -86,12 +86,7 @@ async fn a_panicking_step_closes_only_its_session() {
         .into_inner();
     assert_eq!(ok.seq, 2);
 
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert_eq!(
         metric(&text, "bevtrack_sessions_evicted_total{reason=\"failed\"}"),
         2.0

@@ -301,12 +301,7 @@ async fn every_bad_input_is_a_clear_4xx_and_the_session_survives() {
         .await
         .unwrap();
     assert_eq!(ok.status(), 200);
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert_eq!(
         metric(&text, "bevtrack_frames_total{outcome=\"invalid\"}"),
         11.0

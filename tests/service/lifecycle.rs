@@ -126,12 +126,7 @@ async fn idle_sessions_are_evicted_and_active_ones_kept() {
             .last_seq,
         9
     );
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert_eq!(
         metric(&text, "bevtrack_sessions_evicted_total{reason=\"idle\"}"),
         1.0
@@ -244,12 +239,7 @@ async fn overload_is_refused_with_retry_after_and_recovers() {
         .await
         .unwrap();
     assert_eq!(r.status(), 429);
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert!(metric(&text, "bevtrack_frames_total{outcome=\"overloaded\"}") >= 6.0);
     assert_eq!(metric(&text, "bevtrack_sessions_rejected_total"), 2.0);
     server.shutdown().await;
@@ -365,12 +355,7 @@ async fn frames_of_different_sessions_share_batches_but_one_session_never_twice(
         0,
         "two frames of one session in a batch"
     );
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     let frames = metric(&text, "bevtrack_inference_count_total");
     let batches = metric(&text, "bevtrack_execution_count_total");
     assert!(frames / batches > 1.0, "mean batch {frames}/{batches}");

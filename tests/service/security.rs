@@ -420,12 +420,7 @@ async fn the_frame_rate_quota_refuses_beyond_its_rate_for_that_tenant_only() {
         .await
         .unwrap();
     drop(tx);
-    let text = reqwest::get(server.url("/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = server.metrics_text().await;
     assert!(
         metric(
             &text,

@@ -147,6 +147,16 @@ impl TestServer {
     }
 
     /// Polls /readyz until 200 (at most 20 s).
+    /// The server's `/metrics` text.
+    pub async fn metrics_text(&self) -> String {
+        reqwest::get(self.url("/metrics"))
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    }
+
     pub async fn wait_ready(&self) {
         let http = reqwest::Client::new();
         let deadline = Instant::now() + Duration::from_secs(20);
