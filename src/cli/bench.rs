@@ -106,9 +106,9 @@ pub struct LoadArgs {
     /// Frames per session before it restarts.
     #[arg(long, default_value_t = 30)]
     pub frames: usize,
-    /// The servers' API key.
-    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
-    pub api_key: Option<String>,
+    /// The key and TLS trust to reach the --server list.
+    #[command(flatten)]
+    pub access: super::common::AccessArgs,
     /// Frames stepped in this process for the in-process latency comparison.
     #[arg(long, default_value_t = 60)]
     pub in_process_frames: usize,
@@ -412,7 +412,7 @@ fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
 }
 
 fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
-    use crate::fleet::{Fleet, load};
+    use crate::fleet::{Access, Fleet, load};
     anyhow::ensure!(
         args.spawn == args.server.is_empty(),
         "give either --server URL[,URL...] or --spawn"
@@ -443,7 +443,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     let mut one_session_p50 = None;
     runtime.block_on(async {
         if !args.spawn {
-            let fleet = Fleet::connect(&args.server, args.api_key.clone(), connect_timeout).await?;
+            let fleet = Fleet::connect(&args.server, args.access.access(), connect_timeout).await?;
             for &n in &args.sessions {
                 let r = load::run(&fleet, &sequence, n, duration, &run_id).await?;
                 print_report("server", &r);
@@ -472,7 +472,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let label = format!("{name} (max batch {})", settings.max_batch_size);
             let server = spawn_server(settings, config).await?;
             let url = format!("http://{}", server.grpc);
-            let fleet = Fleet::connect(&[url], None, connect_timeout).await?;
+            let fleet = Fleet::connect(&[url], Access::default(), connect_timeout).await?;
             for &n in &args.sessions {
                 let before = resident_mib();
                 // The spawned server lives in this process, so its memory is ours: sampled every

@@ -11,8 +11,8 @@ use std::time::Duration;
 use anyhow::Context;
 
 use super::bench::proc_status_mib;
-use crate::fleet::Fleet;
 use crate::fleet::attack::{AttackFigures, BystanderRun, Scale, Target, measure};
+use crate::fleet::{Access, Fleet};
 
 #[derive(Debug, clap::Args)]
 pub struct AttackArgs {
@@ -25,9 +25,15 @@ pub struct AttackArgs {
     /// Sessions the attacker creates and abandons.
     #[arg(long, default_value_t = Scale::FULL.abandoned_sessions)]
     pub abandoned: usize,
-    /// Seconds the server idles after the suite before its memory is read again.
-    #[arg(long, default_value_t = 10)]
+    /// Seconds the server idles after the suite before its memory is read again; past the
+    /// default 30 s session idle timeout, so the abandoned sessions have been evicted.
+    #[arg(long, default_value_t = 40)]
     pub settle_s: u64,
+    /// Nice value (0–19) of the attacker's client threads. A hostile client runs on its own
+    /// machine; on a small one shared with the server, at 0 its own CPU (encoding 10,000
+    /// requests) would count as the server's unfairness towards the bystander.
+    #[arg(long, default_value_t = 19, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub attacker_nice: i32,
     /// Extra `bevtrack serve` flags (after `--`); the defaults otherwise.
     #[arg(last = true)]
     pub serve_args: Vec<String>,
@@ -84,7 +90,7 @@ fn spawn_server(args: &AttackArgs, grpc: SocketAddr, http: SocketAddr) -> anyhow
 async fn target(grpc: SocketAddr, http: SocketAddr, key: &str) -> anyhow::Result<Target> {
     let fleet = Fleet::connect(
         &[format!("http://{grpc}")],
-        Some(key.to_string()),
+        Access::key(Some(key.to_string())),
         Duration::from_secs(120),
     )
     .await?;
@@ -138,15 +144,28 @@ pub fn run(args: &AttackArgs) -> anyhow::Result<()> {
         abandoned_sessions: args.abandoned,
         ..Scale::FULL
     };
+    let attack_runtime = attacker_runtime(args.attacker_nice)?;
+    let attack_on = attack_runtime.handle().clone();
     let period = Duration::from_millis(args.period_ms);
     let (figures, ready_mib, after_mib, settled_mib) = runtime.block_on(async {
-        let mut attacker = target(grpc, http, ATTACKER_KEY).await?;
+        let mut attacker = attack_on
+            .spawn(target(grpc, http, ATTACKER_KEY))
+            .await
+            .context("the attacker's client did not start")??;
         let mut bystander = target(grpc, http, BYSTANDER_KEY).await?;
         let learned = serves_learned(http).await?;
         attacker.learned = learned;
         bystander.learned = learned;
         let ready = proc_status_mib(&pid, "VmRSS");
-        let figures = measure(&attacker, &bystander, scale, period, args.idle_frames).await?;
+        let figures = measure(
+            &attack_on,
+            &attacker,
+            &bystander,
+            scale,
+            period,
+            args.idle_frames,
+        )
+        .await?;
         let after = proc_status_mib(&pid, "VmRSS");
         tokio::time::sleep(Duration::from_secs(args.settle_s)).await;
         let settled = proc_status_mib(&pid, "VmRSS");
@@ -160,6 +179,30 @@ pub fn run(args: &AttackArgs) -> anyhow::Result<()> {
     );
     drop(server);
     Ok(())
+}
+
+/// The attacker's own threads, at `nice` (the nice value is per thread on Linux).
+fn attacker_runtime(nice: i32) -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("attacker")
+        .on_thread_start(move || lower_this_thread(nice))
+        .enable_all()
+        .build()
+        .context("cannot start the attacker's tokio runtime")
+}
+
+fn lower_this_thread(nice: i32) {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority on the calling thread's own id changes only its scheduling weight.
+    unsafe {
+        let tid = libc::gettid() as libc::id_t;
+        if libc::setpriority(libc::PRIO_PROCESS, tid, nice) != 0 {
+            tracing::warn!(nice, "cannot lower the attacker's thread priority");
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
 }
 
 fn mib(v: Option<f64>) -> String {

@@ -8,6 +8,27 @@ use crate::config::Config;
 use crate::kitti::{ClassFilter, Dataset};
 use crate::learned::default_models_dir;
 
+/// How a client command reaches `bevtrack serve` instances.
+#[derive(Debug, clap::Args)]
+pub struct AccessArgs {
+    /// The servers' API key (sent as `authorization: Bearer <key>`).
+    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
+    /// For https:// servers: the CA certificate (PEM) that signed theirs, trusted beside the
+    /// system's roots (a server started with a self-signed --tls-cert: that file).
+    #[arg(long, value_name = "PEM")]
+    pub tls_ca: Option<PathBuf>,
+}
+
+impl AccessArgs {
+    pub fn access(&self) -> crate::fleet::Access {
+        crate::fleet::Access {
+            api_key: self.api_key.clone(),
+            tls_ca: self.tls_ca.clone(),
+        }
+    }
+}
+
 /// The data set a command reads: its root, the split and how label boxes are placed.
 #[derive(Debug, clap::Args)]
 pub struct DataArgs {

@@ -61,9 +61,9 @@ pub struct Args {
     /// With --server: sessions streaming at once, over all servers.
     #[arg(long, default_value_t = 8)]
     pub concurrency: usize,
-    /// With --server: the servers' API key (sent as `authorization: Bearer <key>`).
-    #[arg(long, env = "BEVTRACK_API_KEY", hide_env_values = true)]
-    pub api_key: Option<String>,
+    /// With --server: the key and TLS trust to reach the servers.
+    #[command(flatten)]
+    pub access: super::common::AccessArgs,
     /// Moved to `bevtrack experiment`; accepted only to point there.
     #[arg(long, hide = true, value_name = "NAME")]
     pub experiment: Option<String>,
@@ -221,7 +221,7 @@ fn fleet_records(
     };
     runtime.block_on(async {
         let timeout = std::time::Duration::from_secs_f64(args.connect_timeout);
-        let fleet = crate::fleet::Fleet::connect(&args.server, args.api_key.clone(), timeout)
+        let fleet = crate::fleet::Fleet::connect(&args.server, args.access.access(), timeout)
             .await
             .context("fleet evaluation: a --server is not usable")?;
         tracing::info!(

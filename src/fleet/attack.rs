@@ -911,8 +911,11 @@ impl AttackFigures {
 
 /// The bystander alone for `idle_frames`, then beside the whole suite, then again alone as
 /// the reference for its boxes. The bystander is `bystander`'s tenant; when that differs from
-/// the attacker's, the suite also tries the bystander's session.
+/// the attacker's, the suite also tries the bystander's session. The suite runs on
+/// `attack_on`, so a caller can give the attacker's client threads of their own (and its
+/// `attacker` should have been connected there, where its connections' tasks then live).
 pub async fn measure(
+    attack_on: &tokio::runtime::Handle,
     attacker: &Target,
     bystander_target: &Target,
     scale: Scale,
@@ -939,13 +942,19 @@ pub async fn measure(
     ));
     // The bystander's session exists before the suite fills the session slots.
     tokio::time::sleep(period * 4).await;
-    let other = (b.api_key != attacker.api_key).then_some((b, live));
-    let cases = run_suite(attacker, other, scale).await;
+    let other = (b.api_key != attacker.api_key).then(|| b.clone());
+    let suite_target = attacker.clone();
+    let suite = attack_on.spawn(async move {
+        run_suite(&suite_target, other.as_ref().map(|t| (t, live)), scale).await
+    });
+    let cases = suite
+        .await
+        .map_err(|e| Error::Server(format!("the attack suite failed: {e}")));
     stop_tx.send_replace(true);
     let attacked = attacked
         .await
         .map_err(|e| Error::Server(format!("the bystander task failed: {e}")))??;
-    let cases = cases?;
+    let cases = cases??;
     clean_up(attacker).await?;
     let reference = bystander(
         b.clone(),

@@ -1,10 +1,11 @@
 //! Channels to a set of tracking servers: URL normalisation, connecting with a clear error per
 //! server, waiting for readiness (grpc.health.v1), and the per-session request metadata.
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use tonic::metadata::MetadataValue;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
@@ -21,6 +22,51 @@ pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 pub struct ServerHandle {
     pub url: String,
     pub client: TrackerClient<Channel>,
+}
+
+/// How a client proves itself to the servers and checks them: the API key it sends, and for
+/// `https://` servers the CA certificate (PEM) that signed theirs, beside the system's roots.
+#[derive(Debug, Clone, Default)]
+pub struct Access {
+    pub api_key: Option<String>,
+    pub tls_ca: Option<PathBuf>,
+}
+
+impl Access {
+    pub fn key(api_key: Option<String>) -> Access {
+        Access {
+            api_key,
+            tls_ca: None,
+        }
+    }
+
+    /// The TLS settings for `url`, or none for `http://`; a CA given for a plaintext URL is a
+    /// mistake worth naming rather than a certificate silently unused.
+    fn tls_for(&self, url: &str) -> Result<Option<ClientTlsConfig>> {
+        if !url.starts_with("https://") {
+            return match &self.tls_ca {
+                Some(ca) => Err(Error::InvalidArgument(format!(
+                    "--tls-ca {} is set but {url} is plaintext; write https://",
+                    ca.display()
+                ))),
+                None => Ok(None),
+            };
+        }
+        let mut tls = ClientTlsConfig::new().with_enabled_roots();
+        if let Some(ca) = &self.tls_ca {
+            let pem = std::fs::read(ca).map_err(|e| {
+                Error::InvalidArgument(format!("--tls-ca {}: cannot read it: {e}", ca.display()))
+            })?;
+            if !pem.starts_with(b"-----BEGIN") {
+                return Err(Error::InvalidArgument(format!(
+                    "--tls-ca {}: not a PEM certificate (it must start with -----BEGIN)",
+                    ca.display()
+                )));
+            }
+            tls = tls.ca_certificate(Certificate::from_pem(pem));
+        }
+        Ok(Some(tls))
+    }
 }
 
 /// The servers a run talks to, and the API key it sends.
@@ -50,11 +96,7 @@ pub fn normalise_url(text: &str) -> Result<String> {
 
 impl Fleet {
     /// Connects to every server (each within `timeout`) and waits until each reports SERVING.
-    pub async fn connect(
-        urls: &[String],
-        api_key: Option<String>,
-        timeout: Duration,
-    ) -> Result<Fleet> {
+    pub async fn connect(urls: &[String], access: Access, timeout: Duration) -> Result<Fleet> {
         if urls.is_empty() {
             return Err(Error::InvalidArgument(
                 "--server needs at least one URL".into(),
@@ -68,8 +110,15 @@ impl Fleet {
                     "--server lists {url} twice"
                 )));
             }
-            let channel = Endpoint::from_shared(url.clone())
-                .map_err(|e| Error::InvalidArgument(format!("--server {raw:?} is not a URL: {e}")))?
+            let mut endpoint = Endpoint::from_shared(url.clone()).map_err(|e| {
+                Error::InvalidArgument(format!("--server {raw:?} is not a URL: {e}"))
+            })?;
+            if let Some(tls) = access.tls_for(&url)? {
+                endpoint = endpoint.tls_config(tls).map_err(|e| {
+                    Error::InvalidArgument(format!("TLS for {url}: {}", error_chain(&e)))
+                })?;
+            }
+            let channel = endpoint
                 .connect_timeout(timeout)
                 .tcp_nodelay(true)
                 .connect()
@@ -79,7 +128,7 @@ impl Fleet {
                 })?;
             let fleet = Fleet {
                 servers: Vec::new(),
-                api_key: api_key.clone(),
+                api_key: access.api_key.clone(),
             };
             fleet.wait_serving(&url, channel.clone(), timeout).await?;
             let client = TrackerClient::new(channel)
@@ -87,7 +136,10 @@ impl Fleet {
                 .max_encoding_message_size(MAX_MESSAGE_BYTES);
             servers.push(ServerHandle { url, client });
         }
-        Ok(Fleet { servers, api_key })
+        Ok(Fleet {
+            servers,
+            api_key: access.api_key,
+        })
     }
 
     async fn wait_serving(&self, url: &str, channel: Channel, timeout: Duration) -> Result<()> {

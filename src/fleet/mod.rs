@@ -12,5 +12,5 @@ pub mod eval;
 pub mod load;
 pub mod route;
 
-pub use connect::{Fleet, ServerHandle};
+pub use connect::{Access, Fleet, ServerHandle};
 pub use eval::{FleetOptions, evaluate};

@@ -145,6 +145,16 @@ impl OnnxModel {
             // spinning pool threads of the idle ones would steal the cores of the busy one
             // (measured: RPN 46.6 ms with spinning vs 31.5 ms single-threaded at 2 threads).
             .and_then(|b| b.with_intra_op_spinning(false).map_err(ort::Error::from))
+            // ONNX Runtime's CPU arena keeps the largest batch's tensors for the life of the
+            // session, so one spike (1,024 PointNet candidates) held the server's memory up; with
+            // plain malloc the reaper's trim hands it back, at no measurable CPU cost
+            // (docs/serving.md, "Memory").
+            .and_then(|b| {
+                b.with_execution_providers([ort::ep::CPU::default()
+                    .with_arena_allocator(false)
+                    .build()])
+                    .map_err(ort::Error::from)
+            })
             .and_then(|mut b| commit(&mut b))
             .map_err(|e| fail(format!("ONNX Runtime cannot load it: {e}")))?;
         let actual = Signature {

@@ -127,8 +127,8 @@ async fn reap_idle_sessions(svc: Arc<service::Service>) {
 }
 
 /// glibc keeps the heap a spike freed (large bodies, frames, the PointNet's scratch) in its
-/// arenas, so resident memory stays at the spike's level (`bench attack`: 358 MiB after the
-/// suite, from 179 MiB ready); trimming hands the free pages back.
+/// arenas, so resident memory stays at the spike's level; trimming hands the free pages back
+/// (a trim took 7–17 ms in `bench attack`, and runs only between frames).
 fn return_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: malloc_trim only releases free memory of the allocator's own arenas.

@@ -305,10 +305,13 @@ async fn the_adversarial_suite_gets_its_answers_and_spares_the_bystander() {
         let http = server.http;
         let learned = models.is_some();
         async move {
-            let fleet =
-                bevtrack::fleet::Fleet::connect(&[url], Some(key.clone()), Duration::from_secs(30))
-                    .await
-                    .unwrap();
+            let fleet = bevtrack::fleet::Fleet::connect(
+                &[url],
+                bevtrack::fleet::Access::key(Some(key.clone())),
+                Duration::from_secs(30),
+            )
+            .await
+            .unwrap();
             Target {
                 fleet,
                 http,
@@ -320,6 +323,7 @@ async fn the_adversarial_suite_gets_its_answers_and_spares_the_bystander() {
     let attacker = target("attacker-key-0123456789").await;
     let bystander = target("bystander-key-0123456789").await;
     let figures = measure(
+        &tokio::runtime::Handle::current(),
         &attacker,
         &bystander,
         Scale::FULL,

@@ -801,3 +801,57 @@ async fn sighup_reloads_the_keys_file_and_a_broken_one_keeps_the_old_keys() {
         "a key was logged"
     );
 }
+
+/// What `eval --server` and `bench load` connect with: https:// with the server's CA works, and
+/// each way of getting it wrong is named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_clients_reach_a_tls_server_through_its_ca() {
+    use bevtrack::fleet::{Access, Fleet};
+    let _cores = shared().await;
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key, _) = self_signed(dir.path());
+    let settings = ServiceSettings {
+        tls_cert: Some(cert.clone()),
+        tls_key: Some(key.clone()),
+        api_key: Some("s3cret".into()),
+        ..test_settings()
+    };
+    let server = TestServer::start(settings).await;
+    let https = vec![format!("https://localhost:{}", server.grpc.port())];
+    let timeout = Duration::from_secs(20);
+    let access = |tls_ca: Option<PathBuf>| Access {
+        api_key: Some("s3cret".into()),
+        tls_ca,
+    };
+
+    let fleet = Fleet::connect(&https, access(Some(cert.clone())), timeout)
+        .await
+        .unwrap();
+    let listed = fleet
+        .route("any")
+        .client
+        .clone()
+        .list_sessions(fleet.request(proto::ListSessionsRequest {}, None).unwrap())
+        .await;
+    assert!(listed.is_ok(), "{listed:?}");
+
+    let failure = |r: bevtrack::Result<Fleet>| match r {
+        Ok(_) => panic!("connected"),
+        Err(e) => e.to_string(),
+    };
+    let untrusted = failure(Fleet::connect(&https, access(None), Duration::from_secs(5)).await);
+    assert!(untrusted.contains("certificate"), "{untrusted}");
+    let plaintext = vec![format!("http://{}", server.grpc)];
+    let mixed = failure(Fleet::connect(&plaintext, access(Some(cert)), timeout).await);
+    assert!(mixed.contains("is plaintext; write https://"), "{mixed}");
+    let not_pem =
+        failure(Fleet::connect(&https, access(Some(key.with_extension("x"))), timeout).await);
+    assert!(
+        not_pem.contains("--tls-ca") && not_pem.contains("cannot read"),
+        "{not_pem}"
+    );
+    std::fs::write(&key, "garbage").unwrap();
+    let garbage = failure(Fleet::connect(&https, access(Some(key)), timeout).await);
+    assert!(garbage.contains("not a PEM certificate"), "{garbage}");
+    server.shutdown().await;
+}
