@@ -149,6 +149,7 @@ pub fn track_request(data: &[u8]) {
                     state,
                     frame: &input.points,
                     oracle: input.oracle.as_ref(),
+                    alone: true,
                 };
                 // `step` itself, not `step_batch`, whose panic guard would turn a panic into an
                 // error answer.

@@ -89,6 +89,9 @@ pub struct LoadArgs {
     /// With --spawn: worker threads of each server (default: one per core).
     #[arg(long)]
     pub workers: Option<usize>,
+    /// With --spawn: intra-op threads of each worker's sessions (0: the shared pool, as `serve`).
+    #[arg(long, default_value_t = crate::infer::SHARED_POOL)]
+    pub intra_op_threads: usize,
     /// With --spawn: the servers' tracker (and the in-process comparison's).
     #[arg(long, value_enum, default_value = "rpn")]
     pub search: SearchKind,
@@ -465,6 +468,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                 scorer: args.scorer,
                 models: args.models.clone(),
                 workers: args.workers,
+                intra_op_threads: args.intra_op_threads,
                 max_batch_size: if on { args.max_batch_size } else { 1 },
                 max_sessions: 4096,
                 ..Default::default()
@@ -522,30 +526,38 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         aggregation: Aggregation::All,
         scorer: args.scorer,
     };
-    // One intra-op thread, as each of the server's worker sessions has.
     let dir = args
         .models
         .clone()
         .unwrap_or_else(crate::learned::default_models_dir);
-    let bundle = crate::compose::open_models(&options, &dir, config, 1)?;
-    let (p50, p99, n) = load::in_process_latency(
-        &config.tracker,
-        &options,
-        bundle.as_ref(),
-        &sequence,
-        args.in_process_frames,
-    )?;
-    println!(
-        "in-process step ({:?}, C = {}, scorer {:?}, 1 thread): p50 {p50:.2} ms, p99 {p99:.2} ms, {:.1} frames/s over {n} frames",
-        args.search,
-        args.candidates,
-        args.scorer,
-        1000.0 / p50
-    );
-    if let Some(grpc) = one_session_p50 {
+    // One thread is what each worker had with its own pool; every core is what a lone stream
+    // gets from the shared pool.
+    let mut threads = vec![1, crate::compose::available_cores()];
+    threads.dedup();
+    let mut in_process_p50 = None;
+    for intra in threads {
+        let bundle = crate::compose::open_models(&options, &dir, config, intra)?;
+        let (p50, p99, n) = load::in_process_latency(
+            &config.tracker,
+            &options,
+            bundle.as_ref(),
+            &sequence,
+            args.in_process_frames,
+        )?;
         println!(
-            "1-session serving overhead: gRPC round trip p50 {grpc:.2} ms vs in-process {p50:.2} ms = {:+.1} %",
-            (grpc / p50 - 1.0) * 100.0
+            "in-process step ({:?}, C = {}, scorer {:?}, {intra} intra-op threads): p50 {p50:.2} ms, p99 {p99:.2} ms, {:.1} frames/s over {n} frames",
+            args.search,
+            args.candidates,
+            args.scorer,
+            1000.0 / p50
+        );
+        in_process_p50 = Some((intra, p50));
+    }
+    if let (Some(grpc), Some((intra, p50))) = (one_session_p50, in_process_p50) {
+        println!(
+            "1-session serving overhead: gRPC round trip p50 {grpc:.2} ms vs in-process ({intra} threads) {p50:.2} ms = {:+.1} %; frame rate {:.0} % of in-process",
+            (grpc / p50 - 1.0) * 100.0,
+            p50 / grpc * 100.0
         );
     }
     Ok(())

@@ -92,9 +92,18 @@ pub fn build_tracker_timed(
 
 /// The BEV RPN generator on its own ONNX Runtime sessions of `models`.
 pub fn rpn_proposals(models: &ModelBundle, timings: Option<SharedTimings>) -> Result<RpnProposals> {
+    rpn_proposals_with_threads(models, timings, models.intra_threads)
+}
+
+/// [`rpn_proposals`] on sessions of `intra_threads` rather than the bundle's.
+pub fn rpn_proposals_with_threads(
+    models: &ModelBundle,
+    timings: Option<SharedTimings>,
+    intra_threads: usize,
+) -> Result<RpnProposals> {
     Ok(RpnProposals::new(
-        models.session(models::TEMPLATE)?,
-        models.session(models::SEARCH)?,
+        models.session_with_threads(models::TEMPLATE, intra_threads)?,
+        models.session_with_threads(models::SEARCH, intra_threads)?,
         &models.config,
         timings,
     ))
@@ -105,8 +114,17 @@ pub fn siamese_scorer(
     models: &ModelBundle,
     timings: Option<SharedTimings>,
 ) -> Result<SiameseScorer> {
+    siamese_scorer_with_threads(models, timings, models.intra_threads)
+}
+
+/// [`siamese_scorer`] on a session of `intra_threads` rather than the bundle's.
+pub fn siamese_scorer_with_threads(
+    models: &ModelBundle,
+    timings: Option<SharedTimings>,
+    intra_threads: usize,
+) -> Result<SiameseScorer> {
     Ok(SiameseScorer::new(
-        models.session(models::POINTNET)?,
+        models.session_with_threads(models::POINTNET, intra_threads)?,
         models.shape_points,
         timings,
     ))

@@ -7,4 +7,4 @@ mod model;
 mod runtime;
 
 pub use model::{OnnxModel, Signature, Tensor, TensorSpec};
-pub use runtime::{default_library_path, environment};
+pub use runtime::{SHARED_POOL, default_library_path, environment};

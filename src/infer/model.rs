@@ -99,7 +99,7 @@ fn outlet_specs(outlets: &[ort::value::Outlet]) -> std::result::Result<Vec<Tenso
 
 impl OnnxModel {
     /// Loads `path` and checks it against `expected`; `intra_threads` sizes ONNX Runtime's
-    /// intra-op pool for this session.
+    /// intra-op pool for this session ([`super::SHARED_POOL`]: the process's shared one).
     pub fn load(path: &Path, expected: &Signature, intra_threads: usize) -> Result<OnnxModel> {
         if !path.is_file() {
             return Err(Error::Model {
@@ -138,7 +138,11 @@ impl OnnxModel {
         };
         let session = Session::builder(env)
             .and_then(|b| {
-                b.with_intra_threads(intra_threads.max(1))
+                if intra_threads == super::runtime::SHARED_POOL {
+                    return Ok(b);
+                }
+                let own: ort::Result<_> = b.with_independent_thread_pool().map_err(Into::into);
+                own?.with_intra_threads(intra_threads)
                     .map_err(ort::Error::from)
             })
             // A tracker runs three sessions one after another, each with its own intra-op pool;

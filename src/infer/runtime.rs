@@ -27,8 +27,13 @@ pub fn default_library_path() -> PathBuf {
     from_exe.unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(file))
 }
 
+/// Sessions loaded with this many intra-op threads run on the environment's one pool of a
+/// thread per core, shared by every such session of the process: a lone caller gets every
+/// core, several callers at once share them instead of oversubscribing.
+pub const SHARED_POOL: usize = 0;
+
 /// The process-wide ONNX Runtime environment, loaded once from `library` (or
-/// [`default_library_path`]). Later calls return the same environment whatever path they pass:
+/// [`default_library_path`]), with the shared intra-op pool of [`SHARED_POOL`] sessions. Later calls return the same environment whatever path they pass:
 /// a process can hold only one ONNX Runtime.
 pub fn environment(library: Option<&Path>) -> Result<&'static ort::environment::Environment> {
     let result = ENVIRONMENT.get_or_init(|| {
@@ -39,9 +44,17 @@ pub fn environment(library: Option<&Path>) -> Result<&'static ort::environment::
                 path.display()
             ));
         }
-        ort::init_from(&path)
-            .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?
+        let builder = ort::init_from(&path)
+            .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
+        // After init_from: the options are made by the library it loaded.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let pool = ort::environment::GlobalThreadPoolOptions::default()
+            .with_intra_threads(cores)
+            .and_then(|p| p.with_spin_control(false))
+            .map_err(|e| format!("cannot set up ONNX Runtime's shared thread pool: {e}"))?;
+        builder
             .with_name("bevtrack")
+            .with_global_thread_pool(pool)
             .build()
             .map_err(|e| format!("cannot start ONNX Runtime from {}: {e}", path.display()))
     });

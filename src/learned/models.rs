@@ -189,7 +189,7 @@ impl ModelBundle {
             manifest,
             config: ours,
             shape_points,
-            intra_threads: intra_threads.max(1),
+            intra_threads,
             graphs,
         };
         bundle.check_template_outputs()?;
@@ -233,12 +233,17 @@ impl ModelBundle {
 
     /// A fresh session of one graph ([`TEMPLATE`], [`SEARCH`] or [`POINTNET`]).
     pub fn session(&self, name: &str) -> Result<OnnxModel> {
+        self.session_with_threads(name, self.intra_threads)
+    }
+
+    /// A session of graph `name` with its own `intra_threads` (or the shared pool).
+    pub fn session_with_threads(&self, name: &str, intra_threads: usize) -> Result<OnnxModel> {
         let i = GRAPH_NAMES
             .iter()
             .position(|n| *n == name)
             .ok_or_else(|| Error::InvalidArgument(format!("no graph named {name}")))?;
         let g = &self.graphs[i];
-        OnnxModel::load_from_memory(&g.path, &g.bytes, &g.signature, self.intra_threads)
+        OnnxModel::load_from_memory(&g.path, &g.bytes, &g.signature, intra_threads)
     }
 
     pub fn sessions_with_threads(&self, intra_threads: usize) -> Result<LearnedModels> {

@@ -41,6 +41,8 @@ pub struct BatchItem<'a> {
     pub frame: &'a PointCloud,
     /// Centre the search here instead of on the last result (evaluation's oracle setting).
     pub oracle: Option<&'a Box3>,
+    /// No other frame is queued or being stepped: this one may use every core.
+    pub alone: bool,
 }
 
 /// What `/v1/models` and `bevtrack_build_info` report.

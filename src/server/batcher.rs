@@ -230,6 +230,7 @@ fn run_batch(
     metrics.workers_busy.inc();
     let started = Instant::now();
     let n = batch.len();
+    let alone = n == 1 && metrics.workers_busy.get() == 1 && metrics.queue_depth.get() == 0;
     let results = {
         let mut items: Vec<BatchItem<'_>> = batch
             .iter_mut()
@@ -238,6 +239,7 @@ fn run_batch(
                 state: &mut job.slot.state,
                 frame: &job.frame,
                 oracle: job.oracle.as_ref(),
+                alone,
             })
             .collect();
         // Backends catch a panic per frame; this catches one in a whole-batch step, which must

@@ -58,6 +58,11 @@ pub struct ServiceSettings {
     /// Worker threads stepping batches (default: one per CPU core).
     #[arg(long, env = "BEVTRACK_WORKERS")]
     pub workers: Option<usize>,
+    /// ONNX Runtime intra-op threads of each worker's sessions; 0 (the default): every worker
+    /// runs on the process's one pool of a thread per core, so a lone stream gets every core
+    /// and many streams share them without oversubscription.
+    #[arg(long, default_value_t = crate::infer::SHARED_POOL, env = "BEVTRACK_INTRA_OP_THREADS")]
+    pub intra_op_threads: usize,
     /// Most frames (of distinct sessions) stepped together.
     #[arg(long, default_value_t = DEFAULT_MAX_BATCH_SIZE, env = "BEVTRACK_MAX_BATCH_SIZE")]
     pub max_batch_size: usize,
@@ -140,6 +145,7 @@ impl std::fmt::Debug for ServiceSettings {
             .field("scorer", &self.scorer)
             .field("models", &self.models)
             .field("workers", &self.workers)
+            .field("intra_op_threads", &self.intra_op_threads)
             .field("max_batch_size", &self.max_batch_size)
             .field("max_queue_delay_us", &self.max_queue_delay_us)
             .field("max_queue_size", &self.max_queue_size)
@@ -175,6 +181,7 @@ impl Default for ServiceSettings {
             scorer: ScorerKind::Siamese,
             models: None,
             workers: None,
+            intra_op_threads: crate::infer::SHARED_POOL,
             max_batch_size: DEFAULT_MAX_BATCH_SIZE,
             max_queue_delay_us: 0,
             max_queue_size: DEFAULT_MAX_QUEUE_SIZE,

@@ -80,9 +80,9 @@ pub async fn run(
     let options = config.settings.tracker_options();
     let tracker = config.app.tracker.clone();
     let dir = config.settings.models_dir();
-    // One intra-op thread per worker session: the workers together already use every core.
+    let intra = config.settings.intra_op_threads;
     let backend: Arc<dyn TrackerBackend> =
-        match crate::compose::open_models(&options, &dir, &config.app, 1)? {
+        match crate::compose::open_models(&options, &dir, &config.app, intra)? {
             Some(bundle) => Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?),
             None => Arc::new(BaselineBackend::new(tracker, options)?),
         };

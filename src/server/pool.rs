@@ -168,17 +168,34 @@ impl TrackerBackend for PooledBackend {
         _index: usize,
     ) -> std::result::Result<Box<dyn BackendWorker>, ServiceError> {
         let m = &self.models;
-        Ok(Box::new(PoolWorker {
-            rpn: compose::rpn_proposals(m, None)?,
-            scorer: compose::siamese_scorer(m, None)?,
-        }))
+        let networks = |threads| -> std::result::Result<Networks, ServiceError> {
+            Ok(Networks {
+                rpn: compose::rpn_proposals_with_threads(m, None, threads)?,
+                scorer: compose::siamese_scorer_with_threads(m, None, threads)?,
+            })
+        };
+        // With the shared pool a worker keeps two sets: one thread of its own for frames
+        // stepped beside others (the workers then fill the cores without oversubscribing), and
+        // the pool of every core for a frame alone on the server.
+        let (narrow, wide) = if m.intra_threads == crate::infer::SHARED_POOL {
+            (networks(1)?, Some(networks(crate::infer::SHARED_POOL)?))
+        } else {
+            (networks(m.intra_threads)?, None)
+        };
+        Ok(Box::new(PoolWorker { narrow, wide }))
     }
+}
+
+/// One set of ONNX Runtime sessions.
+struct Networks {
+    rpn: RpnProposals,
+    scorer: SiameseScorer,
 }
 
 /// One worker's ONNX Runtime sessions.
 struct PoolWorker {
-    rpn: RpnProposals,
-    scorer: SiameseScorer,
+    narrow: Networks,
+    wide: Option<Networks>,
 }
 
 impl BackendWorker for PoolWorker {
@@ -189,13 +206,17 @@ impl BackendWorker for PoolWorker {
                 item.session_id
             ))
         })?;
+        let networks = match &mut self.wide {
+            Some(wide) if item.alone => wide,
+            _ => &mut self.narrow,
+        };
         let parts = Parts {
             proposals: session
                 .lend_rpn
-                .then_some(&mut self.rpn as &mut dyn ProposalGenerator),
+                .then_some(&mut networks.rpn as &mut dyn ProposalGenerator),
             scorer: session
                 .lend_scorer
-                .then_some(&mut self.scorer as &mut dyn CandidateScorer),
+                .then_some(&mut networks.scorer as &mut dyn CandidateScorer),
         };
         let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
         Ok(StepResult {
