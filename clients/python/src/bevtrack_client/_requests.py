@@ -1,0 +1,125 @@
+"""Request messages and channel set-up shared by the sync and asyncio clients."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import grpc
+
+from ._proto import tracker_pb2 as pb
+from .errors import from_frame_error
+from .points import Box, pack_points
+from .results import TrackResult
+
+BoxLike = Box | Sequence[float] | Any
+
+SEARCHES = ("exhaustive", "kalman", "particle", "rpn")
+AGGREGATIONS = ("previous", "first", "first-and-previous", "all")
+SCORERS = ("chamfer", "siamese")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Per-session tracker settings; `None` takes the server's (see docs/serving.md)."""
+
+    search: str | None = None
+    candidates: int | None = None
+    aggregation: str | None = None
+    scorer: str | None = None
+
+
+def _check_choice(name: str, value: str | None, allowed: tuple[str, ...]) -> None:
+    if value is not None and value not in allowed:
+        raise ValueError(f"{name} {value!r} is not one of {', '.join(allowed)}")
+
+
+def start_request(
+    init_box: BoxLike,
+    points: Any,
+    object_class: str,
+    session_id: str | None,
+    seed: int | None,
+    top_k: int,
+    settings: Settings,
+) -> pb.TrackRequest:
+    """The `start` of a new session (the server validates the values' ranges)."""
+    _check_choice("search", settings.search, SEARCHES)
+    _check_choice("aggregation", settings.aggregation, AGGREGATIONS)
+    _check_choice("scorer", settings.scorer, SCORERS)
+    start = pb.Start(
+        session_id=session_id or "",
+        object_class=object_class,
+        init_box=Box.of(init_box).to_proto(),
+        init_points=pack_points(points, "init points"),
+        top_k=top_k,
+    )
+    if seed is not None:
+        start.seed = seed
+    if settings.search is not None:
+        start.search = settings.search
+    if settings.candidates is not None:
+        start.candidates = settings.candidates
+    if settings.aggregation is not None:
+        start.aggregation = settings.aggregation
+    if settings.scorer is not None:
+        start.scorer = settings.scorer
+    return pb.TrackRequest(start=start)
+
+
+def resume_request(session_id: str) -> pb.TrackRequest:
+    if not session_id:
+        raise ValueError("resume needs the id of the session to re-attach to")
+    return pb.TrackRequest(start=pb.Start(session_id=session_id, resume=True))
+
+
+def frame_request(
+    seq: int, points: Any, timestamp_us: int, oracle_box: BoxLike | None
+) -> pb.TrackRequest:
+    frame = pb.Frame(seq=seq, timestamp_us=timestamp_us, points=pack_points(points))
+    if oracle_box is not None:
+        frame.oracle_box.CopyFrom(Box.of(oracle_box).to_proto())
+    return pb.TrackRequest(frame=frame)
+
+
+END = pb.TrackRequest(end=pb.End())
+
+
+def result_of(response: pb.TrackResponse) -> TrackResult:
+    """The response as a result, or its in-band error raised."""
+    if response.HasField("error"):
+        raise from_frame_error(response.error.code, response.error.message)
+    return TrackResult.from_proto(response)
+
+
+def metadata(api_key: str | None, session_id: str | None = None) -> tuple[tuple[str, str], ...]:
+    """Call metadata: the Bearer key, and `x-session-id` for balancers that route on it."""
+    md: list[tuple[str, str]] = []
+    if api_key is not None:
+        md.append(("authorization", f"Bearer {api_key}"))
+    if session_id:
+        md.append(("x-session-id", session_id))
+    return tuple(md)
+
+
+def target_and_tls(addr: str, tls: bool | None) -> tuple[str, bool]:
+    """`host:port` and whether to use TLS, from `addr` (`https://` implies TLS, `http://` not)."""
+    for scheme, implied in (("https://", True), ("http://", False)):
+        if addr.startswith(scheme):
+            if tls is not None and tls != implied:
+                raise ValueError(f"{addr!r} says {scheme} but tls={tls}")
+            return addr[len(scheme) :].rstrip("/"), implied
+    return addr, bool(tls)
+
+
+def channel_credentials(
+    root_certificates: bytes | None,
+) -> grpc.ChannelCredentials:
+    """TLS credentials: the given PEM roots, else the system's."""
+    return grpc.ssl_channel_credentials(root_certificates=root_certificates)
+
+
+#: Frames can be as large as the server allows (200k points); gRPC's default 4 MB receive
+#: limit is for answers, which are small, so only the send side is lifted.
+CHANNEL_OPTIONS = (("grpc.max_send_message_length", -1),)

@@ -1,0 +1,224 @@
+"""The asyncio client (`grpc.aio`): the same shape as `bevtrack_client.Client`, awaited."""
+
+from __future__ import annotations
+
+from types import TracebackType
+from typing import Any
+
+import grpc
+import grpc.aio
+
+from ._proto import tracker_pb2 as pb
+from ._proto import tracker_pb2_grpc as pb_grpc
+from ._requests import (
+    CHANNEL_OPTIONS,
+    END,
+    BoxLike,
+    Settings,
+    channel_credentials,
+    frame_request,
+    metadata,
+    result_of,
+    resume_request,
+    start_request,
+    target_and_tls,
+)
+from .errors import BevtrackError, UnavailableError, from_rpc_error
+from .results import SessionInfo, TrackResult
+
+
+class _AsyncStream:
+    """A `Track` call driven one message at a time: each request gets exactly one response."""
+
+    def __init__(self, stub: pb_grpc.TrackerStub, md: tuple[tuple[str, str], ...]) -> None:
+        self._call: Any = stub.Track(metadata=md)
+        self.broken = False
+
+    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        if self.broken:
+            raise UnavailableError(
+                "this session's stream has ended; call resume() to re-attach to the session"
+            )
+        try:
+            await self._call.write(request)
+            response = await self._call.read()
+        except grpc.aio.AioRpcError as e:
+            self.broken = True
+            raise from_rpc_error(e) from e
+        if response is grpc.aio.EOF:
+            self.broken = True
+            raise UnavailableError(
+                "the server ended the stream without an answer; resume() the session"
+            )
+        return response
+
+    async def end(self) -> None:
+        """Sends `end` and waits for the server to finish the stream (it closes the session)."""
+        self.broken = True
+        try:
+            await self._call.write(END)
+            await self._call.done_writing()
+            while await self._call.read() is not grpc.aio.EOF:
+                pass
+        except grpc.aio.AioRpcError as e:
+            raise from_rpc_error(e) from e
+
+    def cancel(self) -> None:
+        self.broken = True
+        self._call.cancel()
+
+
+class AsyncSession:
+    """One tracking session on its own `Track` stream (see `bevtrack_client.Session`)."""
+
+    def __init__(self, client: AsyncClient, stream: _AsyncStream, first: TrackResult) -> None:
+        self._client = client
+        self._stream = stream
+        self.start = first
+        self.last = first
+        self.id = first.session_id
+
+    @property
+    def next_seq(self) -> int:
+        return self.last.seq + 1
+
+    async def track(
+        self,
+        points: Any,
+        *,
+        timestamp_us: int = 0,
+        oracle_box: BoxLike | None = None,
+        seq: int | None = None,
+    ) -> TrackResult:
+        """Tracks the object into `points`; see `Session.track`."""
+        request = frame_request(
+            self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
+        )
+        result = result_of(await self._stream.exchange(request))
+        self.last = result
+        return result
+
+    async def resume(self) -> TrackResult:
+        """Re-attaches on a new stream and returns the last applied frame's result again."""
+        self._stream.cancel()
+        self._stream, self.last = await self._client._open(resume_request(self.id), self.id)
+        return self.last
+
+    def detach(self) -> None:
+        """Drops the stream without closing the session (it stays on the server, resumable)."""
+        self._stream.cancel()
+
+    async def close(self) -> None:
+        """Ends the stream with `end`: the server closes the session."""
+        if not self._stream.broken:
+            await self._stream.end()
+
+    async def __aenter__(self) -> AsyncSession:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._stream.broken:
+            return
+        try:
+            await self.close()
+        except BevtrackError:
+            if exc is None:
+                raise
+
+
+class AsyncClient:
+    """An asyncio connection to `bevtrack serve`; the arguments are `Client`'s."""
+
+    def __init__(
+        self,
+        addr: str,
+        api_key: str | None = None,
+        *,
+        tls: bool | None = None,
+        root_certificates: bytes | None = None,
+        timeout: float | None = None,
+    ) -> None:
+        target, use_tls = target_and_tls(addr, tls)
+        if use_tls or root_certificates is not None:
+            creds = channel_credentials(root_certificates)
+            self._channel = grpc.aio.secure_channel(target, creds, options=CHANNEL_OPTIONS)
+        else:
+            self._channel = grpc.aio.insecure_channel(target, options=CHANNEL_OPTIONS)
+        self._stub = pb_grpc.TrackerStub(self._channel)
+        self._api_key = api_key
+        self.timeout = timeout
+
+    async def _open(
+        self, start: pb.TrackRequest, session_id: str | None
+    ) -> tuple[_AsyncStream, TrackResult]:
+        stream = _AsyncStream(self._stub, metadata(self._api_key, session_id))
+        try:
+            return stream, result_of(await stream.exchange(start))
+        except BaseException:
+            stream.cancel()
+            raise
+
+    async def session(
+        self,
+        init_box: BoxLike,
+        points: Any,
+        object_class: str = "Car",
+        *,
+        session_id: str | None = None,
+        seed: int | None = None,
+        top_k: int = 0,
+        search: str | None = None,
+        candidates: int | None = None,
+        aggregation: str | None = None,
+        scorer: str | None = None,
+    ) -> AsyncSession:
+        """Starts a session; see `Client.session`."""
+        settings = Settings(search, candidates, aggregation, scorer)
+        request = start_request(
+            init_box, points, object_class, session_id, seed, top_k, settings
+        )
+        stream, first = await self._open(request, session_id)
+        return AsyncSession(self, stream, first)
+
+    async def resume(self, session_id: str) -> AsyncSession:
+        """Re-attaches to a live session by id; `last` is its last applied frame's result."""
+        stream, last = await self._open(resume_request(session_id), session_id)
+        return AsyncSession(self, stream, last)
+
+    async def _unary(self, method: Any, request: Any) -> Any:
+        try:
+            return await method(request, metadata=metadata(self._api_key), timeout=self.timeout)
+        except grpc.aio.AioRpcError as e:
+            raise from_rpc_error(e) from e
+
+    async def get_session(self, session_id: str) -> SessionInfo:
+        request = pb.GetSessionRequest(session_id=session_id)
+        return SessionInfo.from_proto(await self._unary(self._stub.GetSession, request))
+
+    async def list_sessions(self) -> list[SessionInfo]:
+        reply = await self._unary(self._stub.ListSessions, pb.ListSessionsRequest())
+        return [SessionInfo.from_proto(s) for s in reply.sessions]
+
+    async def close_session(self, session_id: str) -> SessionInfo:
+        request = pb.CloseSessionRequest(session_id=session_id)
+        return SessionInfo.from_proto(await self._unary(self._stub.CloseSession, request))
+
+    async def close(self) -> None:
+        """Closes the channel; open streams are cancelled (their sessions stay, resumable)."""
+        await self._channel.close()
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()

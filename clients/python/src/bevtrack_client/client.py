@@ -1,0 +1,253 @@
+"""The blocking client: one `Track` stream per session, over a `grpc` channel."""
+
+from __future__ import annotations
+
+import queue
+from collections.abc import Iterator
+from types import TracebackType
+from typing import Any
+
+import grpc
+
+from ._proto import tracker_pb2 as pb
+from ._proto import tracker_pb2_grpc as pb_grpc
+from ._requests import (
+    CHANNEL_OPTIONS,
+    END,
+    BoxLike,
+    Settings,
+    channel_credentials,
+    frame_request,
+    metadata,
+    result_of,
+    resume_request,
+    start_request,
+    target_and_tls,
+)
+from .errors import BevtrackError, UnavailableError, from_rpc_error
+from .results import SessionInfo, TrackResult
+
+_CLOSE = None  # ends the request iterator: a half-close
+
+
+class _Stream:
+    """A `Track` call driven one message at a time: each request gets exactly one response."""
+
+    def __init__(self, stub: pb_grpc.TrackerStub, md: tuple[tuple[str, str], ...]) -> None:
+        self._requests: queue.SimpleQueue[pb.TrackRequest | None] = queue.SimpleQueue()
+        self._call = stub.Track(self._iterate(), metadata=md)
+        self.broken = False
+
+    def _iterate(self) -> Iterator[pb.TrackRequest]:
+        while (request := self._requests.get()) is not _CLOSE:
+            yield request
+
+    def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        if self.broken:
+            raise UnavailableError(
+                "this session's stream has ended; call resume() to re-attach to the session"
+            )
+        self._requests.put(request)
+        try:
+            return next(self._call)
+        except grpc.RpcError as e:
+            self.broken = True
+            raise from_rpc_error(e) from e
+        except StopIteration:
+            self.broken = True
+            raise UnavailableError(
+                "the server ended the stream without an answer; resume() the session"
+            ) from None
+
+    def end(self) -> None:
+        """Sends `end` and waits for the server to finish the stream (it closes the session)."""
+        self._requests.put(END)
+        self._requests.put(_CLOSE)
+        self.broken = True
+        try:
+            for _ in self._call:
+                pass
+        except grpc.RpcError as e:
+            raise from_rpc_error(e) from e
+
+    def cancel(self) -> None:
+        self.broken = True
+        self._call.cancel()
+        self._requests.put(_CLOSE)
+
+
+class Session:
+    """One tracking session on its own `Track` stream. Not safe to share between threads.
+
+    `start` is the seq-0 result (the initial box, score 1); `last` the latest result.
+    """
+
+    def __init__(self, client: Client, stream: _Stream, first: TrackResult) -> None:
+        self._client = client
+        self._stream = stream
+        self.start = first
+        self.last = first
+        self.id = first.session_id
+
+    @property
+    def next_seq(self) -> int:
+        """The seq the next frame gets: one more than the last applied frame's."""
+        return self.last.seq + 1
+
+    def track(
+        self,
+        points: Any,
+        *,
+        timestamp_us: int = 0,
+        oracle_box: BoxLike | None = None,
+        seq: int | None = None,
+    ) -> TrackResult:
+        """Tracks the object into `points` ((N, 3) or (N, 4) float32) and returns the result.
+
+        A refused frame raises (`ResourceExhaustedError`, `InvalidArgumentError`, …) and leaves
+        the session as it was, so the same frame may be sent again. `seq` defaults to
+        `next_seq`; resending `last.seq` replays its answer.
+        """
+        request = frame_request(
+            self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
+        )
+        result = result_of(self._stream.exchange(request))
+        self.last = result
+        return result
+
+    def resume(self) -> TrackResult:
+        """Re-attaches to the session on a new stream (after a dropped one) and returns the
+        last applied frame's result again; tracking goes on from `next_seq`."""
+        self._stream.cancel()
+        self._stream, self.last = self._client._open(resume_request(self.id), self.id)
+        return self.last
+
+    def detach(self) -> None:
+        """Drops the stream without closing the session: it stays on the server, to be resumed
+        (by `Client.resume(id)`, here or in another process) until it idles out."""
+        self._stream.cancel()
+
+    def close(self) -> None:
+        """Ends the stream with `end`: the server closes the session."""
+        if not self._stream.broken:
+            self._stream.end()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._stream.broken:
+            return
+        try:
+            self.close()
+        except BevtrackError:
+            if exc is None:
+                raise
+
+
+class Client:
+    """A connection to `bevtrack serve`'s gRPC port.
+
+    `addr` is `host:port`, or `http://host:port` / `https://host:port`. `tls=True` (or
+    `https://`, or `root_certificates`) connects over TLS, checking the server against
+    `root_certificates` (PEM bytes) or the system's roots. `api_key` is sent as
+    `authorization: Bearer …` on every call. `timeout` (seconds) bounds the unary calls.
+    """
+
+    def __init__(
+        self,
+        addr: str,
+        api_key: str | None = None,
+        *,
+        tls: bool | None = None,
+        root_certificates: bytes | None = None,
+        timeout: float | None = None,
+    ) -> None:
+        target, use_tls = target_and_tls(addr, tls)
+        if use_tls or root_certificates is not None:
+            creds = channel_credentials(root_certificates)
+            self._channel = grpc.secure_channel(target, creds, options=CHANNEL_OPTIONS)
+        else:
+            self._channel = grpc.insecure_channel(target, options=CHANNEL_OPTIONS)
+        self._stub = pb_grpc.TrackerStub(self._channel)
+        self._api_key = api_key
+        self.timeout = timeout
+
+    def _open(
+        self, start: pb.TrackRequest, session_id: str | None
+    ) -> tuple[_Stream, TrackResult]:
+        stream = _Stream(self._stub, metadata(self._api_key, session_id))
+        try:
+            return stream, result_of(stream.exchange(start))
+        except BaseException:
+            stream.cancel()
+            raise
+
+    def session(
+        self,
+        init_box: BoxLike,
+        points: Any,
+        object_class: str = "Car",
+        *,
+        session_id: str | None = None,
+        seed: int | None = None,
+        top_k: int = 0,
+        search: str | None = None,
+        candidates: int | None = None,
+        aggregation: str | None = None,
+        scorer: str | None = None,
+    ) -> Session:
+        """Starts a session on the object in `init_box` (7 numbers, velodyne frame) with the
+        first frame's `points`. Unset settings take the server's; `session_id=None` lets the
+        server pick one; `top_k` candidates come back with each result."""
+        settings = Settings(search, candidates, aggregation, scorer)
+        request = start_request(
+            init_box, points, object_class, session_id, seed, top_k, settings
+        )
+        stream, first = self._open(request, session_id)
+        return Session(self, stream, first)
+
+    def resume(self, session_id: str) -> Session:
+        """Re-attaches to a live session by id (after a dropped stream); `Session.last` is
+        the last applied frame's result."""
+        stream, last = self._open(resume_request(session_id), session_id)
+        return Session(self, stream, last)
+
+    def _unary(self, method: Any, request: Any) -> Any:
+        try:
+            return method(request, metadata=metadata(self._api_key), timeout=self.timeout)
+        except grpc.RpcError as e:
+            raise from_rpc_error(e) from e
+
+    def get_session(self, session_id: str) -> SessionInfo:
+        reply = self._unary(self._stub.GetSession, pb.GetSessionRequest(session_id=session_id))
+        return SessionInfo.from_proto(reply)
+
+    def list_sessions(self) -> list[SessionInfo]:
+        reply = self._unary(self._stub.ListSessions, pb.ListSessionsRequest())
+        return [SessionInfo.from_proto(s) for s in reply.sessions]
+
+    def close_session(self, session_id: str) -> SessionInfo:
+        """Closes a session by id (one this client no longer streams, say)."""
+        request = pb.CloseSessionRequest(session_id=session_id)
+        return SessionInfo.from_proto(self._unary(self._stub.CloseSession, request))
+
+    def close(self) -> None:
+        """Closes the channel; open streams are cancelled (their sessions stay, resumable)."""
+        self._channel.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
