@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import grpc
 
 from ._proto import tracker_pb2 as pb
 from .errors import from_frame_error
-from .points import Box, pack_points
+from .points import Box, BoxLike, Points, pack_points
 from .results import TrackResult
-
-BoxLike = Box | Sequence[float] | Any
 
 SEARCHES = ("exhaustive", "kalman", "particle", "rpn")
 AGGREGATIONS = ("previous", "first", "first-and-previous", "all")
@@ -37,7 +33,7 @@ def _check_choice(name: str, value: str | None, allowed: tuple[str, ...]) -> Non
 
 def start_request(
     init_box: BoxLike,
-    points: Any,
+    points: Points,
     object_class: str,
     session_id: str | None,
     seed: int | None,
@@ -75,7 +71,7 @@ def resume_request(session_id: str) -> pb.TrackRequest:
 
 
 def frame_request(
-    seq: int, points: Any, timestamp_us: int, oracle_box: BoxLike | None
+    seq: int, points: Points, timestamp_us: int, oracle_box: BoxLike | None
 ) -> pb.TrackRequest:
     frame = pb.Frame(seq=seq, timestamp_us=timestamp_us, points=pack_points(points))
     if oracle_box is not None:

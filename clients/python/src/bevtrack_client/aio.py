@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 import grpc
 import grpc.aio
@@ -13,7 +14,6 @@ from ._proto import tracker_pb2_grpc as pb_grpc
 from ._requests import (
     CHANNEL_OPTIONS,
     END,
-    BoxLike,
     Settings,
     channel_credentials,
     frame_request,
@@ -24,7 +24,10 @@ from ._requests import (
     target_and_tls,
 )
 from .errors import BevtrackError, UnavailableError, from_rpc_error
+from .points import BoxLike, Points
 from .results import SessionInfo, TrackResult
+
+R = TypeVar("R")
 
 
 class _AsyncStream:
@@ -84,7 +87,7 @@ class AsyncSession:
 
     async def track(
         self,
-        points: Any,
+        points: Points,
         *,
         timestamp_us: int = 0,
         oracle_box: BoxLike | None = None,
@@ -99,14 +102,12 @@ class AsyncSession:
         return result
 
     async def resume(self) -> TrackResult:
-        """Re-attaches on a new stream and returns the last applied frame's result again."""
-        self._stream.cancel()
+        """After the stream failed, re-attaches on a new stream and returns the last applied
+        frame's result again; on a live stream returns `last` (see `Session.resume`)."""
+        if not self._stream.broken:
+            return self.last
         self._stream, self.last = await self._client._open(resume_request(self.id), self.id)
         return self.last
-
-    def detach(self) -> None:
-        """Drops the stream without closing the session (it stays on the server, resumable)."""
-        self._stream.cancel()
 
     async def close(self) -> None:
         """Ends the stream with `end`: the server closes the session."""
@@ -166,7 +167,7 @@ class AsyncClient:
     async def session(
         self,
         init_box: BoxLike,
-        points: Any,
+        points: Points,
         object_class: str = "Car",
         *,
         session_id: str | None = None,
@@ -179,9 +180,7 @@ class AsyncClient:
     ) -> AsyncSession:
         """Starts a session; see `Client.session`."""
         settings = Settings(search, candidates, aggregation, scorer)
-        request = start_request(
-            init_box, points, object_class, session_id, seed, top_k, settings
-        )
+        request = start_request(init_box, points, object_class, session_id, seed, top_k, settings)
         stream, first = await self._open(request, session_id)
         return AsyncSession(self, stream, first)
 
@@ -190,7 +189,7 @@ class AsyncClient:
         stream, last = await self._open(resume_request(session_id), session_id)
         return AsyncSession(self, stream, last)
 
-    async def _unary(self, method: Any, request: Any) -> Any:
+    async def _unary(self, method: Callable[..., Awaitable[R]], request: object) -> R:
         try:
             return await method(request, metadata=metadata(self._api_key), timeout=self.timeout)
         except grpc.aio.AioRpcError as e:
@@ -209,7 +208,7 @@ class AsyncClient:
         return SessionInfo.from_proto(await self._unary(self._stub.CloseSession, request))
 
     async def close(self) -> None:
-        """Closes the channel; open streams are cancelled (their sessions stay, resumable)."""
+        """Closes the channel; open streams are cancelled and the server closes their sessions."""
         await self._channel.close()
 
     async def __aenter__(self) -> AsyncClient:

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import queue
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import TracebackType
-from typing import Any
+from typing import TypeVar
 
 import grpc
 
@@ -14,7 +14,6 @@ from ._proto import tracker_pb2_grpc as pb_grpc
 from ._requests import (
     CHANNEL_OPTIONS,
     END,
-    BoxLike,
     Settings,
     channel_credentials,
     frame_request,
@@ -25,9 +24,11 @@ from ._requests import (
     target_and_tls,
 )
 from .errors import BevtrackError, UnavailableError, from_rpc_error
+from .points import BoxLike, Points
 from .results import SessionInfo, TrackResult
 
 _CLOSE = None  # ends the request iterator: a half-close
+R = TypeVar("R")
 
 
 class _Stream:
@@ -51,10 +52,10 @@ class _Stream:
         try:
             return next(self._call)
         except grpc.RpcError as e:
-            self.broken = True
+            self._finish()
             raise from_rpc_error(e) from e
         except StopIteration:
-            self.broken = True
+            self._finish()
             raise UnavailableError(
                 "the server ended the stream without an answer; resume() the session"
             ) from None
@@ -70,10 +71,14 @@ class _Stream:
         except grpc.RpcError as e:
             raise from_rpc_error(e) from e
 
-    def cancel(self) -> None:
+    def _finish(self) -> None:
+        """Marks the call over and lets gRPC's thread out of the request iterator."""
         self.broken = True
-        self._call.cancel()
         self._requests.put(_CLOSE)
+
+    def cancel(self) -> None:
+        self._call.cancel()
+        self._finish()
 
 
 class Session:
@@ -96,7 +101,7 @@ class Session:
 
     def track(
         self,
-        points: Any,
+        points: Points,
         *,
         timestamp_us: int = 0,
         oracle_box: BoxLike | None = None,
@@ -116,16 +121,14 @@ class Session:
         return result
 
     def resume(self) -> TrackResult:
-        """Re-attaches to the session on a new stream (after a dropped one) and returns the
-        last applied frame's result again; tracking goes on from `next_seq`."""
-        self._stream.cancel()
+        """After the stream failed (a dropped connection, a draining server), re-attaches to the
+        session on a new stream and returns the last applied frame's result again; tracking
+        goes on from `next_seq`. On a live stream there is nothing to resume: returns `last`.
+        """
+        if not self._stream.broken:
+            return self.last
         self._stream, self.last = self._client._open(resume_request(self.id), self.id)
         return self.last
-
-    def detach(self) -> None:
-        """Drops the stream without closing the session: it stays on the server, to be resumed
-        (by `Client.resume(id)`, here or in another process) until it idles out."""
-        self._stream.cancel()
 
     def close(self) -> None:
         """Ends the stream with `end`: the server closes the session."""
@@ -178,9 +181,7 @@ class Client:
         self._api_key = api_key
         self.timeout = timeout
 
-    def _open(
-        self, start: pb.TrackRequest, session_id: str | None
-    ) -> tuple[_Stream, TrackResult]:
+    def _open(self, start: pb.TrackRequest, session_id: str | None) -> tuple[_Stream, TrackResult]:
         stream = _Stream(self._stub, metadata(self._api_key, session_id))
         try:
             return stream, result_of(stream.exchange(start))
@@ -191,7 +192,7 @@ class Client:
     def session(
         self,
         init_box: BoxLike,
-        points: Any,
+        points: Points,
         object_class: str = "Car",
         *,
         session_id: str | None = None,
@@ -206,9 +207,7 @@ class Client:
         first frame's `points`. Unset settings take the server's; `session_id=None` lets the
         server pick one; `top_k` candidates come back with each result."""
         settings = Settings(search, candidates, aggregation, scorer)
-        request = start_request(
-            init_box, points, object_class, session_id, seed, top_k, settings
-        )
+        request = start_request(init_box, points, object_class, session_id, seed, top_k, settings)
         stream, first = self._open(request, session_id)
         return Session(self, stream, first)
 
@@ -218,7 +217,7 @@ class Client:
         stream, last = self._open(resume_request(session_id), session_id)
         return Session(self, stream, last)
 
-    def _unary(self, method: Any, request: Any) -> Any:
+    def _unary(self, method: Callable[..., R], request: object) -> R:
         try:
             return method(request, metadata=metadata(self._api_key), timeout=self.timeout)
         except grpc.RpcError as e:
@@ -238,7 +237,8 @@ class Client:
         return SessionInfo.from_proto(self._unary(self._stub.CloseSession, request))
 
     def close(self) -> None:
-        """Closes the channel; open streams are cancelled (their sessions stay, resumable)."""
+        """Closes the channel. Open streams are cancelled, which the server reads as their end:
+        it closes their sessions (only a broken connection leaves a session to resume)."""
         self._channel.close()
 
     def __enter__(self) -> Client:

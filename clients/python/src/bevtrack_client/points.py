@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -16,7 +16,7 @@ from ._proto import tracker_pb2 as pb
 Points = npt.NDArray[np.float32]
 
 
-def pack_points(points: Any, field: str = "points") -> pb.PointCloud:
+def pack_points(points: object, field: str = "points") -> pb.PointCloud:
     """`points` as the proto's packed little-endian f32 rows.
 
     The array must already be float32, C-contiguous, native little-endian and (N, 3) or (N, 4)
@@ -66,15 +66,13 @@ class Box:
     yaw: float
 
     @classmethod
-    def of(cls, value: Box | Sequence[float] | npt.NDArray[Any]) -> Box:
+    def of(cls, value: BoxLike) -> Box:
         """A box from a `Box` or any 7 numbers `x, y, z, l, w, h, yaw`."""
         if isinstance(value, Box):
             return value
         values = [float(v) for v in np.asarray(value, dtype=np.float64).reshape(-1)]
         if len(values) != 7:
-            raise ValueError(
-                f"a box needs 7 values x, y, z, l, w, h, yaw; got {len(values)}"
-            )
+            raise ValueError(f"a box needs 7 values x, y, z, l, w, h, yaw; got {len(values)}")
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"a box's values must be finite; got {values}")
         return cls(*values)
@@ -88,3 +86,7 @@ class Box:
 
     def as_tuple(self) -> tuple[float, float, float, float, float, float, float]:
         return (self.x, self.y, self.z, self.l, self.w, self.h, self.yaw)
+
+
+#: A box: a `Box`, or 7 numbers x, y, z, l, w, h, yaw (a sequence or an array).
+BoxLike: TypeAlias = Box | Sequence[float] | npt.NDArray[np.floating[Any]]

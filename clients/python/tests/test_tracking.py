@@ -1,0 +1,84 @@
+"""Tracking through the client against the server's own REST API, and async against sync."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+from conftest import INIT_BOX, Server, packed_json
+
+from bevtrack_client import AsyncClient, Box, Client, TrackResult
+
+SETTINGS = {"search": "kalman", "candidates": 24, "aggregation": "first-and-previous"}
+
+
+def track_grpc(server: Server, frames: list[np.ndarray], session_id: str) -> list[TrackResult]:
+    with (
+        Client(server.grpc) as client,
+        client.session(
+            INIT_BOX, frames[0], "Car", session_id=session_id, seed=11, top_k=3, **SETTINGS
+        ) as session,
+    ):
+        assert session.start.seq == 0 and session.start.score == 1.0
+        assert session.start.box == Box.of(INIT_BOX)
+        return [session.track(p, timestamp_us=100_000 * i) for i, p in enumerate(frames[1:], 1)]
+
+
+def track_rest(server: Server, frames: list[np.ndarray], session_id: str) -> list[dict]:
+    box = dict(zip("x y z l w h yaw".split(), INIT_BOX, strict=True))
+    start = {"session_id": session_id, "object_class": "Car", "init_box": box, "seed": 11}
+    start |= {**SETTINGS, "init_points": packed_json(frames[0])}
+    server.rest("POST", "/v1/sessions", start)
+    answers = []
+    for seq, points in enumerate(frames[1:], 1):
+        body = {"seq": seq, "points": packed_json(points), "top_k": 3}
+        answers.append(server.rest("POST", f"/v1/sessions/{session_id}/frames", body))
+    server.rest("DELETE", f"/v1/sessions/{session_id}", None)
+    return answers
+
+
+def test_grpc_boxes_equal_the_rest_answers_for_the_same_frames(server, frames):
+    results = track_grpc(server, frames, "py-grpc")
+    answers = track_rest(server, frames, "py-rest")
+    assert [r.seq for r in results] == list(range(1, len(frames)))
+    for r, a in zip(results, answers, strict=True):
+        assert r.box == Box(**a["box"]), f"seq {r.seq}"
+        assert np.float32(r.score) == np.float32(a["score"])
+        assert [c.box for c in r.candidates] == [Box(**c["box"]) for c in a["candidates"]]
+        assert len(r.candidates) == 3 and r.num_candidates == 24
+        assert r.timing.total_us >= r.timing.inference_us > 0
+    # The car drives +0.6 m a frame: a tracker that follows it ends well past the start.
+    assert results[-1].box.x > INIT_BOX[0] + 2.0
+
+
+async def track_async(server: Server, frames: list[np.ndarray], session_id: str) -> list:
+    async with AsyncClient(server.grpc) as client:
+        session = await client.session(
+            INIT_BOX, frames[0], "Car", session_id=session_id, seed=11, top_k=3, **SETTINGS
+        )
+        async with session:
+            return [
+                await session.track(p, timestamp_us=100_000 * i)
+                for i, p in enumerate(frames[1:], 1)
+            ]
+
+
+def test_async_results_equal_sync_results(server, frames):
+    sync = track_grpc(server, frames, "py-sync")
+    asynchronous = asyncio.run(track_async(server, frames, "py-async"))
+    strip = [(r.seq, r.timestamp_us, r.box, r.score, r.candidates) for r in sync]
+    assert strip == [(r.seq, r.timestamp_us, r.box, r.score, r.candidates) for r in asynchronous]
+
+
+def test_closing_a_session_removes_it_from_the_server(server, frames):
+    with Client(server.grpc) as client:
+        with client.session(INIT_BOX, frames[0], session_id="py-closed") as session:
+            session.track(frames[1])
+            info = client.get_session("py-closed")
+            assert (info.last_seq, info.frames, info.object_class) == (1, 1, "Car")
+        assert "py-closed" not in [s.session_id for s in client.list_sessions()]
+
+
+def test_a_server_issued_id_is_reported(server, frames):
+    with Client(f"http://{server.grpc}") as client, client.session(INIT_BOX, frames[0]) as s:
+        assert len(s.id) == 32 and s.track(frames[1]).session_id == s.id
