@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Every check CI runs: formatting, lints, and the whole test suite — Rust unit, property and
 # integration tests (real ONNX Runtime, real gRPC/HTTP servers on port 0, the simulate → eval
-# main job, real-KITTI tests that skip when the KITTI files are absent) and the Python training package's
-# tests (numpy-only here: the torch tests skip unless torch is installed in .venv).
+# main job, real-KITTI tests that skip when the KITTI files are absent), the Python training package's
+# tests (numpy-only here: the torch tests skip unless torch is installed in .venv) and the Python
+# client's (clients/python, installed into .venv with its stubs generated from proto/, tested
+# against real `bevtrack serve` processes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # One build from scratch: incremental caches would only add ~1 GB to target/.
@@ -23,3 +25,10 @@ echo "== ruff + pytest (training/)"
 .venv/bin/ruff check training
 .venv/bin/ruff format --check training
 (cd training && ../.venv/bin/python -m pytest -q)
+echo "== Python client (clients/python): pip install (stubs from proto/), ruff, pytest vs bevtrack serve"
+.venv/bin/python -m pip install --quiet --disable-pip-version-check ./clients/python
+.venv/bin/ruff check clients/python
+.venv/bin/ruff format --check clients/python
+cargo build --bin bevtrack
+bevtrack_bin="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/debug/bevtrack"
+(cd clients/python && BEVTRACK_BIN="$bevtrack_bin" ../../.venv/bin/python -m pytest -q)

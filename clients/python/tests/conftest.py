@@ -11,8 +11,10 @@ from __future__ import annotations
 import base64
 import json
 import os
+import shutil
 import signal
 import socket
+import ssl
 import struct
 import subprocess
 import threading
@@ -53,6 +55,8 @@ class Server:
     """A `bevtrack serve` child; `grpc` is its gRPC `host:port`, `http` its HTTP base URL."""
 
     args: list[str]
+    #: The CA file the HTTP readiness probe trusts when the server serves TLS.
+    cafile: Path | None = None
     grpc: str = ""
     http: str = ""
     process: subprocess.Popen[bytes] | None = None
@@ -61,7 +65,8 @@ class Server:
     def start(self) -> Server:
         grpc_port, http_port = free_port(), free_port()
         self.grpc = f"127.0.0.1:{grpc_port}"
-        self.http = f"http://127.0.0.1:{http_port}"
+        scheme = "https" if self.cafile else "http"
+        self.http = f"{scheme}://127.0.0.1:{http_port}"
         cmd = [str(bevtrack_bin()), "serve", "--grpc-addr", self.grpc, "--http-addr"]
         cmd += [f"127.0.0.1:{http_port}", *TRACKER_FLAGS, *self.args]
         env = {**os.environ, "BEVTRACK_LOG": "warn"}
@@ -71,11 +76,12 @@ class Server:
 
     def _wait_ready(self, deadline: float) -> None:
         assert self.process is not None
+        context = ssl.create_default_context(cafile=self.cafile) if self.cafile else None
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 pytest.fail(f"bevtrack serve exited with {self.process.returncode} at start")
             try:
-                with urllib.request.urlopen(f"{self.http}/readyz", timeout=1) as r:
+                with urllib.request.urlopen(f"{self.http}/readyz", timeout=1, context=context) as r:
                     if r.status == 200:
                         return
             except (urllib.error.URLError, ConnectionError, TimeoutError):
@@ -213,4 +219,39 @@ def strict_server() -> Iterator[Server]:
     """Frames expire 1 ms after they arrive: a large frame's decoding alone outlasts that."""
     s = Server(["--frame-timeout-ms", "1"]).start()
     yield s
+    s.stop()
+
+
+@pytest.fixture(scope="session")
+def tls_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, bytes]]:
+    """A server on TLS with a self-signed certificate for 127.0.0.1, and that certificate."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        pytest.skip("openssl is not installed: cannot make a test certificate")
+    d = tmp_path_factory.mktemp("tls")
+    cert, key = d / "cert.pem", d / "key.pem"
+    subprocess.run(
+        [
+            openssl,
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=127.0.0.1",
+            "-addext",
+            "subjectAltName=IP:127.0.0.1",
+            "-keyout",
+            key,
+            "-out",
+            cert,
+        ],
+        check=True,
+        capture_output=True,
+    )
+    s = Server(["--tls-cert", str(cert), "--tls-key", str(key)], cafile=cert).start()
+    yield s, cert.read_bytes()
     s.stop()
