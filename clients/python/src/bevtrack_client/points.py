@@ -84,6 +84,10 @@ class Box:
     def to_proto(self) -> pb.Box3D:
         return pb.Box3D(x=self.x, y=self.y, z=self.z, l=self.l, w=self.w, h=self.h, yaw=self.yaw)
 
+    def distance(self, other: Box) -> float:
+        """The distance between the two boxes' centres (m), the Precision metric's error."""
+        return math.dist((self.x, self.y, self.z), (other.x, other.y, other.z))
+
     def as_tuple(self) -> tuple[float, float, float, float, float, float, float]:
         return (self.x, self.y, self.z, self.l, self.w, self.h, self.yaw)
 
