@@ -61,3 +61,14 @@ def test_async_resume(server, proxy, frames):
             return boxes
 
     assert asyncio.run(run()) == expected
+
+
+def test_leaving_a_session_whose_stream_dropped_closes_it_by_id(server, proxy, frames):
+    with Client(proxy.addr) as client:
+        with client.session(INIT_BOX, frames[0], session_id="resume-4") as session:
+            session.track(frames[1])
+            proxy.drop()
+            with pytest.raises(bt.UnavailableError):
+                session.track(frames[2])
+            assert client.get_session("resume-4").last_seq == 1
+        assert "resume-4" not in [s.session_id for s in client.list_sessions()]

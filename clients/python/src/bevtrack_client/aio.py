@@ -23,7 +23,7 @@ from ._requests import (
     start_request,
     target_and_tls,
 )
-from .errors import BevtrackError, UnavailableError, from_rpc_error
+from .errors import BevtrackError, NotFoundError, UnavailableError, from_rpc_error
 from .points import BoxLike, Points
 from .results import SessionInfo, TrackResult
 
@@ -80,6 +80,7 @@ class AsyncSession:
         self.start = first
         self.last = first
         self.id = first.session_id
+        self._closed = False
 
     @property
     def next_seq(self) -> int:
@@ -110,9 +111,18 @@ class AsyncSession:
         return self.last
 
     async def close(self) -> None:
-        """Ends the stream with `end`: the server closes the session."""
+        """Ends the session: `end` on a live stream, else `CloseSession` by id (a session
+        already gone is fine)."""
+        if self._closed:
+            return
+        self._closed = True
         if not self._stream.broken:
             await self._stream.end()
+            return
+        try:
+            await self._client.close_session(self.id)
+        except NotFoundError:
+            pass
 
     async def __aenter__(self) -> AsyncSession:
         return self
@@ -123,12 +133,12 @@ class AsyncSession:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        if self._stream.broken:
-            return
+        broken = self._stream.broken
         try:
             await self.close()
         except BevtrackError:
-            if exc is None:
+            # After a failed stream closing is a courtesy; never mask the block's own error.
+            if exc is None and not broken:
                 raise
 
 
