@@ -44,7 +44,7 @@ class _AsyncStream:
             )
         try:
             await self._call.write(request)
-            response = await self._call.read()
+            response: pb.TrackResponse = await self._call.read()
         except grpc.aio.AioRpcError as e:
             self.broken = True
             raise from_rpc_error(e) from e

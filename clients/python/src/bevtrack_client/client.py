@@ -50,7 +50,8 @@ class _Stream:
             )
         self._requests.put(request)
         try:
-            return next(self._call)
+            response: pb.TrackResponse = next(self._call)
+            return response
         except grpc.RpcError as e:
             self._finish()
             raise from_rpc_error(e) from e

@@ -133,7 +133,8 @@ def from_frame_error(number: int, message: str) -> BevtrackError:
 
 
 def _retry_after(metadata: object) -> float | None:
-    for key, value in metadata or ():  # type: ignore[attr-defined]
+    for item in metadata or ():  # type: ignore[attr-defined]
+        key, value = item
         if key == "retry-after":
             try:
                 return float(value)
@@ -142,9 +143,17 @@ def _retry_after(metadata: object) -> float | None:
     return None
 
 
+def _ask(error: object, name: str) -> object:
+    """`error.name()`, for the accessors sync and asyncio call errors both have."""
+    method = getattr(error, name, None)
+    return method() if callable(method) else None
+
+
 def from_rpc_error(error: grpc.RpcError) -> BevtrackError:
     """A failed call (sync or asyncio) as an exception; `__cause__` keeps the original."""
-    code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN  # type: ignore[attr-defined]
-    details = error.details() if hasattr(error, "details") else None  # type: ignore[attr-defined]
-    trailing = error.trailing_metadata() if hasattr(error, "trailing_metadata") else None  # type: ignore[attr-defined]
-    return error_for(code, details or str(error), retry_after=_retry_after(trailing))
+    code = _ask(error, "code")
+    if not isinstance(code, grpc.StatusCode):
+        code = grpc.StatusCode.UNKNOWN
+    details = _ask(error, "details")
+    message = details if isinstance(details, str) and details else str(error)
+    return error_for(code, message, retry_after=_retry_after(_ask(error, "trailing_metadata")))

@@ -77,9 +77,9 @@ def load_tracklet(root: str | Path, scene: int, track_id: int) -> Tracklet:
     rows.sort(key=lambda r: r[0])
     boxes = []
     for _, _, (h, w, length, x, y, z, rotation_y) in rows:
-        centre = cam_to_velo @ np.array([x, y - 0.5 * h, z, 1.0])
+        cx, cy, cz, _ = cam_to_velo @ np.array([x, y - 0.5 * h, z, 1.0])
         yaw = _wrap(-rotation_y - math.pi / 2)
-        boxes.append(Box(*(float(c) for c in centre[:3]), length, w, h, yaw))
+        boxes.append(Box(float(cx), float(cy), float(cz), length, w, h, yaw))
     frames = tuple(r[0] for r in rows)
     return Tracklet(scene, track_id, rows[0][1], frames, tuple(boxes))
 
