@@ -30,6 +30,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[3]
 TRACKER_FLAGS = ["--search", "kalman", "--candidates", "32", "--scorer", "chamfer"]
+# A stream a test left open would hold the drain at teardown for the default 10 s.
+SERVE_FLAGS = ["--shutdown-grace-ms", "2000"]
 KEY = "alpha-key-0123456789abcdef"
 LIMITED_KEY = "limited-key-0123456789abcdef"
 INIT_BOX = (10.0, 2.0, -0.9, 4.0, 1.6, 1.5, 0.05)
@@ -68,7 +70,7 @@ class Server:
         scheme = "https" if self.cafile else "http"
         self.http = f"{scheme}://127.0.0.1:{http_port}"
         cmd = [str(bevtrack_bin()), "serve", "--grpc-addr", self.grpc, "--http-addr"]
-        cmd += [f"127.0.0.1:{http_port}", *TRACKER_FLAGS, *self.args]
+        cmd += [f"127.0.0.1:{http_port}", *TRACKER_FLAGS, *SERVE_FLAGS, *self.args]
         env = {**os.environ, "BEVTRACK_LOG": "warn"}
         self.process = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
         self._wait_ready(time.monotonic() + 120)
@@ -216,8 +218,9 @@ def proxy(server: Server) -> Iterator[DroppingProxy]:
 
 @pytest.fixture(scope="session")
 def strict_server() -> Iterator[Server]:
-    """Frames expire 1 ms after they arrive: a large frame's decoding alone outlasts that."""
-    s = Server(["--frame-timeout-ms", "1"]).start()
+    """One worker, and frames expire 100 ms after they arrive: a frame queued behind a slow one
+    (an exhaustive search of 4,096 candidates takes 0.25 s even in a release build) expires."""
+    s = Server(["--frame-timeout-ms", "100", "--workers", "1"]).start()
     yield s
     s.stop()
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import grpc
 import numpy as np
@@ -92,12 +94,18 @@ def test_no_server_is_unavailable(frames):
 
 
 def test_a_frame_past_its_deadline_is_deadline_exceeded(strict_server, frames):
-    big = np.tile(frames[1], (60, 1))
-    with Client(strict_server.grpc) as client, client.session(INIT_BOX, frames[0]) as session:
-        with pytest.raises(bt.DeadlineExceededError) as e:
-            session.track(big)
-        assert e.value.in_band and e.value.code is grpc.StatusCode.DEADLINE_EXCEEDED
-        assert "deadline" in e.value.message
+    with Client(strict_server.grpc) as client:
+        slow = client.session(INIT_BOX, frames[0], search="exhaustive", candidates=4096)
+        with slow, client.session(INIT_BOX, frames[0]) as late:
+            with ThreadPoolExecutor(1) as pool:
+                busy = pool.submit(slow.track, frames[1])
+                time.sleep(0.05)  # the slow frame reaches the one worker first
+                with pytest.raises(bt.DeadlineExceededError) as e:
+                    late.track(frames[1])
+                assert busy.result().seq == 1
+            assert e.value.in_band and e.value.code is grpc.StatusCode.DEADLINE_EXCEEDED
+            assert "deadline" in e.value.message
+            assert late.track(frames[1]).seq == 1
 
 
 def test_async_errors_are_the_same_classes(keyed_server, frames):

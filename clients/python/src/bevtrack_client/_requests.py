@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import grpc
@@ -81,6 +83,17 @@ def frame_request(
 
 END = pb.TrackRequest(end=pb.End())
 
+#: How long `resume` keeps trying a server it cannot reach (seconds).
+RESUME_TIMEOUT_S = 10.0
+
+
+def backoff() -> Iterator[float]:
+    """Pauses between tries: 50 ms, doubling, at most 1 s."""
+    pause = 0.05
+    while True:
+        yield pause
+        pause = min(pause * 2, 1.0)
+
 
 def result_of(response: pb.TrackResponse) -> TrackResult:
     """The response as a result, or its in-band error raised."""
@@ -116,6 +129,31 @@ def channel_credentials(
     return grpc.ssl_channel_credentials(root_certificates=root_certificates)
 
 
+#: The unary calls are safe to repeat, so gRPC retries them on UNAVAILABLE: right after a
+#: connection broke, the channel may still send one call on the dead transport. `Track` is not
+#: retried by gRPC (a repeated start could create a second session); `resume` retries itself.
+_RETRY_UNARY = {
+    "methodConfig": [
+        {
+            "name": [
+                {"service": "bevtrack.v1.Tracker", "method": m}
+                for m in ("GetSession", "ListSessions", "CloseSession")
+            ],
+            "retryPolicy": {
+                "maxAttempts": 4,
+                "initialBackoff": "0.05s",
+                "maxBackoff": "1s",
+                "backoffMultiplier": 2,
+                "retryableStatusCodes": ["UNAVAILABLE"],
+            },
+        }
+    ]
+}
+
 #: Frames can be as large as the server allows (200k points); gRPC's default 4 MB receive
 #: limit is for answers, which are small, so only the send side is lifted.
-CHANNEL_OPTIONS = (("grpc.max_send_message_length", -1),)
+CHANNEL_OPTIONS = (
+    ("grpc.max_send_message_length", -1),
+    ("grpc.enable_retries", 1),
+    ("grpc.service_config", json.dumps(_RETRY_UNARY)),
+)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
 from collections.abc import Awaitable, Callable
 from types import TracebackType
 from typing import Any, TypeVar
@@ -14,7 +16,9 @@ from ._proto import tracker_pb2_grpc as pb_grpc
 from ._requests import (
     CHANNEL_OPTIONS,
     END,
+    RESUME_TIMEOUT_S,
     Settings,
+    backoff,
     channel_credentials,
     frame_request,
     metadata,
@@ -23,7 +27,14 @@ from ._requests import (
     start_request,
     target_and_tls,
 )
-from .errors import BevtrackError, NotFoundError, UnavailableError, from_rpc_error
+from .errors import (
+    BevtrackError,
+    NotFoundError,
+    UnavailableError,
+    error_for,
+    from_rpc_error,
+    retry_after_of,
+)
 from .points import BoxLike, Points
 from .results import SessionInfo, TrackResult
 
@@ -45,15 +56,28 @@ class _AsyncStream:
         try:
             await self._call.write(request)
             response: pb.TrackResponse = await self._call.read()
-        except grpc.aio.AioRpcError as e:
+        except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
             self.broken = True
-            raise from_rpc_error(e) from e
+            raise await self._status_error(e) from e
         if response is grpc.aio.EOF:
             self.broken = True
             raise UnavailableError(
                 "the server ended the stream without an answer; resume() the session"
             )
         return response
+
+    async def _status_error(self, error: Exception) -> BevtrackError:
+        """The call's own final status: a write to a call the server already ended (a refused
+        key, say) fails with a generic error of its own, not the server's status."""
+        code = await self._call.code()
+        if code is None or code is grpc.StatusCode.OK:
+            return from_rpc_error(error)  # type: ignore[arg-type]
+        details = await self._call.details()
+        return error_for(
+            code,
+            details or code.name,
+            retry_after=retry_after_of(await self._call.trailing_metadata()),
+        )
 
     async def end(self) -> None:
         """Sends `end` and waits for the server to finish the stream (it closes the session)."""
@@ -102,12 +126,12 @@ class AsyncSession:
         self.last = result
         return result
 
-    async def resume(self) -> TrackResult:
+    async def resume(self, timeout: float = RESUME_TIMEOUT_S) -> TrackResult:
         """After the stream failed, re-attaches on a new stream and returns the last applied
         frame's result again; on a live stream returns `last` (see `Session.resume`)."""
         if not self._stream.broken:
             return self.last
-        self._stream, self.last = await self._client._open(resume_request(self.id), self.id)
+        self._stream, self.last = await self._client._reattach(self.id, timeout)
         return self.last
 
     async def close(self) -> None:
@@ -194,10 +218,21 @@ class AsyncClient:
         stream, first = await self._open(request, session_id)
         return AsyncSession(self, stream, first)
 
-    async def resume(self, session_id: str) -> AsyncSession:
+    async def resume(self, session_id: str, timeout: float = RESUME_TIMEOUT_S) -> AsyncSession:
         """Re-attaches to a live session by id; `last` is its last applied frame's result."""
-        stream, last = await self._open(resume_request(session_id), session_id)
+        stream, last = await self._reattach(session_id, timeout)
         return AsyncSession(self, stream, last)
+
+    async def _reattach(self, session_id: str, timeout: float) -> tuple[_AsyncStream, TrackResult]:
+        deadline = time.monotonic() + timeout
+        for pause in backoff():
+            try:
+                return await self._open(resume_request(session_id), session_id)
+            except UnavailableError:
+                if time.monotonic() + pause > deadline:
+                    raise
+            await asyncio.sleep(pause)
+        raise AssertionError("backoff() never ends")
 
     async def _unary(self, method: Callable[..., Awaitable[R]], request: object) -> R:
         try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import queue
+import time
 from collections.abc import Callable, Iterator
 from types import TracebackType
 from typing import TypeVar
@@ -14,7 +15,9 @@ from ._proto import tracker_pb2_grpc as pb_grpc
 from ._requests import (
     CHANNEL_OPTIONS,
     END,
+    RESUME_TIMEOUT_S,
     Settings,
+    backoff,
     channel_credentials,
     frame_request,
     metadata,
@@ -122,14 +125,14 @@ class Session:
         self.last = result
         return result
 
-    def resume(self) -> TrackResult:
+    def resume(self, timeout: float = RESUME_TIMEOUT_S) -> TrackResult:
         """After the stream failed (a dropped connection, a draining server), re-attaches to the
         session on a new stream and returns the last applied frame's result again; tracking
         goes on from `next_seq`. On a live stream there is nothing to resume: returns `last`.
         """
         if not self._stream.broken:
             return self.last
-        self._stream, self.last = self._client._open(resume_request(self.id), self.id)
+        self._stream, self.last = self._client._reattach(self.id, timeout)
         return self.last
 
     def close(self) -> None:
@@ -222,11 +225,24 @@ class Client:
         stream, first = self._open(request, session_id)
         return Session(self, stream, first)
 
-    def resume(self, session_id: str) -> Session:
+    def resume(self, session_id: str, timeout: float = RESUME_TIMEOUT_S) -> Session:
         """Re-attaches to a live session by id (after a dropped stream); `Session.last` is
-        the last applied frame's result."""
-        stream, last = self._open(resume_request(session_id), session_id)
+        the last applied frame's result. A server that cannot be reached yet is tried again
+        (growing pauses) for up to `timeout` seconds."""
+        stream, last = self._reattach(session_id, timeout)
         return Session(self, stream, last)
+
+    def _reattach(self, session_id: str, timeout: float) -> tuple[_Stream, TrackResult]:
+        # Right after a connection broke the channel may still try the dead transport once.
+        deadline = time.monotonic() + timeout
+        for pause in backoff():
+            try:
+                return self._open(resume_request(session_id), session_id)
+            except UnavailableError:
+                if time.monotonic() + pause > deadline:
+                    raise
+            time.sleep(pause)
+        raise AssertionError("backoff() never ends")
 
     def _unary(self, method: Callable[..., R], request: object) -> R:
         try:

@@ -132,7 +132,8 @@ def from_frame_error(number: int, message: str) -> BevtrackError:
     return error_for(code, message, in_band=True)
 
 
-def _retry_after(metadata: object) -> float | None:
+def retry_after_of(metadata: object) -> float | None:
+    """The `retry-after` seconds of a call's trailing metadata, when it has them."""
     for item in metadata or ():  # type: ignore[attr-defined]
         key, value = item
         if key == "retry-after":
@@ -156,4 +157,4 @@ def from_rpc_error(error: grpc.RpcError) -> BevtrackError:
         code = grpc.StatusCode.UNKNOWN
     details = _ask(error, "details")
     message = details if isinstance(details, str) and details else str(error)
-    return error_for(code, message, retry_after=_retry_after(_ask(error, "trailing_metadata")))
+    return error_for(code, message, retry_after=retry_after_of(_ask(error, "trailing_metadata")))
