@@ -72,3 +72,23 @@ def test_leaving_a_session_whose_stream_dropped_closes_it_by_id(server, proxy, f
                 session.track(frames[2])
             assert client.get_session("resume-4").last_seq == 1
         assert "resume-4" not in [s.session_id for s in client.list_sessions()]
+
+
+def test_a_track_whose_caller_gave_up_is_sent_again_and_replayed(strict_server, frames):
+    """A timeout around `track` leaves the answer on the stream; the next call drops it, and
+    the same frame sent again gets the server's replay of the answer."""
+
+    async def run() -> tuple:
+        async with AsyncClient(strict_server.grpc) as client:
+            slow = await client.session(INIT_BOX, frames[0], search="exhaustive", candidates=4096)
+            async with slow:
+                with pytest.raises(asyncio.TimeoutError):
+                    await asyncio.wait_for(slow.track(frames[1]), 0.05)
+                again = await slow.track(frames[1])
+                info = await client.get_session(slow.id)
+                after = await slow.track(frames[2])
+                return again, info, after
+
+    again, info, after = asyncio.run(run())
+    assert again.seq == 1 and info.frames == 1 and after.seq == 2
+    assert again.box == info.last_box

@@ -47,24 +47,50 @@ class _AsyncStream:
     def __init__(self, stub: pb_grpc.TrackerStub, md: tuple[tuple[str, str], ...]) -> None:
         self._call: Any = stub.Track(metadata=md)
         self.broken = False
+        # The read of the last request's answer. A caller cancelled while awaiting it (a
+        # timeout around `track`) must not cancel the read, since grpc.aio would cancel the
+        # whole call and the server would close the session; the next exchange drops it.
+        self._reading: asyncio.Future[Any] | None = None
 
-    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
-        if self.broken:
-            raise UnavailableError(
-                "this session's stream has ended; call resume() to re-attach to the session"
-            )
+    async def _receive(self) -> pb.TrackResponse:
+        assert self._reading is not None
         try:
-            await self._call.write(request)
-            response: pb.TrackResponse = await self._call.read()
+            response: pb.TrackResponse = await asyncio.shield(self._reading)
+        except asyncio.CancelledError:
+            if self._reading.cancelled():
+                self.broken = True
+            raise
         except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
             self.broken = True
             raise await self._status_error(e) from e
+        finally:
+            if self._reading.done():
+                self._reading = None
         if response is grpc.aio.EOF:
             self.broken = True
             raise UnavailableError(
                 "the server ended the stream without an answer; resume() the session"
             )
         return response
+
+    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        if self.broken:
+            raise UnavailableError(
+                "this session's stream has ended; call resume() to re-attach to the session"
+            )
+        if self._reading is not None:
+            await self._receive()  # the answer nobody waited for
+        try:
+            await self._call.write(request)
+        except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
+            self.broken = True
+            raise await self._status_error(e) from e
+        except asyncio.CancelledError:
+            # Whether the request left is unknown, so the stream cannot be trusted any more.
+            self.cancel()
+            raise
+        self._reading = asyncio.ensure_future(self._call.read())
+        return await self._receive()
 
     async def _status_error(self, error: Exception) -> BevtrackError:
         """The call's own final status: a write to a call the server already ended (a refused
@@ -83,6 +109,8 @@ class _AsyncStream:
         """Sends `end` and waits for the server to finish the stream (it closes the session)."""
         self.broken = True
         try:
+            if self._reading is not None:
+                await self._reading  # the answer nobody waited for
             await self._call.write(END)
             await self._call.done_writing()
             while await self._call.read() is not grpc.aio.EOF:

@@ -41,20 +41,17 @@ class _Stream:
         self._requests: queue.SimpleQueue[pb.TrackRequest | None] = queue.SimpleQueue()
         self._call = stub.Track(self._iterate(), metadata=md)
         self.broken = False
+        # Requests whose caller stopped waiting (Ctrl-C): their answers are read and dropped
+        # first, so that answers stay matched to requests.
+        self._unanswered = 0
 
     def _iterate(self) -> Iterator[pb.TrackRequest]:
         while (request := self._requests.get()) is not _CLOSE:
             yield request
 
-    def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
-        if self.broken:
-            raise UnavailableError(
-                "this session's stream has ended; call resume() to re-attach to the session"
-            )
-        self._requests.put(request)
+    def _receive(self) -> pb.TrackResponse:
         try:
             response: pb.TrackResponse = next(self._call)
-            return response
         except grpc.RpcError as e:
             self._finish()
             raise from_rpc_error(e) from e
@@ -63,6 +60,19 @@ class _Stream:
             raise UnavailableError(
                 "the server ended the stream without an answer; resume() the session"
             ) from None
+        self._unanswered -= 1
+        return response
+
+    def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        if self.broken:
+            raise UnavailableError(
+                "this session's stream has ended; call resume() to re-attach to the session"
+            )
+        while self._unanswered:
+            self._receive()
+        self._requests.put(request)
+        self._unanswered += 1
+        return self._receive()
 
     def end(self) -> None:
         """Sends `end` and waits for the server to finish the stream (it closes the session)."""
