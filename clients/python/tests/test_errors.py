@@ -23,6 +23,13 @@ def test_a_bad_start_box_is_invalid_argument(server, frames):
     assert "init_box" in e.value.message
 
 
+@pytest.mark.parametrize("session_id", ["é-car", "a b", "x" * 200])
+def test_a_bad_session_id_is_invalid_argument_naming_it(server, frames, session_id):
+    with Client(server.grpc) as client, pytest.raises(bt.InvalidArgumentError) as e:
+        client.session(INIT_BOX, frames[0], session_id=session_id)
+    assert "session_id" in e.value.message and "printable ASCII" in e.value.message
+
+
 def test_bad_points_are_an_in_band_error_and_the_stream_goes_on(server, frames):
     bad = frames[1].copy()
     bad[5, 0] = np.nan

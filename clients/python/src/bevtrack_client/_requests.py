@@ -107,7 +107,8 @@ def metadata(api_key: str | None, session_id: str | None = None) -> tuple[tuple[
     md: list[tuple[str, str]] = []
     if api_key is not None:
         md.append(("authorization", f"Bearer {api_key}"))
-    if session_id:
+    # gRPC refuses other header values outright; the server then names the bad id itself.
+    if session_id and session_id.isascii() and session_id.isprintable():
         md.append(("x-session-id", session_id))
     return tuple(md)
 
