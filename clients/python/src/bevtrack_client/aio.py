@@ -1,0 +1,296 @@
+"""The asyncio client (`grpc.aio`): the same shape as `bevtrack_client.Client`, awaited."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Awaitable, Callable
+from types import TracebackType
+from typing import Any, TypeVar
+
+import grpc
+import grpc.aio
+
+from ._proto import tracker_pb2 as pb
+from ._proto import tracker_pb2_grpc as pb_grpc
+from ._requests import (
+    CHANNEL_OPTIONS,
+    END,
+    RESUME_TIMEOUT_S,
+    Settings,
+    backoff,
+    channel_credentials,
+    frame_request,
+    metadata,
+    result_of,
+    resume_request,
+    start_request,
+    target_and_tls,
+)
+from .errors import (
+    BevtrackError,
+    NotFoundError,
+    UnavailableError,
+    error_for,
+    from_rpc_error,
+    retry_after_of,
+)
+from .points import BoxLike, Points
+from .results import SessionInfo, TrackResult
+
+R = TypeVar("R")
+
+
+class _AsyncStream:
+    """A `Track` call driven one message at a time: each request gets exactly one response."""
+
+    def __init__(self, stub: pb_grpc.TrackerStub, md: tuple[tuple[str, str], ...]) -> None:
+        self._call: Any = stub.Track(metadata=md)
+        self.broken = False
+        # The read of the last request's answer. A caller cancelled while awaiting it (a
+        # timeout around `track`) must not cancel the read, since grpc.aio would cancel the
+        # whole call and the server would close the session; the next exchange drops it.
+        self._reading: asyncio.Future[Any] | None = None
+
+    async def _receive(self) -> pb.TrackResponse:
+        assert self._reading is not None
+        try:
+            response: pb.TrackResponse = await asyncio.shield(self._reading)
+        except asyncio.CancelledError:
+            if self._reading.cancelled():
+                self.broken = True
+            raise
+        except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
+            self.broken = True
+            raise await self._status_error(e) from e
+        finally:
+            if self._reading.done():
+                self._reading = None
+        if response is grpc.aio.EOF:
+            self.broken = True
+            raise UnavailableError(
+                "the server ended the stream without an answer; resume() the session"
+            )
+        return response
+
+    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        if self.broken:
+            raise UnavailableError(
+                "this session's stream has ended; call resume() to re-attach to the session"
+            )
+        if self._reading is not None:
+            await self._receive()  # the answer nobody waited for
+        try:
+            await self._call.write(request)
+        except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
+            self.broken = True
+            raise await self._status_error(e) from e
+        except asyncio.CancelledError:
+            # Whether the request left is unknown, so the stream cannot be trusted any more.
+            self.cancel()
+            raise
+        self._reading = asyncio.ensure_future(self._call.read())
+        return await self._receive()
+
+    async def _status_error(self, error: Exception) -> BevtrackError:
+        """The call's own final status: a write to a call the server already ended (a refused
+        key, say) fails with a generic error of its own, not the server's status."""
+        code = await self._call.code()
+        if code is None or code is grpc.StatusCode.OK:
+            return from_rpc_error(error)  # type: ignore[arg-type]
+        details = await self._call.details()
+        return error_for(
+            code,
+            details or code.name,
+            retry_after=retry_after_of(await self._call.trailing_metadata()),
+        )
+
+    async def end(self) -> None:
+        """Sends `end` and waits for the server to finish the stream (it closes the session)."""
+        self.broken = True
+        try:
+            if self._reading is not None:
+                await self._reading  # the answer nobody waited for
+            await self._call.write(END)
+            await self._call.done_writing()
+            while await self._call.read() is not grpc.aio.EOF:
+                pass
+        except grpc.aio.AioRpcError as e:
+            raise from_rpc_error(e) from e
+
+    def cancel(self) -> None:
+        self.broken = True
+        self._call.cancel()
+
+
+class AsyncSession:
+    """One tracking session on its own `Track` stream (see `bevtrack_client.Session`)."""
+
+    def __init__(self, client: AsyncClient, stream: _AsyncStream, first: TrackResult) -> None:
+        self._client = client
+        self._stream = stream
+        self.start = first
+        self.last = first
+        self.id = first.session_id
+        self._closed = False
+
+    @property
+    def next_seq(self) -> int:
+        return self.last.seq + 1
+
+    async def track(
+        self,
+        points: Points,
+        *,
+        timestamp_us: int = 0,
+        oracle_box: BoxLike | None = None,
+        seq: int | None = None,
+    ) -> TrackResult:
+        """Tracks the object into `points`; see `Session.track`."""
+        request = frame_request(
+            self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
+        )
+        result = result_of(await self._stream.exchange(request))
+        self.last = result
+        return result
+
+    async def resume(self, timeout: float = RESUME_TIMEOUT_S) -> TrackResult:
+        """After the stream failed, re-attaches on a new stream and returns the last applied
+        frame's result again; on a live stream returns `last` (see `Session.resume`)."""
+        if not self._stream.broken:
+            return self.last
+        self._stream, self.last = await self._client._reattach(self.id, timeout)
+        return self.last
+
+    async def close(self) -> None:
+        """Ends the session: `end` on a live stream, else `CloseSession` by id (a session
+        already gone is fine)."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._stream.broken:
+            await self._stream.end()
+            return
+        try:
+            await self._client.close_session(self.id)
+        except NotFoundError:
+            pass
+
+    async def __aenter__(self) -> AsyncSession:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        broken = self._stream.broken
+        try:
+            await self.close()
+        except BevtrackError:
+            # After a failed stream closing is a courtesy; never mask the block's own error.
+            if exc is None and not broken:
+                raise
+
+
+class AsyncClient:
+    """An asyncio connection to `bevtrack serve`; the arguments are `Client`'s."""
+
+    def __init__(
+        self,
+        addr: str,
+        api_key: str | None = None,
+        *,
+        tls: bool | None = None,
+        root_certificates: bytes | None = None,
+        timeout: float | None = None,
+    ) -> None:
+        target, use_tls = target_and_tls(addr, tls)
+        if use_tls or root_certificates is not None:
+            creds = channel_credentials(root_certificates)
+            self._channel = grpc.aio.secure_channel(target, creds, options=CHANNEL_OPTIONS)
+        else:
+            self._channel = grpc.aio.insecure_channel(target, options=CHANNEL_OPTIONS)
+        self._stub = pb_grpc.TrackerStub(self._channel)
+        self._api_key = api_key
+        self.timeout = timeout
+
+    async def _open(
+        self, start: pb.TrackRequest, session_id: str | None
+    ) -> tuple[_AsyncStream, TrackResult]:
+        stream = _AsyncStream(self._stub, metadata(self._api_key, session_id))
+        try:
+            return stream, result_of(await stream.exchange(start))
+        except BaseException:
+            stream.cancel()
+            raise
+
+    async def session(
+        self,
+        init_box: BoxLike,
+        points: Points,
+        object_class: str = "Car",
+        *,
+        session_id: str | None = None,
+        seed: int | None = None,
+        top_k: int = 0,
+        search: str | None = None,
+        candidates: int | None = None,
+        aggregation: str | None = None,
+        scorer: str | None = None,
+    ) -> AsyncSession:
+        """Starts a session; see `Client.session`."""
+        settings = Settings(search, candidates, aggregation, scorer)
+        request = start_request(init_box, points, object_class, session_id, seed, top_k, settings)
+        stream, first = await self._open(request, session_id)
+        return AsyncSession(self, stream, first)
+
+    async def resume(self, session_id: str, timeout: float = RESUME_TIMEOUT_S) -> AsyncSession:
+        """Re-attaches to a live session by id; `last` is its last applied frame's result."""
+        stream, last = await self._reattach(session_id, timeout)
+        return AsyncSession(self, stream, last)
+
+    async def _reattach(self, session_id: str, timeout: float) -> tuple[_AsyncStream, TrackResult]:
+        deadline = time.monotonic() + timeout
+        for pause in backoff():
+            try:
+                return await self._open(resume_request(session_id), session_id)
+            except UnavailableError:
+                if time.monotonic() + pause > deadline:
+                    raise
+            await asyncio.sleep(pause)
+        raise AssertionError("backoff() never ends")
+
+    async def _unary(self, method: Callable[..., Awaitable[R]], request: object) -> R:
+        try:
+            return await method(request, metadata=metadata(self._api_key), timeout=self.timeout)
+        except grpc.aio.AioRpcError as e:
+            raise from_rpc_error(e) from e
+
+    async def get_session(self, session_id: str) -> SessionInfo:
+        request = pb.GetSessionRequest(session_id=session_id)
+        return SessionInfo.from_proto(await self._unary(self._stub.GetSession, request))
+
+    async def list_sessions(self) -> list[SessionInfo]:
+        reply = await self._unary(self._stub.ListSessions, pb.ListSessionsRequest())
+        return [SessionInfo.from_proto(s) for s in reply.sessions]
+
+    async def close_session(self, session_id: str) -> SessionInfo:
+        request = pb.CloseSessionRequest(session_id=session_id)
+        return SessionInfo.from_proto(await self._unary(self._stub.CloseSession, request))
+
+    async def close(self) -> None:
+        """Closes the channel; open streams are cancelled and the server closes their sessions."""
+        await self._channel.close()
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
