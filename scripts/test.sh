@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every check CI runs: formatting, lints, and the whole test suite — Rust unit, property and
 # integration tests (real ONNX Runtime, real gRPC/HTTP servers on port 0, the simulate → eval
-# main job, real-KITTI tests that skip when the KITTI files are absent) and the Python training package's
+# main job, real-KITTI tests that skip when the KITTI files are absent, the live page in headless
+# Chromium, installed here when missing) and the Python training package's
 # tests (numpy-only here: the torch tests skip unless torch is installed in .venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,6 +13,14 @@ echo "== ONNX Runtime library (PyPI wheel)"
 bash scripts/fetch-ort.sh
 echo "== Python environment (.venv: numpy, tqdm, pytest, ruff)"
 bash scripts/python-env.sh
+echo "== Chromium (the live page's headless-browser test)"
+if ! command -v "${BEVTRACK_CHROMIUM:-chromium}" >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ]; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+    else
+        sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+    fi
+fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy --all-targets -- -D warnings"

@@ -7,6 +7,7 @@ use anyhow::Context;
 use crate::config::Config;
 use crate::kitti::{ClassFilter, Dataset};
 use crate::learned::default_models_dir;
+use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 
 /// The data set a command reads: its root, the split and how label boxes are placed.
 #[derive(Debug, clap::Args)]
@@ -56,6 +57,35 @@ impl ModelArgs {
     pub fn intra_threads(&self, trackers: usize) -> usize {
         self.intra_threads
             .unwrap_or_else(|| crate::compose::intra_threads(trackers))
+    }
+}
+
+/// The tracker's options, as `eval` and `track` take them.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrackerArgs {
+    /// Candidate search: SC3D's exhaustive grid, SC3D's "Kalman" sampler, a particle filter, or
+    /// the learned BEV RPN's top candidates.
+    #[arg(long, value_enum, default_value = "kalman")]
+    pub search: SearchKind,
+    /// Candidates per frame (the paper's RPN setting: 16).
+    #[arg(long, default_value_t = 147)]
+    pub candidates: usize,
+    /// Candidate scorer: the Chamfer distance, or the learned 3D Siamese PointNet.
+    #[arg(long, value_enum, default_value = "chamfer")]
+    pub scorer: ScorerKind,
+    /// Which previous shapes make the model.
+    #[arg(long, value_enum, default_value = "all")]
+    pub aggregation: Aggregation,
+}
+
+impl TrackerArgs {
+    pub fn options(&self) -> TrackerOptions {
+        TrackerOptions {
+            search: self.search,
+            candidates: self.candidates,
+            aggregation: self.aggregation,
+            scorer: self.scorer,
+        }
     }
 }
 

@@ -5,13 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use super::common::{DataArgs, ModelArgs, command_line, parse_class};
+use super::common::{DataArgs, ModelArgs, TrackerArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset, Tracklet};
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use crate::tracker::TrackerOptions;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -22,16 +22,8 @@ pub struct Args {
     /// Car, Van, Pedestrian, Cyclist, or All (the four, each reported, plus their pool).
     #[arg(long, default_value = "Car", value_parser = parse_class)]
     pub class: ClassFilter,
-    /// Candidate search: SC3D's exhaustive grid, SC3D's "Kalman" sampler, a particle filter, or
-    /// the learned BEV RPN's top candidates.
-    #[arg(long, value_enum, default_value = "kalman")]
-    pub search: SearchKind,
-    /// Candidates per frame (the paper's RPN setting: 16).
-    #[arg(long, default_value_t = 147)]
-    pub candidates: usize,
-    /// Candidate scorer: the Chamfer distance, or the learned 3D Siamese PointNet.
-    #[arg(long, value_enum, default_value = "chamfer")]
-    pub scorer: ScorerKind,
+    #[command(flatten)]
+    pub tracker: TrackerArgs,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]
     pub out: PathBuf,
@@ -41,9 +33,6 @@ pub struct Args {
     /// Centre the search on the current ground truth (SC3D's default, an idealised setting).
     #[arg(long)]
     pub oracle: bool,
-    /// Which previous shapes make the model.
-    #[arg(long, value_enum, default_value = "all")]
-    pub aggregation: Aggregation,
     /// Base seed of candidate and point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -67,6 +56,14 @@ pub struct Args {
     /// Moved to `bevtrack experiment`; accepted only to point there.
     #[arg(long, hide = true, value_name = "NAME")]
     pub experiment: Option<String>,
+    /// Record each frame's K best candidates and their scores in frames.jsonl (for
+    /// `bevtrack render`; local evaluation only).
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub top_candidates: usize,
+    /// Draw the N tracklets of lowest mean IoU into OUTDIR/renders (PNG frames, GIF, MCAP) and
+    /// link them from summary.md; records the top candidates too (8 unless --top-candidates).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub render_worst: usize,
     /// With --server: how long to wait for each server to connect and become ready (seconds).
     #[arg(long, default_value_t = 30.0)]
     pub connect_timeout: f64,
@@ -88,12 +85,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     let data_fingerprint = dataset.fingerprint(&scenes)?;
 
     let tracker_config = &config.tracker;
-    let options = TrackerOptions {
-        search: args.search,
-        candidates: args.candidates,
-        aggregation: args.aggregation,
-        scorer: args.scorer,
-    };
+    let options = args.tracker.options();
     let dir = args.learned.dir();
     let intra = args.learned.intra_threads(args.threads);
     let models = compose::open_models(&options, &dir, config, intra)?;
@@ -117,6 +109,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         best_proposal: args.best_proposal,
         threads: args.threads,
         progress: true,
+        top_candidates: top_candidates(&args),
     };
     let records = if args.server.is_empty() {
         eval::run_tracklets(
@@ -133,10 +126,22 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     let summary = eval::summarise(&records, &info);
     eval::report::write_all(&args.out, &records, &summary)
         .with_context(|| format!("cannot write the results to {}", args.out.display()))?;
+    if args.render_worst > 0 {
+        super::render::render_worst(&*dataset, &records, &args.out, args.render_worst)?;
+    }
 
     print_scores(&summary);
     println!("results in {}", args.out.display());
     Ok(())
+}
+
+/// Candidates recorded per frame: `--top-candidates`, or enough to draw with `--render-worst`.
+fn top_candidates(args: &Args) -> usize {
+    if args.top_candidates == 0 && args.render_worst > 0 {
+        super::render::DRAWN_CANDIDATES
+    } else {
+        args.top_candidates
+    }
 }
 
 /// The tracklets of `--class` in the split, cut to `--max-tracklets`; none is an error.
@@ -172,10 +177,10 @@ fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
         config: EvalConfig {
             split: args.input.split.clone(),
             class: args.class.to_string(),
-            search: cli_name(&args.search),
-            scorer: cli_name(&args.scorer),
-            candidates: args.candidates,
-            aggregation: cli_name(&args.aggregation),
+            search: cli_name(&args.tracker.search),
+            scorer: cli_name(&args.tracker.scorer),
+            candidates: args.tracker.candidates,
+            aggregation: cli_name(&args.tracker.aggregation),
             oracle: args.oracle,
             seed: args.seed,
             apply_rect: args.input.apply_rect,

@@ -5,8 +5,10 @@ mod bench_attack;
 pub mod common;
 pub mod eval;
 pub mod experiment;
+pub mod render;
 pub mod serve;
 pub mod simulate;
+pub mod track;
 
 use std::path::PathBuf;
 
@@ -53,6 +55,12 @@ pub enum Command {
     Bench(bench::Args),
     /// The tracking service: gRPC streaming sessions and HTTP (REST, health, metrics).
     Serve(serve::Args),
+    /// Track one object through a folder of your own scans (.bin, .pcd, .ply) from its box on
+    /// the first one.
+    Track(track::Args),
+    /// Pictures of an evaluation's tracklets: bird's-eye-view PNG frames, an animated GIF and
+    /// a Foxglove MCAP recording per tracklet.
+    Render(render::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -63,5 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Experiment(args) => experiment::run(args, &config),
         Command::Bench(args) => bench::run(args, &config),
         Command::Serve(args) => serve::run(args, &config),
+        Command::Track(args) => track::run(args, &config),
+        Command::Render(args) => render::run(args, &config),
     }
 }

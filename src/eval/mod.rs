@@ -14,7 +14,9 @@
 //!   (velodyne), `iou3d`, `distance`, `score` (null on first and failed frames), `candidates`,
 //!   `latency_ms` (`start` on the first frame, `step` after), `best_proposal` {`box`, `iou3d`,
 //!   `distance`} (only with `--best-proposal`), `num_points`, `occluded`, `range`, `error`
-//!   (null unless the tracker failed on the frame; `pred` is then the last good box).
+//!   (null unless the tracker failed on the frame; `pred` is then the last good box),
+//!   `top_candidates` [{`box`, `score`}], best first (only with `--top-candidates` or
+//!   `--render-worst`).
 //! - `summary.json`: [`Summary`]: `classes` {name → `success`, `precision`, `frames`,
 //!   `tracklets`, `failed_frames`, `fps`, `best_proposal` {`success`, `precision`} (when
 //!   requested), `success_curve`, `precision_curve` (21 values), `by_distance`, `by_points`,
@@ -23,17 +25,20 @@
 //!   `oracle`, `seed`, `apply_rect`, `best_proposal`}. Scores of empty sets are null.
 //! - `summary.md`: the table of classes and the difficulty breakdowns.
 //! - `success.svg`, `precision.svg`: the curves, one line per class, AUC in the legend.
+//! - `renders/` (only with `--render-worst N`): [`render`]'s pictures of the N worst
+//!   tracklets, linked from `summary.md`.
 
 pub mod experiment;
 pub mod markdown;
 pub mod metrics;
 pub mod plot;
 pub mod record;
+pub mod render;
 pub mod report;
 pub mod runner;
 pub mod summary;
 pub mod targets;
 
-pub use record::{BestProposal, FrameRecord};
+pub use record::{BestProposal, FrameRecord, ScoredBox};
 pub use runner::{PointSource, RunOptions, run_tracklets, tracklet_seed};
 pub use summary::{EvalConfig, RunInfo, Summary, summarise};

@@ -31,6 +31,10 @@ pub struct FrameRecord {
     /// Present when the evaluation was asked for it (`--best-proposal`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub best_proposal: Option<BestProposal>,
+    /// The frame's best candidates with their scores, best first; present when the evaluation
+    /// was asked for them (`--top-candidates`, `--render-worst`), so pictures can show them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_candidates: Option<Vec<ScoredBox>>,
     /// Ground-truth box points in this frame.
     pub num_points: usize,
     /// KITTI occlusion level of the label (0 visible … 3 unknown).
@@ -39,6 +43,31 @@ pub struct FrameRecord {
     pub range: f64,
     /// Why the tracker failed on this frame, if it did.
     pub error: Option<String>,
+}
+
+/// A candidate box and the scorer's score of it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoredBox {
+    #[serde(rename = "box")]
+    pub bbox: [f64; 7],
+    pub score: f64,
+}
+
+impl ScoredBox {
+    /// The `k` best of `candidates` scored `scores` (one to one), best first.
+    pub fn best(candidates: &[Box3], scores: &[f32], k: usize) -> Vec<ScoredBox> {
+        let mut all: Vec<ScoredBox> = candidates
+            .iter()
+            .zip(scores)
+            .map(|(b, s)| ScoredBox {
+                bbox: b.to_array(),
+                score: f64::from(*s),
+            })
+            .collect();
+        all.sort_by(|a, b| b.score.total_cmp(&a.score));
+        all.truncate(k);
+        all
+    }
 }
 
 /// The candidate closest to the ground truth: what a perfect scorer would have picked, so the

@@ -7,7 +7,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use super::record::{BestProposal, FrameRecord, record_order};
+use super::record::{BestProposal, FrameRecord, ScoredBox, record_order};
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud, iou3d};
 use crate::kitti::{Dataset, Tracklet, TrackletFrame};
@@ -37,6 +37,8 @@ pub struct RunOptions {
     pub threads: usize,
     /// Show a progress bar over frames (drawn only on a terminal).
     pub progress: bool,
+    /// Record each frame's best candidates and their scores (0: none).
+    pub top_candidates: usize,
 }
 
 impl Default for RunOptions {
@@ -47,6 +49,7 @@ impl Default for RunOptions {
             best_proposal: false,
             threads: 1,
             progress: false,
+            top_candidates: 0,
         }
     }
 }
@@ -145,7 +148,8 @@ pub fn run_tracklet<S: PointSource>(
         elapsed_ms(started),
         options.best_proposal,
         progress,
-    );
+    )
+    .with_top_candidates(options.top_candidates);
     for gt in rest {
         let points = source.load_points(tracklet.scene, gt.frame)?;
         let started = Instant::now();
@@ -168,6 +172,7 @@ pub fn run_tracklet<S: PointSource>(
 pub struct TrackletRecords<'a> {
     tracklet: &'a Tracklet,
     best_proposal: bool,
+    top_candidates: usize,
     last_good: Box3,
     records: Vec<FrameRecord>,
     progress: &'a ProgressBar,
@@ -198,10 +203,17 @@ impl<'a> TrackletRecords<'a> {
         TrackletRecords {
             tracklet,
             best_proposal,
+            top_candidates: 0,
             last_good: first.bbox,
             records,
             progress,
         }
+    }
+
+    /// Also records each tracked frame's `k` best candidates (0: none).
+    pub fn with_top_candidates(mut self, k: usize) -> Self {
+        self.top_candidates = k;
+        self
     }
 
     /// Records one tracked frame: the step's output and how many candidates it scored, or why
@@ -216,7 +228,7 @@ impl<'a> TrackletRecords<'a> {
         let rec = match result {
             Ok((out, num_candidates)) => {
                 self.last_good = out.pred;
-                tracked_record(
+                let mut rec = tracked_record(
                     self.tracklet,
                     gt,
                     points,
@@ -224,7 +236,15 @@ impl<'a> TrackletRecords<'a> {
                     num_candidates,
                     latency_ms,
                     self.best_proposal,
-                )
+                );
+                if self.top_candidates > 0 {
+                    rec.top_candidates = Some(ScoredBox::best(
+                        &out.candidates,
+                        &out.scores,
+                        self.top_candidates,
+                    ));
+                }
+                rec
             }
             Err(error) => failed_record(
                 self.tracklet,
@@ -336,6 +356,7 @@ fn record(
         candidates: 0,
         latency_ms,
         best_proposal,
+        top_candidates: None,
         num_points: points.count_in(b),
         occluded: gt.occluded,
         range: (b.x * b.x + b.y * b.y + b.z * b.z).sqrt(),

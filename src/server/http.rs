@@ -1,5 +1,6 @@
 //! The HTTP transport: JSON REST mirroring the unary gRPC API, health probes, model metadata
-//! and Prometheus metrics. Health, models and metrics stay open when API keys are set.
+//! and Prometheus metrics, and the live page (`page`). Health, models, metrics and the page
+//! (which holds no data) stay open when API keys are set.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -30,6 +31,9 @@ pub struct JsonSession {
     pub last_score: f32,
     pub frames: u64,
     pub idle_seconds: f64,
+    /// Frames per second since the session's first frame (0 before the second).
+    #[serde(default)]
+    pub frame_rate_hz: f64,
     pub seed: u64,
     pub top_k: u32,
 }
@@ -45,6 +49,7 @@ impl From<&Session> for JsonSession {
             last_score: summary.last_score,
             frames: summary.frames,
             idle_seconds: summary.last_active.elapsed().as_secs_f64(),
+            frame_rate_hz: summary.frame_rate_hz(),
             seed: s.seed,
             top_k: s.top_k,
         }
@@ -292,8 +297,13 @@ pub fn router(svc: Arc<Service>) -> Router {
         .route("/v1/sessions", post(create_session).get(list_sessions))
         .route("/v1/sessions/{id}", get(get_session).delete(close_session))
         .route("/v1/sessions/{id}/frames", post(track_frame))
+        .route(
+            "/v1/sessions/{id}/thumbnail.png",
+            get(super::page::thumbnail),
+        )
         .route_layer(middleware::from_fn_with_state(auth, authenticate));
     let open = Router::new()
+        .route("/", get(super::page::index))
         .route("/livez", get(live))
         .route("/v2/health/live", get(live))
         .route("/readyz", get(ready))

@@ -27,12 +27,14 @@ pub mod http;
 pub mod input;
 pub mod json_body;
 pub mod metrics;
+pub mod page;
 pub mod pool;
 pub mod proto;
 pub mod quota;
 pub mod service;
 pub mod session;
 pub mod synthetic;
+pub mod thumbnail;
 pub mod tls;
 
 use std::future::Future;

@@ -19,6 +19,7 @@ use crate::kitti::ObjectClass;
 use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
 use super::error::ServiceError;
+use super::thumbnail::LastView;
 
 /// Where one frame's time went.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -61,6 +62,27 @@ pub struct Summary {
     pub last_score: f32,
     pub frames: u64,
     pub last_active: Instant,
+    /// When the first frame after the start was answered (the frame rate's origin).
+    pub first_frame_at: Option<Instant>,
+    /// What the live page's thumbnail shows of the last frame.
+    pub last_view: Arc<LastView>,
+}
+
+impl Summary {
+    /// Frames per second since the first frame; 0 before the second.
+    pub fn frame_rate_hz(&self) -> f64 {
+        let Some(first) = self.first_frame_at else {
+            return 0.0;
+        };
+        let span = self
+            .last_active
+            .saturating_duration_since(first)
+            .as_secs_f64();
+        if self.frames < 2 || span <= 0.0 {
+            return 0.0;
+        }
+        (self.frames - 1) as f64 / span
+    }
 }
 
 pub struct Session {
@@ -110,6 +132,8 @@ impl Session {
             last_score: start_reply.score,
             frames: 0,
             last_active: Instant::now(),
+            first_frame_at: None,
+            last_view: Arc::new(LastView::boxed(&start_reply.pred)),
         };
         Session {
             id,
@@ -243,12 +267,21 @@ impl Job {
             };
             self.slot.last_seq = self.seq;
             self.slot.last_reply = reply.clone();
+            // Captured before the summary lock: a readers' lock is never held over a frame.
+            let view = Arc::new(LastView::capture(
+                &self.frame,
+                &reply.pred,
+                &reply.candidates,
+            ));
             let mut s = lock(&self.session.summary);
             s.last_seq = self.seq;
             s.last_box = reply.pred;
             s.last_score = reply.score;
             s.frames += 1;
-            s.last_active = Instant::now();
+            let now = Instant::now();
+            s.last_active = now;
+            s.first_frame_at.get_or_insert(now);
+            s.last_view = view;
             reply
         });
         let _ = self.reply.send(answer);

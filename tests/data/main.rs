@@ -5,6 +5,7 @@
 mod fuzz_replay;
 mod kitti_bad_input;
 mod kitti_real;
+mod scan_files;
 mod sim_dataset;
 mod sim_labels;
 mod sim_objects;

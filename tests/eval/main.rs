@@ -5,5 +5,6 @@ mod cli_main_job;
 mod end_to_end;
 mod metrics;
 mod real_labels;
+mod render;
 mod runner;
 mod summary;

@@ -32,6 +32,7 @@ fn record(class: ObjectClass, scene: u32, track_id: i64, frame: u32, dx: f64) ->
             &gt.offset(dx / 2.0, 0.0, 0.0, 0.0),
             &gt,
         )),
+        top_candidates: None,
         num_points: 120 * frame as usize,
         occluded: (frame % 4) as i32,
         range: 15.0 + 10.0 * frame as f64,

@@ -15,4 +15,5 @@ mod hardening;
 mod http;
 mod learned;
 mod lifecycle;
+mod live_page;
 mod security;

@@ -149,6 +149,7 @@ fn run_one(
         best_proposal: true,
         threads: ctx.threads,
         progress: true,
+        top_candidates: 0,
     };
     let records = run_tracklets(
         inputs.dataset,

@@ -61,6 +61,7 @@ pub fn record(candidates: usize, latency_ms: f64) -> FrameRecord {
         candidates,
         latency_ms,
         best_proposal: None,
+        top_candidates: None,
         num_points: 0,
         occluded: 0,
         range: 0.0,
