@@ -24,8 +24,10 @@ pub struct RenderOptions {
     pub size_px: usize,
     /// Side of the square shown around the ground truth, metres.
     pub extent_m: f64,
-    /// Points within this distance (BEV) of the ground truth go into the recording.
+    /// Points within this distance (BEV) of the ground truth go into the recording...
     pub record_radius_m: f64,
+    /// ...at most this many, spread over them: a frame's scan as JSON would be megabytes.
+    pub record_max_points: usize,
     /// Time per GIF frame, hundredths of a second (10: KITTI's 10 Hz).
     pub gif_delay_cs: u16,
 }
@@ -35,7 +37,8 @@ impl Default for RenderOptions {
         RenderOptions {
             size_px: 480,
             extent_m: 24.0,
-            record_radius_m: 40.0,
+            record_radius_m: 25.0,
+            record_max_points: 20_000,
             gif_delay_cs: 10,
         }
     }
@@ -130,7 +133,12 @@ pub fn render_tracklet<S: PointSource>(
         let png = abs.join(format!("frame_{:06}.png", r.frame));
         std::fs::write(&png, encode_png(&canvas)?).map_err(|e| Error::io(&png, e))?;
         canvases.push(canvas);
-        let near = near(&points, &gt, options.record_radius_m);
+        let near = near(
+            &points,
+            &gt,
+            options.record_radius_m,
+            options.record_max_points,
+        );
         recording.frame(&RecordedFrame {
             frame: r.frame,
             points: &near,
@@ -157,21 +165,21 @@ pub fn render_tracklet<S: PointSource>(
     })
 }
 
-/// The points within `radius` (BEV) of the box centre: a recording of a whole 120k-point scan
-/// per frame would be megabytes a frame for points no one looks at.
-fn near(points: &PointCloud, b: &Box3, radius: f64) -> PointCloud {
+/// At most `max` of the points within `radius` (BEV) of the box centre, every n-th: a whole
+/// 120k-point scan per frame would make a recording megabytes a frame of points no one looks at.
+fn near(points: &PointCloud, b: &Box3, radius: f64, max: usize) -> PointCloud {
     let r2 = radius * radius;
-    PointCloud::new(
-        points
-            .points
-            .iter()
-            .filter(|p| {
-                let (dx, dy) = (f64::from(p[0]) - b.x, f64::from(p[1]) - b.y);
-                dx * dx + dy * dy <= r2
-            })
-            .copied()
-            .collect(),
-    )
+    let inside: Vec<[f32; 4]> = points
+        .points
+        .iter()
+        .filter(|p| {
+            let (dx, dy) = (f64::from(p[0]) - b.x, f64::from(p[1]) - b.y);
+            dx * dx + dy * dy <= r2
+        })
+        .copied()
+        .collect();
+    let stride = inside.len().div_ceil(max.max(1)).max(1);
+    PointCloud::new(inside.into_iter().step_by(stride).collect())
 }
 
 /// The markdown section that links rendered tracklets (paths relative to the report, which
