@@ -40,7 +40,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args, _config: &Config) -> anyhow::Result<()> {
-    if !(16..=4096).contains(&args.size_px) || !(args.extent_m > 0.0 && args.extent_m.is_finite()) {
+    let extent_ok = args.extent_m > 0.0 && args.extent_m.is_finite();
+    if !((16..=4096).contains(&args.size_px) && extent_ok) {
         anyhow::bail!("--size-px must be in 16..=4096 and --extent-m a positive number");
     }
     let frames_path = args.results.join(FRAMES_FILE);

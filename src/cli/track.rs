@@ -96,7 +96,7 @@ pub fn parse_box(s: &str) -> Result<Box3, String> {
             values.len()
         ));
     };
-    if !a.iter().all(|v| v.is_finite()) || !(a[3] > 0.0 && a[4] > 0.0 && a[5] > 0.0) {
+    if !(a.iter().all(|v| v.is_finite()) && a[3] > 0.0 && a[4] > 0.0 && a[5] > 0.0) {
         return Err(format!(
             "'{s}': every number must be finite and l, w, h positive"
         ));

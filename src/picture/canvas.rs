@@ -1,33 +1,34 @@
 //! A palette-indexed raster with the few drawing operations pictures need.
 
 /// RGB of each palette index (see `picture::colour`): background, grid, eight point heights
-/// (blue to white), ground truth (green), prediction (red), twelve candidate score levels
-/// (purple, low, to yellow, high).
+/// (dark to light grey, so that no point looks like a box), ground truth (green), prediction
+/// (red), twelve candidate score levels (a plasma-like ramp without green: dark purple, low,
+/// through magenta and orange to yellow, high).
 pub const PALETTE: [[u8; 3]; 24] = [
     [16, 18, 24],
-    [44, 48, 58],
-    [58, 76, 120],
-    [72, 98, 146],
-    [90, 122, 168],
-    [112, 146, 186],
-    [138, 170, 202],
-    [166, 192, 216],
-    [196, 214, 230],
-    [228, 236, 244],
+    [40, 44, 54],
+    [70, 74, 84],
+    [92, 96, 106],
+    [116, 120, 130],
+    [140, 144, 152],
+    [164, 168, 176],
+    [188, 192, 198],
+    [212, 214, 218],
+    [236, 238, 240],
     [64, 224, 96],
-    [250, 60, 60],
-    [84, 20, 112],
-    [92, 40, 136],
-    [88, 64, 150],
-    [76, 90, 156],
-    [62, 114, 154],
-    [50, 136, 148],
-    [44, 158, 136],
-    [70, 178, 112],
-    [116, 196, 82],
-    [170, 208, 54],
-    [220, 216, 40],
-    [254, 226, 40],
+    [255, 48, 48],
+    [72, 20, 150],
+    [104, 12, 166],
+    [134, 16, 166],
+    [160, 34, 156],
+    [182, 54, 140],
+    [202, 74, 122],
+    [218, 96, 104],
+    [232, 118, 86],
+    [242, 144, 66],
+    [248, 172, 48],
+    [248, 204, 40],
+    [240, 240, 36],
 ];
 
 #[derive(Debug, Clone, PartialEq, Eq)]

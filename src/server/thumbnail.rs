@@ -13,7 +13,9 @@ pub const THUMBNAIL_EXTENT_M: f64 = 20.0;
 pub const THUMBNAIL_SIZE_PX: usize = 160;
 /// Most points a session keeps for its thumbnail: a thumbnail's 160² pixels need no more, and
 /// it bounds what each of many sessions holds between frames.
-pub const THUMBNAIL_MAX_POINTS: usize = 8192;
+pub const THUMBNAIL_MAX_POINTS: usize = 4096;
+/// Most candidates a thumbnail shows (the best of the frame's top-k).
+pub const THUMBNAIL_CANDIDATES: usize = 16;
 
 /// What the thumbnail of a frame shows: the points near the box (at most
 /// [`THUMBNAIL_MAX_POINTS`], spread over the frame), the box and the best candidates.
@@ -25,7 +27,7 @@ pub struct LastView {
 }
 
 impl LastView {
-    /// The view of a frame that moved the box to `pred`.
+    /// The view of a frame that moved the box to `pred`; `candidates` come best first.
     pub fn capture(frame: &PointCloud, pred: &Box3, candidates: &[(Box3, f32, u32)]) -> LastView {
         // The square's circumscribed circle: a cheap test that keeps every point the square shows.
         let r = THUMBNAIL_EXTENT_M * std::f64::consts::FRAC_1_SQRT_2;
@@ -44,6 +46,7 @@ impl LastView {
             pred: *pred,
             candidates: candidates
                 .iter()
+                .take(THUMBNAIL_CANDIDATES)
                 .map(|(b, s, _)| (*b, f64::from(*s)))
                 .collect(),
         }
@@ -83,7 +86,10 @@ mod tests {
             .collect();
         points.push([100.0, 0.0, 0.0, 0.0]);
         let view = LastView::capture(&PointCloud::new(points), &pred, &[(pred, 0.5, 0)]);
-        assert!(view.points.len() <= THUMBNAIL_MAX_POINTS && view.points.len() > 1000);
+        assert!(
+            view.points.len() <= THUMBNAIL_MAX_POINTS
+                && view.points.len() > THUMBNAIL_MAX_POINTS / 2
+        );
         assert!(view.points.points.iter().all(|p| p[0] < 50.0));
         let png = thumbnail_png(&Arc::new(view)).expect("png");
         assert_eq!(&png[1..4], b"PNG");
