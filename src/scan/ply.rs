@@ -1,6 +1,7 @@
 //! PLY files (ASCII and binary, either byte order) through `ply-rs-bw`: the points are the
-//! `vertex` element's `x`, `y`, `z` and, when present, its intensity. Every element's count is
-//! checked against the point limit before it is read.
+//! `vertex` element's `x`, `y`, `z` and, when present, its intensity. Every element read
+//! (those stored before the vertices, and the vertices) is checked against the point limit
+//! before it is read; what follows the vertices (faces) is never read.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -29,7 +30,15 @@ pub fn parse_ply(bytes: &[u8], path: &Path, max_points: usize) -> Result<PointCl
     }
     // Elements are stored one after the other, so those before `vertex` are read and dropped.
     for (name, element) in &header.elements {
-        check_count(path, element.count as u64, max_points)?;
+        if name == "vertex" {
+            check_count(path, element.count as u64, max_points)?;
+        } else if element.count > max_points {
+            return Err(bad(format!(
+                "element '{name}' before the points has {} entries, more than the limit of \
+                 {max_points}",
+                element.count
+            )));
+        }
         let rows = parser
             .read_payload_for_element(&mut reader, element, &header)
             .map_err(|e| bad(format!("element '{name}': {e}")))?;

@@ -236,6 +236,13 @@ fn bad_ply_files_are_refused_with_the_reason() {
         "{e}"
     );
 
+    let faces_first = b"ply\nformat ascii 1.0\nelement face 99\nproperty list uchar int vertex_indices\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+    let e = error_of(d, "faces.ply", faces_first, 10);
+    assert!(
+        e.contains("element 'face' before the points has 99 entries"),
+        "{e}"
+    );
+
     let mut short = b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec();
     short.extend_from_slice(&[0u8; 14]);
     let e = error_of(d, "short.ply", &short, 10);
