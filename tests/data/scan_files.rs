@@ -269,3 +269,54 @@ fn a_folder_lists_its_scans_in_name_order() {
         ["000000.pcd", "000001.pcd", "000002.pcd", "000010.pcd"]
     );
 }
+
+/// Valid files of every encoding, as bytes, for the mutation test.
+fn valid_files() -> Vec<(&'static str, Vec<u8>)> {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut files = Vec::new();
+    for (name, kind) in [
+        ("a.pcd", DataKind::Ascii),
+        ("b.pcd", DataKind::Binary),
+        ("c.pcd", DataKind::BinaryCompressed),
+    ] {
+        let p = dir.path().join(name);
+        write_pcd(&p, &cloud(), kind);
+        files.push((name, std::fs::read(&p).expect("read")));
+    }
+    for (name, encoding) in [
+        ("a.ply", Encoding::Ascii),
+        ("b.ply", Encoding::BinaryLittleEndian),
+    ] {
+        let p = dir.path().join(name);
+        write_ply(&p, &cloud(), encoding);
+        files.push((name, std::fs::read(&p).expect("read")));
+    }
+    files
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+    /// A damaged file (bytes overwritten, the end cut off) is read or refused with its name,
+    /// never a panic, and never more points than the limit.
+    #[test]
+    fn damaged_files_are_read_or_refused_never_a_panic(
+        which in 0usize..5,
+        edits in proptest::collection::vec((0usize..4096, proptest::prelude::any::<u8>()), 0..6),
+        cut in 0usize..4096,
+    ) {
+        let (name, mut bytes) = valid_files().swap_remove(which);
+        for (at, byte) in edits {
+            let n = bytes.len();
+            bytes[at % n] = byte;
+        }
+        bytes.truncate(bytes.len() - cut % bytes.len().max(1));
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = dir.path().join(name);
+        std::fs::write(&p, &bytes).expect("write");
+        match read_scan(&p, 8) {
+            Ok(c) => proptest::prop_assert!(c.len() <= 8),
+            Err(e) => proptest::prop_assert!(e.to_string().contains(name), "{e}"),
+        }
+    }
+}
