@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 
 use crate::config::Config;
-use crate::sim::{Preset, SimOptions, simulate};
+use crate::sim::{Preset, Randomisation, SimOptions, simulate};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -34,6 +34,19 @@ pub struct Args {
     /// Write R_rect = I instead of KITTI's rectifying rotation.
     #[arg(long)]
     pub identity_rect: bool,
+    /// With --preset kitti-layout: the KITTI tracking labels to replay (the KITTI root, its
+    /// training/ folder or label_02/ itself; calib/ beside label_02 is used when present).
+    #[arg(long, value_name = "DIR")]
+    pub kitti_labels: Option<PathBuf>,
+    /// Leave out a run of 1–4 velodyne files in about half the sequences, as real KITTI has them
+    /// (labels stay).
+    #[arg(long)]
+    pub drop_frames: bool,
+    /// Domain randomisation with the documented training ranges (beam dropout, per-laser
+    /// intensity gain, range noise, sensor height and pitch, point density), drawn per sequence;
+    /// the test split keeps the fixed sensor.
+    #[arg(long)]
+    pub randomise: bool,
     /// Print the "ten numbers" of the data set at this root instead of simulating.
     #[arg(long, conflicts_with = "out")]
     pub stats: Option<PathBuf>,
@@ -57,15 +70,39 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     opts.sequences = args.sequences;
     opts.frames = args.frames;
     opts.identity_rect = args.identity_rect;
+    opts.drop_frames = args.drop_frames;
+    opts.fixed_scenes = config.splits.test.clone();
     opts.sensor.rolling_shutter = !args.no_rolling_shutter;
-    let all: Vec<u32> = opts.all_sequences().iter().map(|p| p.id).collect();
-    opts.scenes = match args.split.as_str() {
-        "all" => None,
-        "train" | "val" | "valid" | "test" => Some(config.splits.scenes(&args.split, &all)),
-        other => anyhow::bail!("unknown --split {other:?} (expected train, val, test or all)"),
-    };
+    if args.randomise {
+        opts.sensor.randomisation = Randomisation::training();
+    }
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let report = simulate(&opts, &out, progress)?;
+    let report = if args.preset == Preset::KittiLayout {
+        let Some(labels) = &args.kitti_labels else {
+            anyhow::bail!(
+                "--preset kitti-layout needs --kitti-labels DIR (the KITTI tracking labels)"
+            );
+        };
+        if !matches!(args.split.as_str(), "all" | "test") {
+            anyhow::bail!(
+                "--preset kitti-layout replays the test split only (scenes {:?})",
+                config.splits.test
+            );
+        }
+        crate::sim::replay::simulate_kitti_layout(&opts, labels, &out, progress)
+            .with_context(|| format!("kitti-layout from {}", labels.display()))?
+    } else {
+        if args.kitti_labels.is_some() {
+            anyhow::bail!("--kitti-labels only goes with --preset kitti-layout");
+        }
+        let all: Vec<u32> = opts.all_sequences().iter().map(|p| p.id).collect();
+        opts.scenes = match args.split.as_str() {
+            "all" => None,
+            "train" | "val" | "valid" | "test" => Some(config.splits.scenes(&args.split, &all)),
+            other => anyhow::bail!("unknown --split {other:?} (expected train, val, test or all)"),
+        };
+        simulate(&opts, &out, progress)?
+    };
     println!(
         "wrote {} sequences, {} frames, {:.0} points/frame to {} in {:.1} s ({:.1} frames/s)",
         report.sequences,

@@ -48,7 +48,29 @@ impl Calib {
     /// ahead of and 0.07 m below the Velodyne, image_02 0.06 m to its left, fx ≈ 721 px, and a
     /// rectifying rotation of about 0.5° so that the `R_rect` code path is exercised.
     pub fn kitti_default() -> Calib {
-        let (fx, cx, cy) = (721.5, 609.5, 172.8);
+        Calib::synthetic(
+            721.5,
+            [609.5, 172.8],
+            [0.0, -0.5372, 0.0600, -0.4730],
+            [0.27, 0.0, -0.07],
+            [-0.0020, 0.0040, 0.0012],
+            [0.0041, -0.0085, 0.0101],
+        )
+    }
+
+    /// A calibration from rig parameters: focal length and principal point (shared by the four
+    /// rectified cameras), each camera's baseline to cam0 in metres (`P_i[0,3] = fx·baseline`),
+    /// cam0's origin in the velodyne frame, the velodyne→camera misalignment and the rectifying
+    /// rotation as (rx, ry, rz) angles in radians (R = Rz·Ry·Rx).
+    pub fn synthetic(
+        fx: f64,
+        principal: [f64; 2],
+        baselines: [f64; 4],
+        cam0_in_velo: [f64; 3],
+        tilt: [f64; 3],
+        rect: [f64; 3],
+    ) -> Calib {
+        let (cx, cy) = (principal[0], principal[1]);
         let proj = |baseline_m: f64| {
             [
                 fx,
@@ -69,22 +91,21 @@ impl Calib {
         // as every real rig is.
         let axes = [[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]];
         let tilt = Affine3 {
-            m: rotation_xyz(-0.0020, 0.0040, 0.0012),
+            m: rotation_xyz(tilt[0], tilt[1], tilt[2]),
             t: [0.0; 3],
         };
         let velo_cam_rot = tilt.compose(&Affine3 {
             m: axes,
             t: [0.0; 3],
         });
-        let cam_origin_in_velo = [0.27, 0.0, -0.07];
-        let t = velo_cam_rot.apply(cam_origin_in_velo);
+        let t = velo_cam_rot.apply(cam0_in_velo);
         let tr = Affine3 {
             m: velo_cam_rot.m,
             t: [-t[0], -t[1], -t[2]],
         };
-        let r = rotation_xyz(0.0041, -0.0085, 0.0101);
+        let r = rotation_xyz(rect[0], rect[1], rect[2]);
         Calib {
-            p: [proj(0.0), proj(-0.5372), proj(0.0600), proj(-0.4730)],
+            p: baselines.map(proj),
             r_rect: [
                 r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
             ],

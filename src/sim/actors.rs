@@ -25,11 +25,28 @@ pub enum CarStyle {
 /// What an actor looks like.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Body {
-    Car { style: CarStyle, paint: f32 },
-    Van { paint: f32 },
-    Truck { paint: f32 },
-    Pedestrian { cloth: f32, skin: f32 },
-    Cyclist { cloth: f32, frame: f32 },
+    Car {
+        style: CarStyle,
+        paint: f32,
+    },
+    Van {
+        paint: f32,
+    },
+    Truck {
+        paint: f32,
+    },
+    Pedestrian {
+        cloth: f32,
+        skin: f32,
+    },
+    Cyclist {
+        cloth: f32,
+        frame: f32,
+    },
+    /// A plain box (KITTI's Misc: trailers, carts), used when replaying real label layouts.
+    Misc {
+        rho: f32,
+    },
 }
 
 impl Body {
@@ -40,6 +57,7 @@ impl Body {
             Body::Truck { .. } => ObjectClass::Truck,
             Body::Pedestrian { .. } => ObjectClass::Pedestrian,
             Body::Cyclist { .. } => ObjectClass::Cyclist,
+            Body::Misc { .. } => ObjectClass::Misc,
         }
     }
 }
@@ -102,15 +120,33 @@ pub fn sample_car_body(rng: &mut ChaCha8Rng, h: f64) -> Body {
     }
 }
 
-/// Car paint on the KITTI scale: black, grey, silver/white (docs/simulator.md#materials).
+/// Car paint on the KITTI scale: black, dark colours, grey, silver, white
+/// (docs/simulator.md#materials).
 pub fn sample_paint(rng: &mut ChaCha8Rng) -> f32 {
-    let base: f32 = match rng.random_range(0..10) {
-        0..=2 => 0.12,
-        3..=5 => 0.22,
-        _ => 0.36,
+    let (lo, hi): (f32, f32) = match rng.random_range(0..20) {
+        0..=4 => (0.08, 0.14),
+        5..=7 => (0.14, 0.22),
+        8..=11 => (0.2, 0.28),
+        12..=16 => (0.3, 0.38),
+        _ => (0.38, 0.46),
     };
-    base + rng.random_range(-0.03..0.03)
+    rng.random_range(lo..hi)
 }
+
+/// Clothing reflectivity: dark (30 %), mid-tone (50 %) or light (20 %) garments.
+pub fn sample_cloth(rng: &mut ChaCha8Rng) -> f32 {
+    let (lo, hi): (f32, f32) = match rng.random_range(0..10) {
+        0..=2 => (0.08, 0.15),
+        3..=7 => (0.15, 0.3),
+        _ => (0.3, 0.45),
+    };
+    rng.random_range(lo..hi)
+}
+
+/// How far inside its label box a vehicle's body stays (m): annotators draw the box around the
+/// returns, which scatter by the range noise (σ 2 cm plus a per-laser bias of 1.5 cm), so a body
+/// flush with the box would leave a third of its face points outside it.
+pub const BOX_MARGIN: f64 = 0.05;
 
 /// Articulation state: gait or pedalling phase (radians) and how far the limbs swing (0 = still).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,6 +162,15 @@ pub fn build(body: &Body, dims: Dims, pose: Pose) -> Vec<Prim> {
         Body::Truck { paint } => truck(dims, Material::solid(paint)),
         Body::Pedestrian { cloth, skin } => pedestrian(dims, pose, cloth, skin),
         Body::Cyclist { cloth, frame } => cyclist(dims, pose, cloth, frame),
+        Body::Misc { rho } => {
+            let [l, w, h] = dims;
+            let (hl, hw) = (0.5 * l - BOX_MARGIN, 0.5 * w - BOX_MARGIN);
+            vec![Prim::cuboid(
+                [-hl, -hw, 0.05],
+                [hl, hw, h - 0.02],
+                Material::solid(rho),
+            )]
+        }
     }
 }
 
@@ -144,9 +189,10 @@ fn wheels(l: f64, w: f64, h: f64, wheelbase_frac: f64) -> Vec<Prim> {
 
 fn plates(l: f64, h: f64, z_frac: f64) -> Vec<Prim> {
     let (zl, zh) = (z_frac * h, z_frac * h + 0.11);
+    let hl = 0.5 * l - BOX_MARGIN;
     vec![
-        Prim::cuboid([-0.5 * l, -0.26, zl], [-0.5 * l + 0.02, 0.26, zh], PLATE),
-        Prim::cuboid([0.5 * l - 0.02, -0.26, zl], [0.5 * l, 0.26, zh], PLATE),
+        Prim::cuboid([-hl, -0.26, zl], [-hl + 0.02, 0.26, zh], PLATE),
+        Prim::cuboid([hl - 0.02, -0.26, zl], [hl, 0.26, zh], PLATE),
     ]
 }
 
@@ -160,15 +206,17 @@ fn car(dims: Dims, style: CarStyle, paint: Material) -> Vec<Prim> {
     } else {
         0.58 * h
     };
+    let hl = 0.5 * l - BOX_MARGIN;
     let lower = [
-        [-0.47 * l, clr],
-        [0.46 * l, clr],
-        [0.5 * l, 0.33 * h],
-        [0.48 * l, belt],
-        [-0.49 * l, belt],
-        [-0.5 * l, 0.35 * h],
+        [-0.94 * hl, clr],
+        [0.92 * hl, clr],
+        [hl, 0.33 * h],
+        [0.96 * hl, belt],
+        [-0.98 * hl, belt],
+        [-hl, 0.35 * h],
     ];
-    let mut prims = vec![Prim::extrusion(&lower, &[paint; 6], 0.0, 0.49 * w, paint)];
+    let body_half = 0.5 * w - BOX_MARGIN;
+    let mut prims = vec![Prim::extrusion(&lower, &[paint; 6], 0.0, body_half, paint)];
     // Windshield base, roof front, roof rear and rear-window base, as x positions.
     let (fb, rf, rr, rb) = match style {
         CarStyle::Sedan => (0.22, 0.04, -0.28, -0.42),
@@ -194,13 +242,15 @@ fn van(dims: Dims, paint: Material) -> Vec<Prim> {
     let [l, w, h] = dims;
     let clr = 0.17;
     let belt = 0.45 * h;
+    let hl = 0.5 * l - BOX_MARGIN;
+    let body_half = 0.5 * w - BOX_MARGIN;
     let lower = [
-        [-0.49 * l, clr],
-        [0.47 * l, clr],
-        [0.5 * l, 0.3 * h],
-        [0.49 * l, belt],
-        [-0.5 * l, belt],
-        [-0.5 * l, 0.3 * h],
+        [-0.98 * hl, clr],
+        [0.94 * hl, clr],
+        [hl, 0.3 * h],
+        [0.98 * hl, belt],
+        [-hl, belt],
+        [-hl, 0.3 * h],
     ];
     let cab_rear = 0.5 * l - 0.42 * l;
     let cab = [
@@ -210,9 +260,13 @@ fn van(dims: Dims, paint: Material) -> Vec<Prim> {
         [cab_rear, 0.97 * h],
     ];
     let mut prims = vec![
-        Prim::extrusion(&lower, &[paint; 6], 0.0, 0.49 * w, paint),
+        Prim::extrusion(&lower, &[paint; 6], 0.0, body_half, paint),
         Prim::extrusion(&cab, &[paint, GLASS, paint, paint], 0.0, 0.45 * w, GLASS),
-        Prim::cuboid([-0.5 * l, -0.49 * w, belt], [cab_rear, 0.49 * w, h], paint),
+        Prim::cuboid(
+            [-hl, -body_half, belt],
+            [cab_rear, body_half, h - 0.02],
+            paint,
+        ),
     ];
     prims.extend(wheels(l, w, h, 0.62));
     prims.extend(plates(l, h, 0.25));
@@ -222,21 +276,22 @@ fn van(dims: Dims, paint: Material) -> Vec<Prim> {
 fn truck(dims: Dims, paint: Material) -> Vec<Prim> {
     let [l, w, h] = dims;
     let cab_len = 2.2f64.min(0.3 * l);
-    let front = 0.5 * l;
+    let front = 0.5 * l - BOX_MARGIN;
+    let half = 0.5 * w - BOX_MARGIN;
     let mut prims = vec![
         Prim::cuboid(
-            [front - cab_len, -0.48 * w, 0.45],
-            [front, 0.48 * w, 0.8 * h],
+            [front - cab_len, -0.97 * half, 0.45],
+            [front, 0.97 * half, 0.8 * h],
             paint,
         ),
         Prim::cuboid(
-            [front - cab_len + 0.1, -0.45 * w, 0.6 * h],
-            [front - 0.05, 0.45 * w, 0.78 * h],
+            [front - cab_len + 0.1, -0.92 * half, 0.6 * h],
+            [front - 0.05, 0.92 * half, 0.78 * h],
             GLASS,
         ),
         Prim::cuboid(
-            [-0.5 * l, -0.5 * w, 0.9],
-            [front - cab_len - 0.2, 0.5 * w, h],
+            [-front, -half, 0.9],
+            [front - cab_len - 0.2, half, h - 0.02],
             Material::solid(0.4),
         ),
     ];
@@ -314,24 +369,20 @@ fn pedestrian(dims: Dims, pose: Pose, cloth: f32, skin: f32) -> Vec<Prim> {
     prims
 }
 
-/// Bicycle (wheels seen through spokes, frame tubes, handlebar) and a leaning, pedalling rider.
-fn cyclist(dims: Dims, pose: Pose, cloth: f32, frame: f32) -> Vec<Prim> {
-    let [l, w, h] = dims;
+/// The bicycle of a cyclist or a parked one: wheels seen through the spokes, frame tubes, a
+/// handlebar of half-width `bar_half`; origin on the ground under the bottom bracket, x forward.
+fn bicycle(l: f64, bar_half: f64, frame: f32) -> Vec<Prim> {
     let wheel_r = 0.34f64.min(0.2 * l);
     let axle = 0.5 * l - wheel_r - 0.02;
     let wheel = Material::glass(0.2, 0.3);
     let frame_m = Material::solid(frame);
-    let cloth_m = Material::solid(cloth);
     let bb = [0.0, 0.0, 0.30];
     let seat = [-0.17, 0.0, 0.88];
     let head_tube = [0.36, 0.0, 0.82];
     let rear = [-axle, 0.0, wheel_r];
     let front = [axle, 0.0, wheel_r];
-    let bar_half = (0.5 * w - 0.03).min(0.28);
     let bar = [0.40, 0.0, 1.0];
-    let hip = [-0.14, 0.0, 0.96];
-    let shoulder = [0.16, 0.0, h - 0.34];
-    let mut prims = vec![
+    vec![
         Prim::cylinder(rear, [0.0, 1.0, 0.0], 0.02, wheel_r, wheel),
         Prim::cylinder(front, [0.0, 1.0, 0.0], 0.02, wheel_r, wheel),
         Prim::capsule(bb, seat, 0.025, frame_m),
@@ -345,9 +396,38 @@ fn cyclist(dims: Dims, pose: Pose, cloth: f32, frame: f32) -> Vec<Prim> {
             0.02,
             frame_m,
         ),
-        Prim::capsule(hip, shoulder, 0.15, cloth_m),
-        Prim::sphere([0.24, 0.0, h - 0.11], 0.11, Material::solid(0.3)),
-    ];
+    ]
+}
+
+/// A bicycle parked on its stand (a static distractor of cyclist size), `len` m long, with a
+/// saddle; origin on the ground under its middle, x along it.
+pub fn parked_bicycle(len: f64, frame: f32) -> Vec<Prim> {
+    let mut prims = bicycle(len, 0.27, frame);
+    prims.push(Prim::capsule(
+        [-0.26, 0.0, 0.9],
+        [-0.08, 0.0, 0.9],
+        0.04,
+        Material::solid(0.1),
+    ));
+    prims
+}
+
+/// Bicycle and a leaning, pedalling rider.
+fn cyclist(dims: Dims, pose: Pose, cloth: f32, frame: f32) -> Vec<Prim> {
+    let [l, w, h] = dims;
+    let cloth_m = Material::solid(cloth);
+    let bb = [0.0, 0.0, 0.30];
+    let bar_half = (0.5 * w - 0.03).min(0.28);
+    let bar = [0.40, 0.0, 1.0];
+    let hip = [-0.14, 0.0, 0.96];
+    let shoulder = [0.16, 0.0, h - 0.34];
+    let mut prims = bicycle(l, bar_half, frame);
+    prims.push(Prim::capsule(hip, shoulder, 0.15, cloth_m));
+    prims.push(Prim::sphere(
+        [0.24, 0.0, h - 0.11],
+        0.11,
+        Material::solid(0.3),
+    ));
     for (side, offset) in [(1.0, 0.0), (-1.0, std::f64::consts::PI)] {
         let sh = [shoulder[0], side * 0.17, shoulder[2]];
         prims.push(Prim::capsule(

@@ -212,6 +212,11 @@ pub struct WindowGrid {
     pub window_height: f64,
     pub column_period: f64,
     pub window_width: f64,
+    /// The horizontal axis the facade runs along (0: x, 1: y); windows sit on the faces normal to
+    /// the other one.
+    pub run_axis: usize,
+    /// A shop front: the ground floor is glazed from 0.5 m to 2.8 m over most of each column.
+    pub storefront: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -219,6 +224,8 @@ pub struct Prim {
     pub shape: Shape,
     pub mat: Material,
     pub windows: Option<WindowGrid>,
+    /// The shape's bounds, kept for a cheap rejection test before the exact intersection.
+    bounds: Aabb,
 }
 
 /// A hit: ray parameter, |cos| of the incidence angle, and the surface material.
@@ -248,10 +255,12 @@ pub fn unit_f64(h: u64) -> f64 {
 
 impl Prim {
     pub fn new(shape: Shape, mat: Material) -> Prim {
+        let bounds = shape_bounds(&shape);
         Prim {
             shape,
             mat,
             windows: None,
+            bounds,
         }
     }
 
@@ -321,8 +330,87 @@ impl Prim {
         )
     }
 
+    /// This primitive turned by `quarter_turns` × 90° counter-clockwise about the vertical axis,
+    /// then moved by `offset`. Every shape is exact under quarter turns (boxes and ellipsoid radii
+    /// stay axis-aligned), which is all the static world needs: cross streets, parked bicycles
+    /// across or along the curb.
+    pub fn quarter_turned(&self, quarter_turns: i32, offset: V3) -> Prim {
+        let k = quarter_turns.rem_euclid(4);
+        let rot = |v: V3| -> V3 {
+            match k {
+                0 => v,
+                1 => [-v[1], v[0], v[2]],
+                2 => [-v[0], -v[1], v[2]],
+                _ => [v[1], -v[0], v[2]],
+            }
+        };
+        let place = |v: V3| add(rot(v), offset);
+        let swap = |v: V3| if k % 2 == 1 { [v[1], v[0], v[2]] } else { v };
+        let shape = match &self.shape {
+            Shape::Cuboid { min, max } => {
+                let (a, b) = (place(*min), place(*max));
+                Shape::Cuboid {
+                    min: [a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2])],
+                    max: [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])],
+                }
+            }
+            Shape::Extrusion {
+                edges,
+                y_center,
+                y_half,
+                bounds,
+            } if k == 0 => Shape::Extrusion {
+                edges: edges.clone(),
+                y_center: y_center + offset[1],
+                y_half: *y_half,
+                bounds: Aabb {
+                    min: add(bounds.min, offset),
+                    max: add(bounds.max, offset),
+                },
+            },
+            // Extrusions (vehicle bodies) only live in actor frames; a turned one keeps its
+            // bounds so that nothing downstream breaks.
+            Shape::Extrusion { .. } => self.shape.clone(),
+            Shape::Cylinder {
+                center,
+                axis,
+                half_len,
+                radius,
+            } => Shape::Cylinder {
+                center: place(*center),
+                axis: rot(*axis),
+                half_len: *half_len,
+                radius: *radius,
+            },
+            Shape::Ellipsoid { center, radii } => Shape::Ellipsoid {
+                center: place(*center),
+                radii: swap(*radii),
+            },
+            Shape::Capsule { a, b, radius } => Shape::Capsule {
+                a: place(*a),
+                b: place(*b),
+                radius: *radius,
+            },
+        };
+        let windows = self.windows.map(|mut g| {
+            if k % 2 == 1 {
+                g.run_axis = 1 - g.run_axis.min(1);
+            }
+            g
+        });
+        let mut p = Prim::new(shape, self.mat);
+        p.windows = windows;
+        p
+    }
+
     pub fn aabb(&self) -> Aabb {
-        match &self.shape {
+        self.bounds
+    }
+}
+
+fn shape_bounds(shape: &Shape) -> Aabb {
+    {
+        match shape {
             Shape::Cuboid { min, max } => Aabb {
                 min: *min,
                 max: *max,
@@ -350,7 +438,9 @@ impl Prim {
             Shape::Capsule { a, b, radius } => Aabb::from_points(&[*a, *b]).expanded(*radius),
         }
     }
+}
 
+impl Prim {
     /// First hit of the unit-direction ray `o + t·d` with `EPS < t < t_max`. `ray_key` drives the
     /// stochastic decisions of porous volumes.
     pub fn intersect(&self, o: V3, d: V3, t_max: f64, ray_key: u64) -> Option<SurfaceHit> {
@@ -533,12 +623,21 @@ fn slab(o: V3, d: V3, min: V3, max: V3) -> Option<(f64, f64, usize)> {
 }
 
 fn facade_material(wall: Material, grid: &WindowGrid, p: V3, axis: usize) -> Material {
-    // The facade runs along local x; windows sit on the faces normal to y.
-    if axis != 1 {
+    // Windows sit on the faces normal to the horizontal axis the facade does not run along.
+    let run = grid.run_axis.min(1);
+    if axis != 1 - run {
         return wall;
     }
     let fz = p[2].rem_euclid(grid.floor_height);
-    let fx = p[0].rem_euclid(grid.column_period);
+    let fx = p[run].rem_euclid(grid.column_period);
+    // Heights are measured from the facade's own base (its box starts at the sidewalk top).
+    if grid.storefront && p[2] < grid.floor_height {
+        return if p[2] > 0.5 && p[2] < 2.8 && fx < 0.85 * grid.column_period {
+            grid.glass
+        } else {
+            wall
+        };
+    }
     let lower = 0.5 * (grid.floor_height - grid.window_height);
     if p[2] > 1.0 && fz > lower && fz < lower + grid.window_height && fx < grid.window_width {
         grid.glass
@@ -684,6 +783,41 @@ mod tests {
         let e = Prim::ellipsoid([10.0, 0.0, 0.0], [2.0, 1.0, 1.0], M);
         assert!((e.intersect([0.0; 3], [1.0, 0.0, 0.0], 99.0, 0).unwrap().t - 8.0).abs() < 1e-9);
         assert!(e.intersect([0.0; 3], [1.0, 0.0, 0.0], 7.0, 0).is_none());
+    }
+
+    #[test]
+    fn quarter_turns_move_every_shape_exactly() {
+        let prims = [
+            Prim::cuboid([1.0, 2.0, 0.0], [3.0, 2.5, 1.0], M),
+            Prim::cylinder([2.0, 1.0, 0.5], [0.0, 1.0, 0.0], 0.1, 0.3, M),
+            Prim::ellipsoid([2.0, 1.0, 0.5], [0.5, 0.2, 0.3], M),
+            Prim::capsule([1.0, 1.0, 0.0], [2.0, 1.5, 1.0], 0.1, M),
+        ];
+        let offset = [10.0, -3.0, 0.2];
+        for p in &prims {
+            let q = p.quarter_turned(1, offset);
+            // A ray and its turned copy meet the two shapes at the same distance.
+            let (o, d) = ([-4.0, 0.3, 0.5], normalize([1.0, 0.25, 0.01]));
+            let turn = |v: V3| [-v[1], v[0], v[2]];
+            let a = p.intersect(o, d, 100.0, 0).map(|h| h.t);
+            let b = q
+                .intersect(add(turn(o), offset), turn(d), 100.0, 0)
+                .map(|h| h.t);
+            match (a, b) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 1e-9, "{a} vs {b}"),
+                (None, None) => {}
+                other => panic!("{other:?} for {p:?}"),
+            }
+            let back = q
+                .quarter_turned(3, [0.0; 3])
+                .quarter_turned(0, [3.0, 10.0, -0.2]);
+            let (ba, pa) = (back.aabb(), p.aabb());
+            for k in 0..3 {
+                assert!(
+                    (ba.min[k] - pa.min[k]).abs() < 1e-9 && (ba.max[k] - pa.max[k]).abs() < 1e-9
+                );
+            }
+        }
     }
 
     #[test]

@@ -2,17 +2,22 @@
 //! sequences, ray-casts every firing of the KITTI beam table against them and writes KITTI
 //! tracking files through [`crate::kitti`], so simulated and real data share one loader.
 //!
-//! - [`sensor`]: beam table, firing pattern, drop/noise/reflectance models.
+//! - [`sensor`]: beam table, firing pattern, drop/noise/reflectance models, domain randomisation.
+//! - [`calib`]: per-sequence calibrations around KITTI's four calibration groups.
 //! - [`geom`], [`bvh`], [`world`], [`scan`]: analytic primitives, acceleration, the sweep.
-//! - [`actors`], [`scene`]: bodies and dimensions; streets and their plan.
+//! - [`actors`], [`scene`]: bodies and dimensions; streets, cross streets, lots and their plan.
 //! - `traffic`: the actor kinds that populate a street, their motion modes and the ego.
-//! - [`render`]: one frame's points and label observations.
+//! - [`render`]: one frame's points and label observations; `label_rows` here turns them into
+//!   labels (the annotator model).
+//! - [`replay`]: the kitti-layout preset, real KITTI labels rendered by this sensor model.
 
 pub mod actors;
 pub mod bvh;
+pub mod calib;
 pub mod geom;
 pub mod probe;
 pub mod render;
+pub mod replay;
 pub mod scan;
 pub mod scene;
 pub mod sensor;
@@ -34,7 +39,7 @@ use crate::kitti::{Calib, LabelRow, ObjectClass, layout, write_label_file, write
 use geom::mix64;
 use render::{Observation, render_frame};
 use scene::{RoadKind, SequenceParams};
-pub use sensor::{AzimuthPattern, SensorConfig, SensorUnit};
+pub use sensor::{AzimuthPattern, Randomisation, SensorConfig, SensorUnit};
 
 /// Named data-set sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -43,42 +48,45 @@ pub enum Preset {
     Tiny,
     /// The standard synthetic benchmark: 21 sequences, ~7,800 frames, fixed seeds.
     Bench,
+    /// KITTI's own SOT test split (scenes 19–20): the object layout of the real labels under
+    /// `--kitti-labels`, rendered by this sensor model in a procedural world (`replay`).
+    KittiLayout,
 }
 
 impl Preset {
     pub fn seed(&self) -> u64 {
         match self {
             Preset::Tiny => 7,
-            Preset::Bench => 2019,
+            Preset::Bench | Preset::KittiLayout => 2019,
         }
     }
 }
 
 /// Bench sequence lengths (KITTI's, with the test scenes 19–20 sized so that train holds more
-/// than 3× the test split's target frames) and the road type / hard flag of each sequence
-/// (8 of 21 hard, ≈40 %).
-const BENCH_TABLE: [(usize, RoadKind, bool); 21] = [
-    (154, RoadKind::Residential, false),
-    (447, RoadKind::City, true),
-    (233, RoadKind::Residential, false),
-    (144, RoadKind::City, false),
-    (314, RoadKind::Highway, false),
-    (297, RoadKind::City, true),
-    (270, RoadKind::Residential, false),
-    (800, RoadKind::City, false),
-    (390, RoadKind::Residential, false),
-    (803, RoadKind::City, true),
-    (294, RoadKind::Highway, true),
-    (373, RoadKind::City, false),
-    (78, RoadKind::Residential, true),
-    (340, RoadKind::City, false),
-    (106, RoadKind::Residential, false),
-    (376, RoadKind::City, false),
-    (209, RoadKind::City, true),
-    (145, RoadKind::City, false),
-    (339, RoadKind::Residential, true),
-    (880, RoadKind::City, false),
-    (800, RoadKind::City, true),
+/// than 3× the test split's target frames), the road type / hard flag of each sequence (8 of 21
+/// hard, ≈40 %) and whether the ego turns into a cross street (13 of the 19 urban sequences).
+const BENCH_TABLE: [(usize, RoadKind, bool, bool); 21] = [
+    (154, RoadKind::Residential, false, true),
+    (447, RoadKind::City, true, true),
+    (233, RoadKind::Residential, false, false),
+    (144, RoadKind::City, false, true),
+    (314, RoadKind::Highway, false, false),
+    (297, RoadKind::City, true, false),
+    (270, RoadKind::Residential, false, true),
+    (800, RoadKind::City, false, true),
+    (390, RoadKind::Residential, false, false),
+    (803, RoadKind::City, true, true),
+    (294, RoadKind::Highway, true, false),
+    (373, RoadKind::City, false, true),
+    (78, RoadKind::Residential, true, false),
+    (340, RoadKind::City, false, true),
+    (106, RoadKind::Residential, false, true),
+    (376, RoadKind::City, false, false),
+    (209, RoadKind::City, true, true),
+    (145, RoadKind::City, false, true),
+    (339, RoadKind::Residential, true, false),
+    (880, RoadKind::City, false, true),
+    (800, RoadKind::City, true, true),
 ];
 
 const TINY_FRAMES: usize = 6;
@@ -97,6 +105,13 @@ pub struct SimOptions {
     pub sensor: SensorConfig,
     /// Writes `R_rect = I` instead of KITTI's ≈0.5° rectifying rotation.
     pub identity_rect: bool,
+    /// Leaves out a run of 1–4 velodyne files in about half the sequences, as KITTI lacks
+    /// 0001/000177–000180 (labels stay). Off by default.
+    pub drop_frames: bool,
+    /// Scenes that keep the fixed sensor whatever `sensor.randomisation` says, and the scenes the
+    /// kitti-layout preset replays: the test split of the configuration's `[splits]` (the CLI
+    /// sets it; empty by default).
+    pub fixed_scenes: Vec<u32>,
 }
 
 impl SimOptions {
@@ -109,6 +124,8 @@ impl SimOptions {
             scenes: None,
             sensor: SensorConfig::default(),
             identity_rect: false,
+            drop_frames: false,
+            fixed_scenes: Vec::new(),
         }
     }
 
@@ -118,16 +135,17 @@ impl SimOptions {
         let n = self.sequences.unwrap_or(21);
         (0..n)
             .map(|id| {
-                let (len, road, hard) = BENCH_TABLE[id as usize % BENCH_TABLE.len()];
+                let (len, road, hard, turn) = BENCH_TABLE[id as usize % BENCH_TABLE.len()];
                 let frames = self.frames.unwrap_or(match self.preset {
                     Preset::Tiny => TINY_FRAMES,
-                    Preset::Bench => len,
+                    Preset::Bench | Preset::KittiLayout => len,
                 });
                 SequenceParams {
                     id,
                     frames: frames.max(1),
                     road,
                     hard,
+                    turn,
                     seed: mix64(seed, id as u64 + 1),
                 }
             })
@@ -141,12 +159,38 @@ impl SimOptions {
             .collect()
     }
 
-    pub fn calib(&self) -> Calib {
-        let mut c = Calib::kitti_default();
+    /// The calibration of one sequence: drawn around KITTI's calibration group of that
+    /// sequence (`calib`), `R_rect = I` with `identity_rect`.
+    pub fn calib(&self, params: &SequenceParams) -> Calib {
+        let mut c = calib::sequence_calib(params.id, params.seed);
         if self.identity_rect {
             c.r_rect = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
         }
         c
+    }
+
+    /// The sensor of one sequence: the configured one, without randomisation in the fixed
+    /// (test-split) scenes.
+    pub fn sensor_for(&self, params: &SequenceParams) -> SensorConfig {
+        let mut s = self.sensor.clone();
+        if self.fixed_scenes.contains(&params.id) {
+            s.randomisation = Randomisation::off();
+        }
+        s
+    }
+
+    /// Frames of `params` whose velodyne file is left out (`drop_frames`).
+    pub fn dropped_frames(&self, params: &SequenceParams) -> std::ops::Range<usize> {
+        if !self.drop_frames || params.frames < 20 {
+            return 0..0;
+        }
+        let h = mix64(params.seed, 0xd20f);
+        if h.is_multiple_of(2) {
+            return 0..0;
+        }
+        let len = 1 + (mix64(h, 1) % 4) as usize;
+        let start = 10 + (mix64(h, 2) % (params.frames as u64 - 10 - len as u64)) as usize;
+        start..start + len
     }
 }
 
@@ -194,19 +238,104 @@ pub fn generate_sequence(
             Ok(frame.observations)
         })
         .collect::<Result<_>>()?;
-    Ok(label_rows(calib, &observations))
+    // The start threshold is a property of the object's apparent size: scale it with the
+    // firing density (a reduced or randomised sensor needs proportionally fewer rays).
+    let start_rays =
+        ((TRACK_START_RAYS as f64 * unit.n_firings() as f64 / 2150.0).round() as u32).max(1);
+    Ok(label_rows(calib, &observations, params.hard, start_rays))
+}
+
+/// Visible returns an object needs before the annotators start its track: KITTI's boxes were
+/// placed on the point cloud, so an object nobody can see points of is not labelled yet (it
+/// becomes a label once it shows; docs/simulator.md#labels).
+pub const TRACK_START_RAYS: u32 = 12;
+/// The longest full occlusion (frames) that hard sequences label through; a longer one ends the
+/// track, as does any full occlusion in normal sequences.
+pub const MAX_HIDDEN_RUN: usize = 5;
+
+/// Which candidate observations become labels (the annotator model): per actor and per
+/// contiguous run of candidate frames, a track starts at the first frame with at least
+/// [`TRACK_START_RAYS`] visible rays and ends at a full occlusion, except that hard sequences
+/// label through full occlusions of up to [`MAX_HIDDEN_RUN`] frames after which the object
+/// shows again. Returns (frame, observation index) pairs.
+fn annotated(
+    frames: &[Vec<Observation>],
+    hard: bool,
+    start_rays: u32,
+) -> std::collections::BTreeSet<(usize, usize)> {
+    let mut per_actor: BTreeMap<usize, Vec<(usize, usize, u32, bool)>> = BTreeMap::new();
+    for (f, obs) in frames.iter().enumerate() {
+        for (j, o) in obs.iter().enumerate() {
+            if let Observation::Label {
+                actor,
+                visible_rays,
+                hidden,
+                ..
+            } = o
+            {
+                per_actor
+                    .entry(*actor)
+                    .or_default()
+                    .push((f, j, *visible_rays, *hidden));
+            }
+        }
+    }
+    let mut out = std::collections::BTreeSet::new();
+    for list in per_actor.values() {
+        let mut i = 0;
+        while i < list.len() {
+            let mut j = i;
+            while j + 1 < list.len() && list[j + 1].0 == list[j].0 + 1 {
+                j += 1;
+            }
+            let mut active = false;
+            let mut k = i;
+            while k <= j {
+                let (f, idx, visible, hidden) = list[k];
+                if !active {
+                    if visible >= start_rays {
+                        active = true;
+                        out.insert((f, idx));
+                    }
+                    k += 1;
+                } else if !hidden {
+                    out.insert((f, idx));
+                    k += 1;
+                } else {
+                    let mut m = k;
+                    while m <= j && list[m].3 {
+                        m += 1;
+                    }
+                    if hard && m - k <= MAX_HIDDEN_RUN && m <= j {
+                        out.extend(list[k..m].iter().map(|e| (e.0, e.1)));
+                    } else {
+                        active = false;
+                    }
+                    k = m;
+                }
+            }
+            i = j + 1;
+        }
+    }
+    out
 }
 
 /// Track ids: one per contiguous labelled run of an actor (KITTI tracks have no gaps), in order
 /// of first appearance; rows per frame: DontCare first, then by track id.
-fn label_rows(calib: &Calib, frames: &[Vec<Observation>]) -> Vec<LabelRow> {
+fn label_rows(
+    calib: &Calib,
+    frames: &[Vec<Observation>],
+    hard: bool,
+    start_rays: u32,
+) -> Vec<LabelRow> {
+    let keep = annotated(frames, hard, start_rays);
     let mut last_seen: BTreeMap<usize, (usize, i64)> = BTreeMap::new();
     let mut next_id = 0i64;
     let mut rows = Vec::new();
     for (f, obs) in frames.iter().enumerate() {
         let mut dont_care = Vec::new();
         let mut labels = Vec::new();
-        for o in obs {
+        for (j, o) in obs.iter().enumerate() {
             match o {
                 Observation::DontCare { bbox2d } => {
                     dont_care.push(LabelRow::dont_care(f as u32, *bbox2d))
@@ -220,6 +349,9 @@ fn label_rows(calib: &Calib, frames: &[Vec<Observation>]) -> Vec<LabelRow> {
                     velo_box,
                     ..
                 } => {
+                    if !keep.contains(&(f, j)) {
+                        continue;
+                    }
                     let id = match last_seen.get(actor) {
                         Some(&(lf, id)) if lf + 1 == f => id,
                         _ => {
@@ -286,6 +418,12 @@ fn merge_dont_care(mut rows: Vec<LabelRow>) -> Vec<LabelRow> {
 
 /// Writes the selected sequences under `out_dir/training/` and reports throughput.
 pub fn simulate(opts: &SimOptions, out_dir: &Path, progress: bool) -> Result<SimReport> {
+    if opts.preset == Preset::KittiLayout {
+        return Err(Error::InvalidArgument(
+            "the kitti-layout preset replays real labels: use sim::replay::simulate_kitti_layout"
+                .into(),
+        ));
+    }
     let seqs = opts.selected_sequences();
     if seqs.is_empty() {
         return Err(Error::InvalidArgument(
@@ -293,7 +431,6 @@ pub fn simulate(opts: &SimOptions, out_dir: &Path, progress: bool) -> Result<Sim
         ));
     }
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
-    let calib = opts.calib();
     let total: usize = seqs.iter().map(|s| s.frames).sum();
     let bar = ProgressBar::new(total as u64);
     if !progress {
@@ -309,11 +446,17 @@ pub fn simulate(opts: &SimOptions, out_dir: &Path, progress: bool) -> Result<Sim
     for params in &seqs {
         bar.set_message(format!("sequence {:04}", params.id));
         let id = params.id;
+        let calib = opts.calib(params);
+        let dropped = opts.dropped_frames(params);
         let sink = |f: usize, cloud: &crate::geometry::PointCloud| {
+            if dropped.contains(&f) {
+                return Ok(());
+            }
             points.fetch_add(cloud.len() as u64, std::sync::atomic::Ordering::Relaxed);
             write_velodyne(&layout::velodyne_path(out_dir, id, f as u32), cloud)
         };
-        let rows = generate_sequence(params, &opts.sensor, &calib, &sink, Some(&bar))?;
+        let sensor = opts.sensor_for(params);
+        let rows = generate_sequence(params, &sensor, &calib, &sink, Some(&bar))?;
         // A sequence whose every frame is empty of labels still needs its velodyne folder.
         std::fs::create_dir_all(
             layout::velodyne_path(out_dir, id, 0)

@@ -14,7 +14,12 @@ pub const IMAGE_HEIGHT: f64 = 375.0;
 /// Objects and static clutter farther than this from the sensor cannot return a point.
 const RENDER_RADIUS: f64 = 110.0;
 
-/// What the label file says about one actor in one frame.
+/// Camera azimuth (from the optical axis) beyond which KITTI labels nothing: its labelled
+/// objects sit within ±44° (p1/p99), the image's edge.
+const LABEL_AZIMUTH_DEG: f64 = 45.0;
+
+/// What the label file may say about one actor in one frame; `sim::label_rows` decides
+/// which of these become labels (the annotator model, docs/simulator.md#labels).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Observation {
     Label {
@@ -24,6 +29,10 @@ pub enum Observation {
         occluded: i32,
         bbox2d: [f64; 4],
         velo_box: Box3,
+        /// Firings whose first hit is the object (before any drop).
+        visible_rays: u32,
+        /// Rays would reach it, but none does.
+        hidden: bool,
     },
     DontCare {
         bbox2d: [f64; 4],
@@ -50,12 +59,49 @@ pub fn sensor_pose(plan: &SequencePlan, frame: usize, height: f64) -> SensorPose
 
 /// The label box of an actor in the velodyne frame at the frame start (the camera trigger).
 pub fn velo_box(plan: &SequencePlan, pose: &SensorPose, actor: usize, frame: usize) -> Box3 {
+    velo_box_at(plan, pose, actor, frame, 0.0)
+}
+
+/// The label box of an actor as the sweep sees it at `tau` into the frame: the actor where it is
+/// then, in the sensor frame of that moment.
+pub fn velo_box_at(
+    plan: &SequencePlan,
+    pose: &SensorPose,
+    actor: usize,
+    frame: usize,
+    tau: f64,
+) -> Box3 {
     let t = &plan.actors[actor];
     let s = t.states[frame];
     let [l, w, h] = t.dims;
-    let z = plan.layout.surface_height(s.x, s.y) + 0.5 * h;
-    let c = pose.to_sensor([s.x, s.y, z]);
-    Box3::new(c, [l, w, h], wrap_angle(s.yaw - pose.yaw))
+    let (x, y) = (s.x + s.v * s.yaw.cos() * tau, s.y + s.v * s.yaw.sin() * tau);
+    let z = plan.layout.surface_height(x, y) + 0.5 * h;
+    let c = pose.to_sensor_at([x, y, z], tau);
+    let yaw = s.yaw + s.omega * tau - (pose.yaw + pose.yaw_rate * tau);
+    Box3::new(c, [l, w, h], wrap_angle(yaw))
+}
+
+/// The label box of an actor where the sweep scans it: KITTI's boxes were annotated on the
+/// scans, which are not motion-compensated, so a box sits on its object's points, i.e. at the
+/// moment the rotating sensor passes the object (azimuth / 360° of the sweep after the trigger),
+/// in the sensor frame of that moment (docs/simulator.md#labels).
+pub fn scanned_box(
+    plan: &SequencePlan,
+    pose: &SensorPose,
+    actor: usize,
+    frame: usize,
+    unit: &SensorUnit,
+) -> Box3 {
+    let mut b = velo_box(plan, pose, actor, frame);
+    if !unit.config.rolling_shutter {
+        return b;
+    }
+    for _ in 0..2 {
+        let az = b.y.atan2(b.x).rem_euclid(std::f64::consts::TAU);
+        let tau = az / std::f64::consts::TAU * unit.config.sweep_seconds;
+        b = velo_box_at(plan, pose, actor, frame, tau);
+    }
+    b
 }
 
 /// Clipped 2D box and truncation level, or None when the box is not in image_02 at all.
@@ -109,18 +155,17 @@ pub fn image_box(calib: &Calib, b: &Box3) -> Option<([f64; 4], i32)> {
     Some((clipped, truncated))
 }
 
-/// KITTI occlusion level from the visible fraction of the object's rays (docs/simulator.md#labels).
+/// KITTI occlusion level from the visible fraction of the object's rays, with the spec's
+/// thresholds: v ≥ 0.8 fully visible, v ≥ 0.4 partly, else largely occluded; 3 (unknown) when
+/// no ray could reach it (docs/simulator.md#labels).
 pub fn occlusion_level(visible: u32, unoccluded: u32) -> i32 {
     if unoccluded == 0 {
         return 3;
     }
-    // The spec proposes 0.8 / 0.4; KITTI's hand labels call an object behind a parked car with
-    // head and shoulders showing "partly" occluded, and these thresholds bring the class shares
-    // closer to KITTI's (docs/simulator.md#kitti-label-statistics).
     let v = visible as f64 / unoccluded as f64;
-    if v >= 0.6 {
+    if v >= 0.8 {
         0
-    } else if v >= 0.2 {
+    } else if v >= 0.4 {
         1
     } else {
         2
@@ -134,7 +179,8 @@ pub fn render_frame(
     frame: usize,
     frame_key: u64,
 ) -> RenderedFrame {
-    let pose = sensor_pose(plan, frame, unit.config.height);
+    let mut pose = sensor_pose(plan, frame, unit.config.height);
+    pose.pitch += unit.pitch_offset;
     let ex = pose.position[0];
     let ey = pose.position[1];
     let near = |bx: f64, by: f64, r: f64| (bx - ex).hypot(by - ey) < RENDER_RADIUS + r;
@@ -164,7 +210,7 @@ pub fn render_frame(
         if !near(s.x, s.y, track.dims[0]) {
             continue;
         }
-        let b = velo_box(plan, &pose, i, frame);
+        let b = scanned_box(plan, &pose, i, frame, unit);
         let slot = if b.x > -2.0 {
             image_box(calib, &b).map(|(bbox2d, truncated)| {
                 candidates.push(Candidate {
@@ -194,19 +240,17 @@ pub fn render_frame(
         let track = &plan.actors[c.actor];
         let cam = calib.velo_to_cam(true).apply(c.velo_box.center());
         let range = (cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]).sqrt();
+        let azimuth = cam[0].atan2(cam[2]).to_degrees().abs();
         if range > track.label_range || cam[2] <= 0.5 {
             if c.bbox2d[3] - c.bbox2d[1] >= 3.0 {
                 observations.push(Observation::DontCare { bbox2d: c.bbox2d });
             }
             continue;
         }
-        let alone = unoccluded_hits(unit, &scene, &poses, c.object);
-        // Nobody labels what cannot be seen: a fully hidden object ends its track (a new id
-        // starts when it reappears). Hard sequences keep such frames, so trackers must coast
-        // through full occlusions (docs/simulator.md#difficulty-knobs).
-        if first_hits[slot] == 0 && alone > 0 && !plan.params.hard {
+        if azimuth > LABEL_AZIMUTH_DEG {
             continue;
         }
+        let alone = unoccluded_hits(unit, &scene, &poses, c.object);
         observations.push(Observation::Label {
             actor: c.actor,
             class: track.class(),
@@ -214,6 +258,8 @@ pub fn render_frame(
             occluded: occlusion_level(first_hits[slot].min(alone), alone),
             bbox2d: c.bbox2d,
             velo_box: c.velo_box,
+            visible_rays: first_hits[slot],
+            hidden: first_hits[slot] == 0 && alone > 0,
         });
     }
     RenderedFrame {

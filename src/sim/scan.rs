@@ -54,6 +54,9 @@ pub fn scan(
             let mut rng = ChaCha8Rng::seed_from_u64(mix64(frame_key, laser as u64));
             let mut pts = Vec::with_capacity(n);
             let mut hits = vec![0u32; n_slots];
+            if unit.dead[laser] {
+                return (pts, hits);
+            }
             for k in 0..n {
                 if unit.ego_mask[laser * n + k] {
                     continue;
@@ -76,10 +79,16 @@ pub fn scan(
                 if !unit.keeps_return(&h.hit.mat, r_true, h.hit.cos_incidence, &mut rng) {
                     continue;
                 }
-                let refl = unit.reflectance(&h.hit.mat, r_true, h.hit.cos_incidence, &mut rng);
+                let refl = unit.reflectance(
+                    &h.hit.mat,
+                    r_true,
+                    h.hit.cos_incidence,
+                    unit.gain[laser],
+                    &mut rng,
+                );
                 let r = r_true
                     + unit.range_bias[laser]
-                    + cfg.range_noise_sigma * sample_std_normal(&mut rng);
+                    + unit.range_noise_sigma * sample_std_normal(&mut rng);
                 if r > cfg.max_range || r < cfg.min_range {
                     continue;
                 }

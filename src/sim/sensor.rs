@@ -1,7 +1,7 @@
 //! The Velodyne HDL-64E as mounted on the KITTI car (docs/simulator.md#sensor-model): beam table,
 //! firing pattern, ray drop, range noise and the reflectance model.
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -47,6 +47,73 @@ pub struct SensorConfig {
     /// false writes every reflectance as 0 (ablation switch, docs/simulator.md#sensor-model).
     pub intensity: bool,
     pub ego_self_occlusion: bool,
+    /// Domain randomisation, drawn per sequence (off by default).
+    pub randomisation: Randomisation,
+}
+
+/// Domain-randomisation knobs (docs/simulator.md#domain-randomisation). Each sequence draws its
+/// values once from its own seed, so a randomised data set is as reproducible as a plain one;
+/// [`Randomisation::off`] keeps every value at the sensor's defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Randomisation {
+    /// Probability that a laser is dead for the whole sequence (beam dropout).
+    pub beam_dropout: f64,
+    /// σ of a per-laser log-gain on the reflectance, fixed per sequence.
+    pub intensity_gain_sigma: f64,
+    /// Range of a factor on the per-ray range noise and the per-laser range bias.
+    pub range_noise_scale: (f64, f64),
+    /// Half-range (m) of a uniform offset of the sensor's mounting height.
+    pub height_jitter: f64,
+    /// σ (degrees) of an extra mounting pitch.
+    pub pitch_jitter_deg: f64,
+    /// Range of a factor on the firings per laser (horizontal point density).
+    pub density_scale: (f64, f64),
+}
+
+impl Randomisation {
+    /// Every knob fixed: the sensor exactly as configured.
+    pub fn off() -> Randomisation {
+        Randomisation {
+            beam_dropout: 0.0,
+            intensity_gain_sigma: 0.0,
+            range_noise_scale: (1.0, 1.0),
+            height_jitter: 0.0,
+            pitch_jitter_deg: 0.0,
+            density_scale: (1.0, 1.0),
+        }
+    }
+
+    /// The documented training ranges: 2 % dead lasers, ±15 % per-laser gain, range noise
+    /// ×0.5–2, ±10 cm height, 0.5° pitch, 0.7–1.15× density.
+    pub fn training() -> Randomisation {
+        Randomisation {
+            beam_dropout: 0.02,
+            intensity_gain_sigma: 0.15,
+            range_noise_scale: (0.5, 2.0),
+            height_jitter: 0.10,
+            pitch_jitter_deg: 0.5,
+            density_scale: (0.7, 1.15),
+        }
+    }
+
+    pub fn is_off(&self) -> bool {
+        *self == Randomisation::off()
+    }
+}
+
+impl Default for Randomisation {
+    fn default() -> Self {
+        Randomisation::off()
+    }
+}
+
+/// A uniform draw from `(lo, hi)`, or `lo` when the range is empty.
+fn draw(range: (f64, f64), rng: &mut ChaCha8Rng) -> f64 {
+    if range.1 > range.0 {
+        rng.random_range(range.0..range.1)
+    } else {
+        range.0
+    }
 }
 
 impl Default for SensorConfig {
@@ -65,6 +132,7 @@ impl Default for SensorConfig {
             random_drop: (0.02, 0.05),
             intensity: true,
             ego_self_occlusion: true,
+            randomisation: Randomisation::off(),
         }
     }
 }
@@ -107,6 +175,14 @@ pub struct SensorUnit {
     pub sin_el: [f64; N_LASERS],
     pub range_bias: [f64; N_LASERS],
     pub random_drop: f64,
+    /// Per-ray range noise σ (the configured one, scaled when randomised).
+    pub range_noise_sigma: f64,
+    /// Lasers switched off for the sequence (beam dropout).
+    pub dead: [bool; N_LASERS],
+    /// Per-laser reflectance gain (1 unless randomised).
+    pub gain: [f64; N_LASERS],
+    /// Extra mounting pitch (radians), added to the ego's.
+    pub pitch_offset: f64,
     /// Azimuth (radians, counter-clockwise from +x) and time offset of every firing.
     pub azimuth: Vec<f64>,
     pub cos_az: Vec<f64>,
@@ -119,12 +195,12 @@ pub struct SensorUnit {
 impl SensorUnit {
     pub fn new(config: &SensorConfig, rng: &mut ChaCha8Rng) -> SensorUnit {
         let jitter = centered_normal(config.elevation_jitter_deg);
-        let bias = centered_normal(config.laser_bias_sigma);
         let mut elevation = [0.0; N_LASERS];
-        let mut range_bias = [0.0; N_LASERS];
+        let mut unit_bias = [0.0; N_LASERS];
+        let standard = rand_distr::StandardNormal;
         for i in 0..N_LASERS {
             elevation[i] = (KITTI_ELEVATIONS_DEG[i] + jitter.sample(rng)).to_radians();
-            range_bias[i] = bias.sample(rng);
+            unit_bias[i] = standard.sample(rng);
         }
         let (lo, hi) = config.random_drop;
         let random_drop = if hi > lo {
@@ -132,6 +208,32 @@ impl SensorUnit {
         } else {
             lo
         };
+        // Domain randomisation draws from its own stream, so switching it on changes nothing
+        // else about the sequence.
+        let mut dr = ChaCha8Rng::seed_from_u64(rng.random::<u64>() ^ 0xd0_5eed);
+        let r = &config.randomisation;
+        let mut config = config.clone();
+        let (mut dead, mut gain) = ([false; N_LASERS], [1.0; N_LASERS]);
+        let mut pitch_offset = 0.0;
+        let mut noise_scale = 1.0;
+        if !r.is_off() {
+            noise_scale = draw(r.range_noise_scale, &mut dr);
+            let g = centered_normal(r.intensity_gain_sigma);
+            for i in 0..N_LASERS {
+                dead[i] = r.beam_dropout > 0.0 && dr.random_bool(r.beam_dropout.min(1.0));
+                gain[i] = g.sample(&mut dr).exp();
+            }
+            config.height += draw((-r.height_jitter, r.height_jitter), &mut dr);
+            pitch_offset = centered_normal(r.pitch_jitter_deg)
+                .sample(&mut dr)
+                .to_radians();
+            let density = draw(r.density_scale, &mut dr);
+            config.firings_per_laser =
+                ((config.firings_per_laser as f64 * density).round() as usize).max(16);
+        }
+        let range_bias = unit_bias.map(|z| z * config.laser_bias_sigma.max(0.0) * noise_scale);
+        let range_noise_sigma = config.range_noise_sigma * noise_scale;
+        let config = &config;
         let n = config.firings_per_laser.max(1);
         let azimuth: Vec<f64> = match config.azimuth_pattern {
             AzimuthPattern::Uniform => (0..n)
@@ -165,6 +267,10 @@ impl SensorUnit {
             elevation,
             range_bias,
             random_drop,
+            range_noise_sigma,
+            dead,
+            gain,
+            pitch_offset,
             cos_az: azimuth.iter().map(|a| a.cos()).collect(),
             sin_az: azimuth.iter().map(|a| a.sin()).collect(),
             azimuth,
@@ -228,7 +334,14 @@ impl SensorUnit {
     }
 
     /// Reflectance in [0, 0.99], quantised to 0.01 (docs/simulator.md#reflectance).
-    pub fn reflectance(&self, mat: &Material, r: f64, cos_inc: f64, rng: &mut ChaCha8Rng) -> f32 {
+    pub fn reflectance(
+        &self,
+        mat: &Material,
+        r: f64,
+        cos_inc: f64,
+        gain: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> f32 {
         let noise: f64 = sample_std_normal(rng) * 0.03;
         let zero: f64 = rng.random();
         if !self.config.intensity || zero < zero_probability(r) {
@@ -242,7 +355,7 @@ impl SensorUnit {
         } else {
             0.8 + 0.2 * cos_inc.clamp(0.0, 1.0)
         };
-        let v = mat.rho as f64 * incidence * range_falloff(r) + noise;
+        let v = mat.rho as f64 * incidence * range_falloff(r) * gain + noise;
         let q = (v.clamp(0.0, 0.99) * 100.0).round() / 100.0;
         q as f32
     }

@@ -112,7 +112,12 @@ impl SceneObject {
         self.local_bb.hit(ol, inv, t_max)?;
         let mut best: Option<SurfaceHit> = None;
         let mut t_best = t_max;
+        let many = self.prims.len() > 1;
         for (i, prim) in self.prims.iter().enumerate() {
+            // Objects of several parts: skip the parts whose bounds the ray misses.
+            if many && prim.aabb().hit(ol, inv, t_best).is_none() {
+                continue;
+            }
             if let Some(h) = prim.intersect(ol, dl, t_best, mix64(key, i as u64)) {
                 t_best = h.t;
                 best = Some(h);
@@ -192,6 +197,11 @@ impl Ground {
         let hw = self.half_width;
         let base = -c * hw;
         let raised = self.curbs.as_ref().map_or(0.0, |k| k.height);
+        // A level or rising ray from above the highest surface (the sensor's) meets nothing:
+        // neither the planes nor the curb faces, which lie below the sidewalk top.
+        if d[2] >= -1e-12 && o[2] >= base.max(0.0) + raised {
+            return None;
+        }
         let mut best: Option<(f64, V3, Option<Material>)> = None;
         // Pieces: z = −c·y (0 ≤ y ≤ hw), z = c·y (−hw ≤ y < 0), and beyond the curbs the raised
         // sidewalk (or, in a gap, the road-level apron).
@@ -299,8 +309,13 @@ impl SensorPose {
 
     /// Road-frame point → sensor frame at the frame start.
     pub fn to_sensor(&self, p: V3) -> V3 {
-        let r = self.rotation(0.0);
-        let w = sub(p, self.position);
+        self.to_sensor_at(p, 0.0)
+    }
+
+    /// Road-frame point → sensor frame at `tau` into the sweep.
+    pub fn to_sensor_at(&self, p: V3, tau: f64) -> V3 {
+        let r = self.rotation(tau);
+        let w = sub(p, self.origin(tau));
         [
             r[0][0] * w[0] + r[1][0] * w[1] + r[2][0] * w[2],
             r[0][1] * w[0] + r[1][1] * w[1] + r[2][1] * w[2],

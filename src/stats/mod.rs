@@ -18,6 +18,59 @@ pub use rings::{azimuth_deg, elevation_deg, split_rings};
 struct Labelled {
     class: ObjectClass,
     bbox: Box3,
+    occluded: i32,
+    truncated: f64,
+}
+
+impl Labelled {
+    /// Fully visible and inside the image: the boxes row 7 compares with the spec's model.
+    fn fully_visible(&self) -> bool {
+        self.occluded == 0 && self.truncated == 0.0
+    }
+
+    /// Angle between the line of sight and the box's length axis, folded to [0°, 90°]: 0 seen
+    /// from the rear or the front, 90 from the side.
+    fn view_deg(&self) -> f64 {
+        let sight = self.bbox.y.atan2(self.bbox.x);
+        crate::geometry::wrap_angle(sight - self.bbox.yaw)
+            .sin()
+            .abs()
+            .asin()
+            .to_degrees()
+    }
+}
+
+/// Distances of the spec's two-box car model (§3.8: 3.9 × 1.6 × 1.56 m, glass kept 35 %, KITTI's
+/// beams, calibrated on a real car at 35 m) and its points in the box from the rear, at 45° and
+/// from the side.
+const MODEL_DISTANCES: [f64; 8] = [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0];
+const MODEL_POINTS: [[f64; 8]; 3] = [
+    [4770.0, 1150.0, 500.0, 250.0, 113.0, 51.0, 37.0, 25.0],
+    [6550.0, 1940.0, 940.0, 455.0, 197.0, 110.0, 76.0, 50.0],
+    [6870.0, 2050.0, 940.0, 500.0, 200.0, 106.0, 86.0, 47.0],
+];
+
+/// The model's points in a car box at horizontal distance `d` seen at `view_deg` (0 rear, 90
+/// side): log-log in distance (1/d² beyond the table), linear in the view angle between the
+/// rear, 45° and side columns.
+pub fn model_car_points(d: f64, view_deg: f64) -> f64 {
+    let at = |row: &[f64; 8]| -> f64 {
+        let d = d.max(MODEL_DISTANCES[0]);
+        if d >= MODEL_DISTANCES[7] {
+            return row[7] * (MODEL_DISTANCES[7] / d).powi(2);
+        }
+        let i = MODEL_DISTANCES.partition_point(|x| *x <= d).clamp(1, 7);
+        let (d0, d1) = (MODEL_DISTANCES[i - 1], MODEL_DISTANCES[i]);
+        let t = (d / d0).ln() / (d1 / d0).ln();
+        (row[i - 1].ln() + t * (row[i].ln() - row[i - 1].ln())).exp()
+    };
+    let v = view_deg.clamp(0.0, 90.0);
+    let (a, b, t) = if v <= 45.0 {
+        (&MODEL_POINTS[0], &MODEL_POINTS[1], v / 45.0)
+    } else {
+        (&MODEL_POINTS[1], &MODEL_POINTS[2], (v - 45.0) / 45.0)
+    };
+    at(a) * (1.0 - t) + at(b) * t
 }
 
 /// The frames the sensor statistics sample, with their labels.
@@ -51,8 +104,16 @@ pub struct DatasetStats {
     pub reflectance_mean: f64,
     pub reflectance_zero_fraction: f64,
     pub reflectance_mean_50_80: f64,
-    /// Median points inside Car boxes at ≈10/20/40/60 m (bins 5–15, 15–25, 30–50, 50–70 m).
+    /// Median points inside fully visible (occluded 0, untruncated) Car boxes at ≈10/20/40/60 m
+    /// (bins 5–15, 15–25, 30–50, 50–70 m), how many boxes each bin holds, and the median of the
+    /// spec's two-box model for the same boxes (their distances and views).
     pub car_points_by_distance: [Option<f64>; 4],
+    pub car_points_boxes: [usize; 4],
+    pub car_points_model: [Option<f64>; 4],
+    /// Share of the pooled boxes seen from the side or obliquely (view ≥ 45°).
+    pub car_points_side_share: Option<f64>,
+    /// The same medians over every Car box (any view, any occlusion), for reference.
+    pub car_points_all_boxes: [Option<f64>; 4],
     pub car_dims_hwl: Option<[(f64, f64); 3]>,
     /// Share of boxes with occluded ≥ 2 for Car, Van, Pedestrian, Cyclist.
     pub heavy_occlusion: [Option<f64>; 4],
@@ -202,6 +263,8 @@ fn tracking_samples(root: &Path, max_frames: usize) -> Result<Samples> {
                 .push(Labelled {
                     class: r.class,
                     bbox: calib.label_to_box(r, true),
+                    occluded: r.occluded,
+                    truncated: r.truncated,
                 });
         }
         for (len, d) in car_tracks.values() {
@@ -266,6 +329,9 @@ fn object_samples(root: &Path, max_frames: usize) -> Result<Samples> {
             objects.push(Labelled {
                 class: r.class,
                 bbox: calib.label_to_box(r, true),
+                occluded: r.occluded,
+                // Detection labels store truncation as a fraction: "not truncated" is below 0.05.
+                truncated: if r.truncated < 0.05 { 0.0 } else { r.truncated },
             });
         }
         frames.push(FrameSample {
@@ -300,6 +366,9 @@ fn sensor_stats(frames: &[FrameSample]) -> Result<DatasetStats> {
     let (mut refl_sum, mut refl_zero, mut refl_n) = (0.0, 0usize, 0usize);
     let (mut far_sum, mut far_n) = (0.0, 0usize);
     let mut car_points: [Vec<f64>; 4] = Default::default();
+    let mut car_points_all: [Vec<f64>; 4] = Default::default();
+    let mut car_model: [Vec<f64>; 4] = Default::default();
+    let (mut pooled, mut pooled_side) = (0usize, 0usize);
     for f in frames {
         let cloud: PointCloud = read_velodyne(&f.velodyne)?;
         counts.push(cloud.len() as f64);
@@ -377,7 +446,15 @@ fn sensor_stats(frames: &[FrameSample]) -> Result<DatasetStats> {
                 d if (50.0..70.0).contains(&d) => 3,
                 _ => continue,
             };
-            car_points[bin].push(cloud.count_in(&o.bbox) as f64);
+            let n = cloud.count_in(&o.bbox) as f64;
+            car_points_all[bin].push(n);
+            if o.fully_visible() {
+                let view = o.view_deg();
+                car_points[bin].push(n);
+                car_model[bin].push(model_car_points(d, view));
+                pooled += 1;
+                pooled_side += usize::from(view >= 45.0);
+            }
         }
     }
     s.points_per_frame = Summary::of(&counts);
@@ -397,7 +474,11 @@ fn sensor_stats(frames: &[FrameSample]) -> Result<DatasetStats> {
     } else {
         f64::NAN
     };
+    s.car_points_boxes = std::array::from_fn(|i| car_points[i].len());
+    s.car_points_model = car_model.map(|mut v| median(&mut v));
+    s.car_points_side_share = (pooled > 0).then(|| pooled_side as f64 / pooled as f64);
     s.car_points_by_distance = car_points.map(|mut v| median(&mut v));
+    s.car_points_all_boxes = car_points_all.map(|mut v| median(&mut v));
     if !s.range_min.is_finite() {
         s.range_min = f64::NAN;
     }
@@ -408,21 +489,92 @@ fn opt(v: Option<f64>, fmt: impl Fn(f64) -> String) -> String {
     v.map(fmt).unwrap_or_else(|| "n/a".to_string())
 }
 
-/// The ten numbers as a Markdown table: this data set beside KITTI (docs/simulator.md#ten-numbers).
-pub fn render_table(s: &DatasetStats) -> String {
+/// Whether a value lies in `[lo, hi]`.
+fn within(v: f64, lo: f64, hi: f64) -> bool {
+    v.is_finite() && v >= lo && v <= hi
+}
+
+/// Within `rel` (a fraction) of `target`.
+fn near(v: f64, target: f64, rel: f64) -> bool {
+    within(v, target * (1.0 - rel), target * (1.0 + rel))
+}
+
+/// The default tolerance where the spec gives none (docs/simulator.md#ten-numbers).
+const REL: f64 = 0.15;
+
+/// One row of the ten numbers: the value here, KITTI's, the tolerance and whether it holds
+/// (`None`: not measurable on this data set).
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub quantity: &'static str,
+    pub value: String,
+    pub kitti: &'static str,
+    pub tolerance: &'static str,
+    pub pass: Option<bool>,
+}
+
+/// All checks of a list must hold; any unmeasurable one makes the row unmeasurable.
+fn all(checks: &[Option<bool>]) -> Option<bool> {
+    checks.iter().try_fold(true, |acc, c| c.map(|c| acc && c))
+}
+
+/// The ten numbers with their tolerances (docs/simulator.md#ten-numbers): the spec's where it
+/// gives one (§6 validation checklist), 15 % of KITTI's value where it does not.
+pub fn rows(s: &DatasetStats) -> Vec<Row> {
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);
-    let rows: Vec<(&str, String, &str)> = vec![
-        (
-            "points per frame",
-            format!(
+    let measured = |v: f64| v.is_finite();
+    let points = &s.points_per_frame;
+    let cp = &s.car_points_by_distance;
+    // Each bin against the model for the same boxes: within 15 %; at 20 m the spec's 350–600
+    // window scaled the same way; at 60 m down to a quarter (dark paint, §2.5). A bin needs five
+    // boxes to count.
+    let car_checks: Vec<Option<bool>> = (0..4)
+        .map(|i| {
+            let (Some(v), Some(m)) = (cp[i], s.car_points_model[i]) else {
+                return None;
+            };
+            if s.car_points_boxes[i] < 5 {
+                return None;
+            }
+            let (lo, hi) = match i {
+                1 => (350.0 / 500.0, 600.0 / 500.0),
+                3 => (0.25, 1.0 + REL),
+                _ => (1.0 - REL, 1.0 + REL),
+            };
+            Some(within(v / m, lo, hi))
+        })
+        .collect();
+    let dims = s.car_dims_hwl;
+    let dims_check = dims.map(|d| {
+        let kitti = [(1.51, 0.12), (1.62, 0.11), (3.90, 0.42)];
+        d.iter()
+            .zip(kitti)
+            .all(|((m, sd), (km, ks))| (m - km).abs() <= ks && near(*sd, ks, REL))
+    });
+    let occ_targets = [0.20, 0.40, 0.15, 0.05];
+    let occ_checks: Vec<Option<bool>> = s
+        .heavy_occlusion
+        .iter()
+        .zip(occ_targets)
+        .map(|(v, t)| v.map(|v| (v - t).abs() <= 0.10))
+        .collect();
+    let track_check = s
+        .car_tracklet_length
+        .map(|(m, mean, p90)| near(m, 31.0, 0.30) && near(mean, 47.2, REL) && near(p90, 82.0, REL));
+    vec![
+        Row {
+            quantity: "points per frame",
+            value: format!(
                 "{:.0} (min {:.0}, max {:.0})",
-                s.points_per_frame.mean, s.points_per_frame.min, s.points_per_frame.max
+                points.mean, points.min, points.max
             ),
-            "115,384 / 120,268 / 126,891",
-        ),
-        (
-            "lasers; elevation span; upper / lower step",
-            format!(
+            kitti: "115,384 / 120,268 / 126,891",
+            tolerance: "mean 105,000–135,000",
+            pass: measured(points.mean).then(|| within(points.mean, 105_000.0, 135_000.0)),
+        },
+        Row {
+            quantity: "lasers; elevation span; upper / lower step",
+            value: format!(
                 "{:.0}; {:+.2}° … {:+.2}°; {:.3}° / {:.3}°",
                 s.lasers.mean,
                 s.elevation_top_deg,
@@ -430,80 +582,173 @@ pub fn render_table(s: &DatasetStats) -> String {
                 s.upper_step_deg,
                 s.lower_step_deg
             ),
-            "64; +2.65° … −23.63°; 0.338° / 0.490°",
-        ),
-        (
-            "firings per laser (p99); median azimuth step",
-            format!(
+            kitti: "64; +2.65° … −23.63°; 0.338° / 0.490°",
+            tolerance: "64; span ±0.1°; steps ±0.02°",
+            pass: measured(s.elevation_top_deg).then(|| {
+                s.lasers.mean.round() == 64.0
+                    && (s.elevation_top_deg - 2.65).abs() <= 0.1
+                    && (s.elevation_bottom_deg + 23.63).abs() <= 0.1
+                    && (s.upper_step_deg - 0.338).abs() <= 0.02
+                    && (s.lower_step_deg - 0.490).abs() <= 0.02
+            }),
+        },
+        Row {
+            quantity: "firings per laser (p99); median azimuth step",
+            value: format!(
                 "{:.0}; {:.3}°",
                 s.firings_per_laser_max, s.azimuth_step_median_deg
             ),
-            "≈2,150 (max 2,157); 0.179° (mean 0.167°)",
-        ),
-        (
-            "range min / max",
-            format!("{:.2} m / {:.2} m", s.range_min, s.range_max),
-            "≈1.46 m / 80.0 m",
-        ),
-        (
-            "ground z (sensor height)",
-            format!("{:.2} m", s.ground_z),
-            "−1.66 … −1.70 m",
-        ),
-        (
-            "reflectance mean; zeros; mean at 50–80 m",
-            format!(
+            kitti: "≈2,150 (max 2,157); 0.179° (mean 0.167°)",
+            tolerance: "1,828–2,160; step ±15 %",
+            pass: measured(s.azimuth_step_median_deg).then(|| {
+                within(s.firings_per_laser_max, 2_150.0 * (1.0 - REL), 2_160.0)
+                    && near(s.azimuth_step_median_deg, 0.179, REL)
+            }),
+        },
+        Row {
+            quantity: "range min / max",
+            value: format!("{:.2} m / {:.2} m", s.range_min, s.range_max),
+            kitti: "≈1.46 m / 80.0 m",
+            tolerance: "min > 1.4 m, max ≤ 80 m",
+            pass: measured(s.range_min).then_some(s.range_min > 1.4 && s.range_max <= 80.0),
+        },
+        Row {
+            quantity: "ground z (sensor height)",
+            value: format!("{:.2} m", s.ground_z),
+            kitti: "−1.66 … −1.70 m",
+            tolerance: "±15 %",
+            pass: measured(s.ground_z)
+                .then(|| within(-s.ground_z, 1.66 * (1.0 - REL), 1.70 * (1.0 + REL))),
+        },
+        Row {
+            quantity: "reflectance mean; zeros; mean at 50–80 m",
+            value: format!(
                 "{:.3}; {}; {:.3}",
                 s.reflectance_mean,
                 pct(s.reflectance_zero_fraction),
                 s.reflectance_mean_50_80
             ),
-            "0.25–0.28; 8.5–10.4 %; ≈0.03",
-        ),
-        (
-            "Car points at 10 / 20 / 40 / 60 m (median)",
-            s.car_points_by_distance
-                .iter()
-                .map(|v| opt(*v, |x| format!("{x:.0}")))
-                .collect::<Vec<_>>()
-                .join(" / "),
-            "≈2,000 / 500 / 110 / 50 (side view)",
-        ),
-        (
-            "Car box h, w, l",
-            opt(s.car_dims_hwl.map(|_| 0.0), |_| {
+            kitti: "0.25–0.28; 8.5–10.4 %; ≈0.03",
+            tolerance: "0.22–0.30; zeros ±15 %; far mean < 0.08",
+            pass: measured(s.reflectance_mean).then(|| {
+                within(s.reflectance_mean, 0.22, 0.30)
+                    && within(
+                        s.reflectance_zero_fraction,
+                        0.085 * (1.0 - REL),
+                        0.104 * (1.0 + REL),
+                    )
+                    && s.reflectance_mean_50_80.is_finite()
+                    && s.reflectance_mean_50_80 < 0.08
+            }),
+        },
+        Row {
+            quantity: "Car points at 10 / 20 / 40 / 60 m (median, fully visible boxes)",
+            value: format!(
+                "{} (model for these boxes {}; boxes {}; side/oblique {}; all boxes {})",
+                cp.iter()
+                    .map(|v| opt(*v, |x| format!("{x:.0}")))
+                    .collect::<Vec<_>>()
+                    .join(" / "),
+                s.car_points_model
+                    .iter()
+                    .map(|v| opt(*v, |x| format!("{x:.0}")))
+                    .collect::<Vec<_>>()
+                    .join(" / "),
+                s.car_points_boxes
+                    .iter()
+                    .map(|n| n.to_string())
+                    .collect::<Vec<_>>()
+                    .join("/"),
+                opt(s.car_points_side_share, pct),
+                s.car_points_all_boxes
+                    .iter()
+                    .map(|v| opt(*v, |x| format!("{x:.0}")))
+                    .collect::<Vec<_>>()
+                    .join(" / ")
+            ),
+            kitti: "≈2,000 / 500 / 110 / 50 (two-box model, side view; rear ≈1,150 / 250 / 51 / 25)",
+            tolerance: "model for the same boxes ±15 %; 20 m ×0.7–1.2; 60 m ×0.25–1.15",
+            pass: all(&car_checks),
+        },
+        Row {
+            quantity: "Car box h, w, l",
+            value: opt(s.car_dims_hwl.map(|_| 0.0), |_| {
                 let d = s.car_dims_hwl.unwrap_or_default();
                 format!(
                     "{:.2}±{:.2}, {:.2}±{:.2}, {:.2}±{:.2}",
                     d[0].0, d[0].1, d[1].0, d[1].1, d[2].0, d[2].1
                 )
             }),
-            "1.51±0.12, 1.62±0.11, 3.90±0.42",
-        ),
-        (
-            "occluded ≥ 2: Car / Van / Ped / Cyclist",
-            s.heavy_occlusion
+            kitti: "1.51±0.12, 1.62±0.11, 3.90±0.42",
+            tolerance: "means ±1σ; σ ±15 %",
+            pass: dims_check,
+        },
+        Row {
+            quantity: "occluded ≥ 2: Car / Van / Ped / Cyclist",
+            value: s
+                .heavy_occlusion
                 .iter()
                 .map(|v| opt(*v, pct))
                 .collect::<Vec<_>>()
                 .join(" / "),
-            "20 % / 40 % / 15 % / 5 %",
-        ),
-        (
-            "Car tracklet length median / mean / p90",
-            opt(s.car_tracklet_length.map(|t| t.0), |_| {
+            kitti: "20 % / 40 % / 15 % / 5 %",
+            tolerance: "±10 points each",
+            pass: all(&occ_checks),
+        },
+        Row {
+            quantity: "Car tracklet length median / mean / p90",
+            value: opt(s.car_tracklet_length.map(|t| t.0), |_| {
                 let (m, mean, p90) = s.car_tracklet_length.unwrap_or_default();
                 format!("{m:.0} / {mean:.1} / {p90:.0}")
             }),
-            "31 / 47 / 82",
-        ),
-    ];
+            kitti: "31 / 47 / 82",
+            tolerance: "median ±30 %; mean, p90 ±15 %",
+            pass: track_check,
+        },
+    ]
+}
+
+/// The ten numbers as a Markdown table: this data set beside KITTI, the tolerance and a
+/// pass/fail column (docs/simulator.md#ten-numbers).
+pub fn render_table(s: &DatasetStats) -> String {
+    let rows = rows(s);
+    let passed = rows.iter().filter(|r| r.pass == Some(true)).count();
+    let measured = rows.iter().filter(|r| r.pass.is_some()).count();
     let mut out = format!(
-        "Ten numbers ({} layout, {} frames sampled)\n\n| quantity | this data set | KITTI |\n|---|---|---|\n",
+        "Ten numbers ({} layout, {} frames sampled): {passed} of {measured} measurable rows within tolerance\n\n| # | quantity | this data set | KITTI | tolerance | check |\n|---|---|---|---|---|---|\n",
         s.layout, s.frames_sampled
     );
-    for (q, v, k) in rows {
-        out.push_str(&format!("| {q} | {v} | {k} |\n"));
+    for (i, r) in rows.iter().enumerate() {
+        let check = match r.pass {
+            Some(true) => "pass",
+            Some(false) => "FAIL",
+            None => "n/a",
+        };
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {check} |\n",
+            i + 1,
+            r.quantity,
+            r.value,
+            r.kitti,
+            r.tolerance
+        ));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_car_model_reproduces_the_spec_table_and_interpolates() {
+        assert!((model_car_points(20.0, 90.0) - 500.0).abs() < 1e-9);
+        assert!((model_car_points(40.0, 0.0) - 51.0).abs() < 1e-9);
+        assert!((model_car_points(60.0, 45.0) - 50.0).abs() < 1e-9);
+        let mid = model_car_points(25.0, 90.0);
+        assert!(mid < 500.0 && mid > 200.0, "{mid}");
+        let quarter = model_car_points(40.0, 22.5);
+        assert!((quarter - 80.5).abs() < 1e-9, "{quarter}");
+        assert!((model_car_points(120.0, 90.0) - 47.0 / 4.0).abs() < 1e-9);
+    }
 }

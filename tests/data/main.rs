@@ -6,6 +6,8 @@ mod fuzz_replay;
 mod kitti_bad_input;
 mod kitti_real;
 mod sim_dataset;
+mod sim_kitti_layout;
 mod sim_labels;
 mod sim_objects;
+mod sim_variety;
 mod stats_real;

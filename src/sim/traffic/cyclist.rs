@@ -32,11 +32,12 @@ impl Spawner for Cyclists {
     }
 }
 
-/// A rider at (x, y) travelling `dir`; some stand still.
+/// A rider at (x, y) travelling `dir`. 12 % stand still, and they wait off the carriageway at the
+/// sidewalk's edge (where there is one), not in the lane where traffic would queue behind them.
 fn rider(s: &mut Spawn<'_>, x: f64, y: f64, dir: f64) -> Agent {
     let dims = actors::sample_dims(ObjectClass::Cyclist, s.rng);
     let body = Body::Cyclist {
-        cloth: s.rng.random_range(0.15..0.4),
+        cloth: actors::sample_cloth(s.rng),
         frame: s.rng.random_range(0.2..0.4),
     };
     let stopped = s.rng.random_bool(0.12);
@@ -44,6 +45,12 @@ fn rider(s: &mut Spawn<'_>, x: f64, y: f64, dir: f64) -> Agent {
         0.0
     } else {
         lognormal(s.rng, 3.4, 0.3).clamp(2.0, 7.0)
+    };
+    let layout = s.street.layout;
+    let y = if stopped && layout.sidewalk > 0.0 {
+        y.signum() * (layout.half_width + 0.6)
+    } else {
+        y
     };
     let yaw = if dir > 0.0 { 0.0 } else { PI };
     let track = s.track(body, dims);

@@ -31,8 +31,10 @@ impl LaneTraffic {
         while x < s.street.x1 {
             let class = s.vehicle_class();
             let (body, dims) = s.vehicle(class);
+            // Urban traffic rarely crawls below 4 m/s unless it stops: slower cruisers would hold
+            // up whole lanes (and the ego behind them) for minutes.
             let v =
-                lognormal(s.rng, speed_median, 0.35).clamp(2.0, if highway { 30.0 } else { 16.0 });
+                lognormal(s.rng, speed_median, 0.35).clamp(4.0, if highway { 30.0 } else { 16.0 });
             let yaw = if dir > 0.0 { 0.0 } else { PI };
             // Keep the ego's own start position clear.
             if !(dir > 0.0 && (lane_y - s.ego_lane).abs() < 0.5 && (-15.0..12.0).contains(&x)) {

@@ -5,6 +5,7 @@
 //! one RNG in list order, so the list's order is part of the output, and a new kind that draws
 //! changes every draw after its own (the data set with them).
 
+mod cross;
 mod cyclist;
 mod ego;
 mod follow;
@@ -33,6 +34,7 @@ const KINDS: &[&dyn Spawner] = &[
     &cyclist::Cyclists,
     &pedestrian::PedestrianGroups,
     &showcase::Showcase,
+    &cross::CrossStreet,
 ];
 
 /// One kind of actor.
@@ -107,9 +109,12 @@ impl Spawn<'_> {
             // Annotators labelled far pedestrians and cyclists less often than far cars: these
             // ranges reproduce KITTI's range medians and tracklet lengths
             // (docs/simulator.md#kitti-label-statistics).
+            // Vans and trucks stand out above the parked cars and were labelled farther out
+            // (KITTI's Van tracks start at a median 55 m, its Car tracks at 40 m).
             label_range: match body.class() {
                 ObjectClass::Pedestrian => self.rng.random_range(18.0..40.0),
                 ObjectClass::Cyclist => self.rng.random_range(25.0..50.0),
+                ObjectClass::Van | ObjectClass::Truck => self.rng.random_range(40.0..85.0),
                 _ => self.rng.random_range(25.0..70.0),
             },
         }
@@ -159,6 +164,8 @@ struct Agent {
     group_seed: u64,
     /// A vehicle decides once, at its first intersection, whether to turn.
     turn_done: bool,
+    /// A decided turn: where its arc starts (x), its sign and radius.
+    pending_turn: Option<(f64, f64, f64)>,
 }
 
 impl Agent {
@@ -183,6 +190,7 @@ impl Agent {
             stop_timer: 0.0,
             group_seed: 0,
             turn_done: false,
+            pending_turn: None,
         }
     }
 }
@@ -221,7 +229,7 @@ impl Traffic {
         for kind in KINDS {
             kind.finish(&mut s);
         }
-        let ego = Ego::new(ego_lane, ego_speed_median, s.rng);
+        let ego = Ego::new(ego_lane, ego_speed_median, street.layout, s.rng);
         Traffic {
             agents: s.agents,
             ego,
@@ -247,7 +255,7 @@ impl Traffic {
             let ego_acc = self.ego.acceleration(&snapshot);
             for (a, acc) in self.agents.iter_mut().zip(accel) {
                 a.track.states.push(a.state);
-                motion::step(a, acc, street, t, rng);
+                motion::step(a, acc, street, t, ego_now.x, rng);
             }
             ego_track.push(ego_now);
             self.ego.step(ego_acc, street.layout, rng);

@@ -25,14 +25,19 @@ pub(super) enum Mode {
         sign: f64,
     },
     Straight,
+    /// Walking along `base_yaw` within `band`, the range of the coordinate across it (y when
+    /// walking along x, x when walking along y).
     Walk {
         band: (f64, f64),
         base_yaw: f64,
     },
+    /// Crossing the road: waiting at the curb until the ego is within `trigger` m (then it
+    /// crosses in front of it), across to `target_y`, then walking on along the far sidewalk.
     Cross {
         target_y: f64,
         then_band: (f64, f64),
         then_yaw: f64,
+        trigger: f64,
     },
 }
 
@@ -43,8 +48,16 @@ impl Mode {
     }
 }
 
-/// Advances `a` by one frame at time `t` under acceleration `acc` (used by vehicle modes).
-pub(super) fn step(a: &mut Agent, acc: f64, street: &Street<'_>, t: f64, rng: &mut ChaCha8Rng) {
+/// Advances `a` by one frame at time `t` under acceleration `acc` (used by vehicle modes);
+/// `ego_x` is where the ego is along the street.
+pub(super) fn step(
+    a: &mut Agent,
+    acc: f64,
+    street: &Street<'_>,
+    t: f64,
+    ego_x: f64,
+    rng: &mut ChaCha8Rng,
+) {
     match a.mode {
         Mode::Parked => parked(a),
         Mode::Lane { lane_y } => lane(a, lane_y, street, rng),
@@ -59,7 +72,8 @@ pub(super) fn step(a: &mut Agent, acc: f64, street: &Street<'_>, t: f64, rng: &m
             target_y,
             then_band,
             then_yaw,
-        } => cross(a, target_y, then_band, then_yaw),
+            trigger,
+        } => cross(a, target_y, then_band, then_yaw, trigger, ego_x),
     }
     // After the mode step: a vehicle that just began to turn still follows.
     if a.mode.follows() {
@@ -105,26 +119,45 @@ fn brake_events(a: &mut Agent, street: &Street<'_>, rng: &mut ChaCha8Rng) {
     }
 }
 
-/// Turning into a cross street at the next intersection (cars only, once per agent).
+/// Turning into a cross street at the next intersection (cars only, decided once per agent,
+/// 30 m before its first intersection): the arc starts where it ends in the cross street's lane
+/// for the new direction (right-hand traffic), radius 6–10 m to the right, 10–15 m to the left.
 fn maybe_turn(a: &mut Agent, street: &Street<'_>, rng: &mut ChaCha8Rng) {
-    let s = &a.state;
     let is_cyclist = matches!(a.track.body, Body::Cyclist { .. });
-    let at_intersection = street
+    if let Some((x_start, sign, radius)) = a.pending_turn {
+        if a.dir * (a.state.x - x_start) >= 0.0 {
+            a.pending_turn = None;
+            a.mode = Mode::Turn {
+                target_yaw: wrap_angle(a.state.yaw + sign * FRAC_PI_2),
+                radius,
+                sign,
+            };
+        }
+        return;
+    }
+    let s = &a.state;
+    let next = street
         .layout
         .intersections
         .iter()
-        .any(|xi| (a.dir * (*xi - s.x) - 3.0).abs() < 0.5 * s.v * DT + 0.05);
-    if !a.turn_done && !is_cyclist && s.v > 1.0 && at_intersection {
-        a.turn_done = true;
-        if rng.random_bool(street.knobs.turn_probability) {
-            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-            a.mode = Mode::Turn {
-                target_yaw: wrap_angle(s.yaw + sign * FRAC_PI_2),
-                radius: rng.random_range(8.0..15.0),
-                sign,
-            };
-            a.v_des = a.v_cruise.min(6.0);
-        }
+        .copied()
+        .find(|xi| (0.0..30.0).contains(&(a.dir * (*xi - s.x))));
+    let Some(xi) = next else { return };
+    if a.turn_done || is_cyclist || s.v <= 1.0 {
+        return;
+    }
+    a.turn_done = true;
+    if rng.random_bool(street.knobs.turn_probability) {
+        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let radius = if sign > 0.0 {
+            rng.random_range(10.0..15.0)
+        } else {
+            rng.random_range(6.0..10.0)
+        };
+        // Heading ±x turned by sign·90° travels along y in direction sign·dir.
+        let lane_x = street.layout.cross_lane_x(xi, sign * a.dir);
+        a.pending_turn = Some((lane_x - a.dir * radius, sign, radius));
+        a.v_des = a.v_cruise.min(6.0);
     }
 }
 
@@ -152,10 +185,16 @@ fn walk(a: &mut Agent, band: (f64, f64), base_yaw: f64, t: f64, rng: &mut ChaCha
     a.v_des = if moving { a.v_cruise } else { 0.0 };
     s.v += (a.v_des - s.v).clamp(-1.5 * DT, 1.0 * DT);
     if moving {
+        // The band is across the walking direction: in y along the main street, in x along a
+        // cross street.
         let yc = 0.5 * (band.0 + band.1);
         let heading_noise = 0.25 * sample_std_normal(rng);
-        let toward =
-            wrap_angle(base_yaw - s.yaw) * 0.8 + (yc - s.y) * 0.3 * base_yaw.cos().signum();
+        let (lateral, sign) = if base_yaw.cos().abs() > 0.5 {
+            (s.y, base_yaw.cos().signum())
+        } else {
+            (s.x, -base_yaw.sin().signum())
+        };
+        let toward = wrap_angle(base_yaw - s.yaw) * 0.8 + (yc - lateral) * 0.3 * sign;
         s.omega = (toward + heading_noise).clamp(-1.0, 1.0);
     } else {
         // Turning on the spot now and then.
@@ -165,10 +204,23 @@ fn walk(a: &mut Agent, band: (f64, f64), base_yaw: f64, t: f64, rng: &mut ChaCha
 }
 
 /// Straight across the road at a steady pace, then walking on along the far sidewalk.
-fn cross(a: &mut Agent, target_y: f64, then_band: (f64, f64), then_yaw: f64) {
+fn cross(
+    a: &mut Agent,
+    target_y: f64,
+    then_band: (f64, f64),
+    then_yaw: f64,
+    trigger: f64,
+    ego_x: f64,
+) {
     let s = &mut a.state;
-    s.v = 1.3;
     s.omega = 0.0;
+    let ahead = s.x - ego_x;
+    // Waiting at the curb (still on the start sidewalk) until the ego comes close.
+    let on_start_side = s.y.signum() != target_y.signum() && s.y.abs() > target_y.abs() - 0.5;
+    if on_start_side && !(0.0..trigger).contains(&ahead) && s.v == 0.0 {
+        return;
+    }
+    s.v = 1.3;
     if (s.y - target_y).abs() < 0.3 {
         a.mode = Mode::Walk {
             band: then_band,

@@ -24,11 +24,29 @@ impl Spawner for PedestrianGroups {
         while spots.len() < n_groups {
             let x = s.rng.random_range(street.x0..street.x1);
             let side = if s.rng.random_bool(0.5) { 1.0 } else { -1.0 };
-            // Fewer groups walk behind a parked row, where they would be hidden anyway.
-            if s.parked_block(side, x) && !s.rng.random_bool(0.35) {
+            // Few groups walk behind a parked row: KITTI's pedestrians are mostly in the open
+            // (65 % fully visible), on squares, at crossings and where nobody parks.
+            if s.parked_block(side, x) && !s.rng.random_bool(0.15) {
                 continue;
             }
             spots.push((x, side));
+        }
+        // People waiting or walking at the corners of the intersections, where no car parks.
+        let p_corner = if street.params.road == crate::sim::scene::RoadKind::City {
+            0.5
+        } else {
+            0.3
+        };
+        for xi in street.layout.intersections.clone() {
+            for dx in [-1.0f64, 1.0] {
+                for side in [-1.0f64, 1.0] {
+                    if s.rng.random_bool(p_corner) {
+                        let x = xi
+                            + dx * (0.5 * street.layout.cross_width + s.rng.random_range(0.5..4.0));
+                        spots.push((x, side));
+                    }
+                }
+            }
         }
         s.ped_spots.extend(spots);
     }
@@ -55,6 +73,8 @@ struct Group {
     v: f64,
     base_yaw: f64,
     crossing: bool,
+    /// Crossers step off the curb when the ego is this far (m) before them.
+    trigger: f64,
     seed: u64,
 }
 
@@ -79,8 +99,8 @@ impl Group {
             0.0
         };
         let base_yaw = if s.rng.random_bool(0.5) { 0.0 } else { PI };
-        let crossing =
-            !layout.intersections.is_empty() && s.rng.random_bool(s.street.knobs.crossing_fraction);
+        let crossing = s.rng.random_bool(s.street.knobs.crossing_fraction);
+        let trigger = s.rng.random_range(25.0..50.0);
         Group {
             x,
             side,
@@ -90,6 +110,7 @@ impl Group {
             v,
             base_yaw,
             crossing,
+            trigger,
             seed: mix64(s.street.params.seed, index as u64 + 0xbeef),
         }
     }
@@ -98,7 +119,7 @@ impl Group {
     fn member(&self, s: &mut Spawn<'_>, m: usize) -> Agent {
         let dims = actors::sample_dims(ObjectClass::Pedestrian, s.rng);
         let body = Body::Pedestrian {
-            cloth: s.rng.random_range(0.15..0.4),
+            cloth: actors::sample_cloth(s.rng),
             skin: 0.3,
         };
         let track = s.track(body, dims);
@@ -111,7 +132,8 @@ impl Group {
         a.state.pose.phase = s.rng.random_range(0.0..TAU);
         a.v_cruise = if self.crossing { 1.3 } else { self.v };
         a.v_des = a.v_cruise;
-        a.state.v = a.v_cruise;
+        // Crossers wait at the curb until the ego comes (motion::cross).
+        a.state.v = if self.crossing { 0.0 } else { a.v_cruise };
         a.group_seed = self.seed;
         a
     }
@@ -128,6 +150,7 @@ impl Group {
                 target_y: -yc,
                 then_band: (-self.band.1, -self.band.0),
                 then_yaw: self.base_yaw,
+                trigger: self.trigger,
             };
             (yaw, mode)
         } else {

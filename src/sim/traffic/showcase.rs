@@ -52,7 +52,12 @@ fn lead_car(s: &mut Spawn<'_>) {
     let (body, dims) = s.vehicle(ObjectClass::Car);
     let track = s.track(body, dims);
     let x = s.rng.random_range(14.0..24.0);
-    let (lane_y, v) = (s.ego_lane, s.ego_speed_median);
+    // A little faster than the ego, so that it draws away (or turns off) instead of leading
+    // the whole sequence.
+    let (lane_y, v) = (
+        s.ego_lane,
+        s.ego_speed_median * s.rng.random_range(1.1..1.4),
+    );
     let mode = Mode::Lane { lane_y };
     s.agents
         .push(Agent::new(track, x, lane_y, 0.0, v, 1.0, mode));
