@@ -7,6 +7,8 @@ mod kitti_bad_input;
 mod kitti_real;
 mod scan_files;
 mod sim_dataset;
+mod sim_kitti_layout;
 mod sim_labels;
 mod sim_objects;
+mod sim_variety;
 mod stats_real;
