@@ -11,20 +11,22 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use bevtrack::config::Config;
-use bevtrack::geometry::PointCloud;
+use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::kitti::{self, Calib, LabelRow};
 use bevtrack::learned::{LearnedConfig, Manifest, check_manifest};
 use bevtrack::server::BaselineBackend;
 use bevtrack::server::ServiceError;
-use bevtrack::server::backend::{BatchItem, SessionStart, SessionState, TrackerBackend};
+use bevtrack::server::backend::{
+    BackendWorker, BatchItem, SessionStart, SessionState, TrackerBackend,
+};
 use bevtrack::server::config::{
     DEFAULT_CANDIDATES, DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M,
 };
-use bevtrack::server::grpc::{frame_from_proto, start_from_proto};
+use bevtrack::server::grpc::{create_from_proto, frame_from_proto, start_from_proto, unary_frame};
 use bevtrack::server::input::{InputLimits, validate_box, validate_session_id};
 use bevtrack::server::json_body::{parse_create_body, parse_frame_body};
 use bevtrack::server::proto::{self, TrackRequest, track_request};
-use bevtrack::server::service::StartInput;
+use bevtrack::server::service::{FrameInput, StartInput};
 use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
 use prost::Message;
 
@@ -141,30 +143,111 @@ pub fn track_request(data: &[u8]) {
                     }
                 };
                 assert_points("frame.points", &input.points, announced.as_ref());
-                let Some(state) = session.as_mut() else {
-                    continue;
-                };
-                let mut item = BatchItem {
-                    session_id: "fuzz",
-                    state,
-                    frame: &input.points,
-                    oracle: input.oracle.as_ref(),
-                    alone: true,
-                };
-                // `step` itself, not `step_batch`, whose panic guard would turn a panic into an
-                // error answer.
-                match worker.step(&mut item) {
-                    Ok(step) => {
-                        assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
-                        assert!(step.score.is_finite(), "non-finite score {}", step.score);
-                        assert!(!step.candidates.is_empty(), "a step without candidates");
-                    }
-                    Err(e) => assert_client_error("step", &e),
+                if let Some(state) = session.as_mut() {
+                    step_checked(worker.as_mut(), state, &input);
                 }
             }
             Some(track_request::Kind::End(_)) | None => {}
         }
     }
+}
+
+/// Steps `input` in `state` through the real tracker: a frame that passed validation tracks
+/// to a finite box, or fails as a client error.
+fn step_checked(worker: &mut dyn BackendWorker, state: &mut SessionState, input: &FrameInput) {
+    let mut item = BatchItem {
+        session_id: "fuzz",
+        state,
+        frame: &input.points,
+        oracle: input.oracle.as_ref(),
+        alone: true,
+    };
+    // `step` itself, not `step_batch`, whose panic guard would turn a panic into an error
+    // answer.
+    match worker.step(&mut item) {
+        Ok(step) => {
+            assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+            assert!(step.score.is_finite(), "non-finite score {}", step.score);
+            assert!(!step.candidates.is_empty(), "a step without candidates");
+        }
+        Err(e) => assert_client_error("step", &e),
+    }
+}
+
+/// A valid session of the server's default settings for fuzzed frames to step in: a car's box
+/// and points on its sides.
+fn fixed_session() -> SessionState {
+    let init_box = Box3::new([10.0, 2.0, -0.9], [3.9, 1.6, 1.5], 0.1);
+    let points = (0..32)
+        .map(|i| {
+            let t = i as f32 / 32.0 - 0.5;
+            [
+                10.0 + 3.9 * t,
+                2.0 + if i % 2 == 0 { 0.8 } else { -0.8 },
+                -0.9 + t,
+                0.5,
+            ]
+        })
+        .collect();
+    let start = SessionStart {
+        init_box,
+        points: PointCloud { points },
+        seed: 7,
+        options: None,
+    };
+    backend()
+        .start_session(&start)
+        .expect("the fixed session starts")
+}
+
+/// A unary `TrackFrame` request (one encoded `TrackFrameRequest`): its session id checked and
+/// its frame decoded and validated as the server does, then stepped through the real tracker
+/// in a valid session.
+pub fn track_frame_request(data: &[u8]) {
+    let Ok(request) = proto::TrackFrameRequest::decode(data) else {
+        return;
+    };
+    let announced = request.frame.as_ref().and_then(|f| f.points.clone());
+    let decoded =
+        unary_frame(request).and_then(|(_, frame, top_k)| frame_from_proto(frame, top_k, LIMITS));
+    let input = match decoded {
+        Ok(input) => input,
+        Err(e) => return assert_client_error("track frame", &e),
+    };
+    assert_points("frame.points", &input.points, announced.as_ref());
+    let mut state = fixed_session();
+    let mut worker = backend().new_worker(0).expect("a baseline worker");
+    step_checked(worker.as_mut(), &mut state, &input);
+}
+
+/// A unary `CreateSession` request (one encoded `CreateSessionRequest`): decoded and validated
+/// as the server does; a valid one starts a real baseline session, which then steps its own
+/// first points again as frame 1.
+pub fn create_session_request(data: &[u8]) {
+    let Ok(request) = proto::CreateSessionRequest::decode(data) else {
+        return;
+    };
+    let announced = request.start.as_ref().and_then(|s| s.init_points.clone());
+    let input = match create_from_proto(request, LIMITS) {
+        Ok(input) => input,
+        Err(e) => return assert_client_error("create session", &e),
+    };
+    assert_points("start.init_points", &input.points, announced.as_ref());
+    if let Some(id) = &input.session_id {
+        assert!(validate_session_id(id).is_ok(), "session id {id:?}");
+    }
+    let frame = FrameInput {
+        seq: 1,
+        timestamp_us: 0,
+        points: input.points.clone(),
+        top_k: None,
+        oracle: None,
+    };
+    let Some(mut state) = start_session(input) else {
+        return;
+    };
+    let mut worker = backend().new_worker(0).expect("a baseline worker");
+    step_checked(worker.as_mut(), &mut state, &frame);
 }
 
 /// A REST JSON body, parsed as a `POST /v1/sessions` body and as a

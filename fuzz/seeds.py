@@ -3,7 +3,7 @@
 
 Valid inputs of each format, so the fuzzer starts from the code paths past the first check:
 Track streams (length-delimited TrackRequest messages: a start and frames of a car seen by
-the tracker), REST JSON bodies (create and frame, rows and packed points), KITTI label lines, calibrations in both key spellings, velodyne records and the
+the tracker), unary CreateSession and TrackFrame requests, REST JSON bodies (create and frame, rows and packed points), KITTI label lines, calibrations in both key spellings, velodyne records and the
 model manifests of models/. Run from anywhere; standard library only.
 """
 
@@ -136,6 +136,36 @@ def track_streams():
     yield "frame-without-start", delimited([frame(1, frames[1], 4), end()])
 
 
+def create_requests():
+    """CreateSessionRequest: its `start` is field 1, as in TrackRequest, so a start message is
+    a whole request."""
+    rng = random.Random(5)
+    car = (10.0, 2.0, -0.9, 3.9, 1.6, 1.5, 0.1)
+    ped = (6.0, -3.0, -1.0, 0.8, 0.7, 1.8, -1.2)
+    yield "car-defaults", start(car, car_points(car, 48, rng), 4)
+    yield "car-dim3-exhaustive", start(car, car_points(car, 32, rng), 3, search="exhaustive",
+                                       candidates=8, aggregation="first")
+    yield "pedestrian-particle", start(ped, car_points(ped, 24, rng), 4, search="particle",
+                                       candidates=12, scorer="chamfer",
+                                       object_class="Pedestrian", session_id="")
+    yield "learned-needs-models", start(car, car_points(car, 16, rng), 4, search="rpn",
+                                        scorer="siamese")
+    yield "no-start", b""
+
+
+def track_frame_requests():
+    """TrackFrameRequest: session_id (1), frame (2, as in TrackRequest), top_k (3)."""
+    rng = random.Random(7)
+    moved = (10.4, 2.05, -0.9, 3.9, 1.6, 1.5, 0.1)
+    pts = car_points(moved, 48, rng)
+    sid = f_bytes(1, b"car-1")
+    yield "car", sid + frame(1, pts, 4)
+    yield "car-dim3-top-k", sid + frame(2, pts, 3) + f_varint(3, 4)
+    yield "car-oracle", sid + frame(3, pts, 4, oracle=moved)
+    yield "no-frame", sid
+    yield "no-session-id", frame(1, pts, 4)
+
+
 # --- REST JSON bodies -------------------------------------------------------------------------
 
 
@@ -251,6 +281,10 @@ def main() -> None:
         write("track_request", name, data)
     for name, body in rest_bodies():
         write("rest_body", name, body)
+    for name, data in create_requests():
+        write("create_session_request", name, data)
+    for name, data in track_frame_requests():
+        write("track_frame_request", name, data)
     for name, text in label_files():
         write("kitti_label", name, text)
     for name, text in calib_files():

@@ -1,26 +1,30 @@
 //! The execution engine: a bounded queue, a dynamic batcher and N worker threads.
 //!
-//! Frames enter a bounded queue (`try_send`: a full queue is RESOURCE_EXHAUSTED at once, never a
-//! wait). The batcher thread waits for an idle worker, then takes the oldest frame and, up to
-//! `max_batch_size`, whatever else arrives within `max_queue_delay` (Triton's dynamic batcher;
-//! with no delay it takes what is already queued, as TEI does). A batch never holds two frames of
-//! one session (Triton's "oldest" sequence strategy): a later frame of a session already in the
-//! batch waits for the next one. Frames past their deadline are answered DEADLINE_EXCEEDED
-//! instead of stepped. Workers are plain threads, so the CPU-bound tracker step never runs on
-//! the async runtime.
+//! Frames enter a bounded queue (a full queue is RESOURCE_EXHAUSTED at once, never a wait).
+//! The batcher thread waits for an idle worker and a frame it may give it (`inbox.rs`: it
+//! waits on both at once), then takes that frame and, up to `max_batch_size`, whatever else
+//! arrives within `max_queue_delay` (Triton's dynamic batcher; with no delay it takes what is
+//! already queued, as TEI does). Tenants take turns (`fair.rs`), and while several are active
+//! none is given more than its share of the workers (`share.rs`). A batch never holds two
+//! frames of one session (Triton's "oldest" sequence strategy): a later frame of a session
+//! already in the batch waits for the next one. Frames past their deadline are answered
+//! DEADLINE_EXCEEDED instead of stepped. Workers are plain threads, so the CPU-bound tracker
+//! step never runs on the async runtime.
 
 use std::collections::HashSet;
 use std::panic::AssertUnwindSafe;
-use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::auth::Tenant;
 use super::backend::{BackendWorker, BatchItem, StepResult, TrackerBackend, step_panicked};
 use super::error::ServiceError;
-use super::fair::FairQueue;
+use super::inbox::{Inbox, InboxState, Refused};
 use super::metrics::Metrics;
 use super::session::Job;
+use super::share::Shares;
 
 #[derive(Debug, Clone, Copy)]
 pub struct EngineConfig {
@@ -30,11 +34,18 @@ pub struct EngineConfig {
     pub max_queue_size: usize,
 }
 
+/// What the batcher hands one worker.
+struct Batch {
+    jobs: Vec<Job>,
+    /// No other frame is waiting or being stepped and no other tenant is active: the frame
+    /// may use every core (a wide step beside another tenant's frame would take its core).
+    alone: bool,
+}
+
 pub struct Engine {
-    queue: Mutex<Option<SyncSender<Job>>>,
+    inbox: Arc<Inbox>,
     threads: Mutex<Vec<JoinHandle<()>>>,
     metrics: Arc<Metrics>,
-    max_queue_size: usize,
 }
 
 impl Engine {
@@ -45,76 +56,66 @@ impl Engine {
         metrics: Arc<Metrics>,
     ) -> Result<Engine, ServiceError> {
         let workers = config.workers.max(1);
-        let (queue_tx, queue_rx) = mpsc::sync_channel::<Job>(config.max_queue_size.max(1));
-        let (idle_tx, idle_rx) = mpsc::channel::<usize>();
+        let inbox = Arc::new(Inbox::new(config.max_queue_size));
         let mut batch_txs = Vec::with_capacity(workers);
         let mut threads = Vec::with_capacity(workers + 1);
         for index in 0..workers {
             let worker = backend.new_worker(index)?;
-            let (batch_tx, batch_rx) = mpsc::channel::<Vec<Job>>();
+            let (batch_tx, batch_rx) = mpsc::channel::<Batch>();
             batch_txs.push(batch_tx);
-            let idle_tx = idle_tx.clone();
+            let inbox = inbox.clone();
             let metrics = metrics.clone();
             let handle = std::thread::Builder::new()
                 .name(format!("bevtrack-worker-{index}"))
-                .spawn(move || worker_loop(index, worker, batch_rx, idle_tx, &metrics))
+                .spawn(move || worker_loop(index, worker, batch_rx, &inbox, &metrics))
                 .map_err(|e| ServiceError::Internal(format!("cannot start worker {index}: {e}")))?;
             threads.push(handle);
         }
-        drop(idle_tx);
-        let batcher_metrics = metrics.clone();
+        let batcher = Batcher {
+            config,
+            inbox: inbox.clone(),
+            shares: Shares::new(workers),
+            // Popped from the end: worker 0 first.
+            free: (0..workers).rev().collect(),
+            workers: batch_txs,
+            metrics: metrics.clone(),
+        };
         let handle = std::thread::Builder::new()
             .name("bevtrack-batcher".to_string())
-            .spawn(move || batcher_loop(config, queue_rx, idle_rx, batch_txs, &batcher_metrics))
+            .spawn(move || batcher.run())
             .map_err(|e| ServiceError::Internal(format!("cannot start the batcher: {e}")))?;
         threads.push(handle);
         Ok(Engine {
-            queue: Mutex::new(Some(queue_tx)),
+            inbox,
             threads: Mutex::new(threads),
             metrics,
-            max_queue_size: config.max_queue_size.max(1),
         })
     }
 
     /// Queues a frame, or says why it was refused (the job is dropped, releasing its session).
     pub fn submit(&self, job: Job) -> Result<(), ServiceError> {
-        let sender = self
-            .queue
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .clone();
-        let Some(sender) = sender else {
-            return Err(ServiceError::Unavailable(
-                "the server is shutting down".to_string(),
-            ));
-        };
-        // Count before sending: the batcher may take the job (and decrement) at once.
+        // Count before queueing: the batcher may take the job (and decrement) at once.
         self.metrics.queue_depth.inc();
-        match sender.try_send(job) {
-            Ok(()) => Ok(()),
-            Err(TrySendError::Full(_)) => {
-                self.metrics.queue_depth.dec();
-                Err(ServiceError::overloaded(format!(
-                    "the frame queue is full ({} frames); retry later",
-                    self.max_queue_size
-                )))
+        let refused = match self.inbox.submit(job) {
+            Ok(()) => return Ok(()),
+            Err(r) => r,
+        };
+        self.metrics.queue_depth.dec();
+        Err(match refused {
+            Refused::Full(_) => ServiceError::overloaded(format!(
+                "the frame queue is full ({} frames); retry later",
+                self.inbox.capacity()
+            )),
+            Refused::Closed(_) => {
+                ServiceError::Unavailable("the server is shutting down".to_string())
             }
-            Err(TrySendError::Disconnected(_)) => {
-                self.metrics.queue_depth.dec();
-                Err(ServiceError::Unavailable(
-                    "the server is shutting down".to_string(),
-                ))
-            }
-        }
+        })
     }
 
     /// Stops taking frames; queued frames are still stepped. Then waits up to `timeout` for the
     /// batcher and workers to finish. Returns false if they did not finish in time.
     pub fn shutdown(&self, timeout: Duration) -> bool {
-        self.queue
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .take();
+        self.inbox.close();
         let threads: Vec<_> = self
             .threads
             .lock()
@@ -135,53 +136,132 @@ impl Engine {
     }
 }
 
-fn batcher_loop(
+/// The batcher thread's state: which workers are idle and whose frames the others step.
+struct Batcher {
     config: EngineConfig,
-    queue: Receiver<Job>,
-    idle: Receiver<usize>,
-    workers: Vec<Sender<Vec<Job>>>,
-    metrics: &Metrics,
-) {
-    let max_batch = config.max_batch_size.max(1);
-    // Frames taken off the channel and not yet batched, in their tenants' turns.
-    let mut waiting = FairQueue::default();
-    // A worker whose batch turned out to be all stale: still idle, use it for the next one.
-    let mut idle_worker: Option<usize> = None;
-    loop {
-        let worker = match idle_worker.take() {
-            Some(w) => w,
-            None => match idle.recv() {
-                Ok(w) => w,
-                Err(_) => return,
-            },
-        };
-        if waiting.is_empty() {
-            match queue.recv() {
-                Ok(job) => waiting.push(job),
-                Err(_) => return,
-            }
+    inbox: Arc<Inbox>,
+    shares: Shares,
+    /// Idle workers.
+    free: Vec<usize>,
+    workers: Vec<Sender<Batch>>,
+    metrics: Arc<Metrics>,
+}
+
+/// A batch the batcher formed for `worker`, before its stale frames are answered.
+struct Formed {
+    worker: usize,
+    jobs: Vec<Job>,
+    alone: bool,
+    /// Tenants active when it formed (more than one: the workers were being shared).
+    active: usize,
+}
+
+impl Batcher {
+    fn run(mut self) {
+        while let Some(formed) = self.next_batch() {
+            self.dispatch(formed);
         }
-        waiting.extend(queue.try_iter());
-        let mut in_batch: HashSet<Arc<str>> = HashSet::new();
+    }
+
+    /// Waits until an idle worker and a frame its tenant's share allows are both there, then
+    /// forms the batch. None once the engine is closed and every frame was taken.
+    fn next_batch(&mut self) -> Option<Formed> {
+        let inbox = self.inbox.clone();
+        let mut state = inbox.lock();
+        loop {
+            let now = Instant::now();
+            self.take_finished(&mut state, now);
+            if state.waiting.is_empty() && !state.open {
+                return None;
+            }
+            let mut until = None;
+            if let Some(&worker) = self.free.last() {
+                let active = self.shares.active(state.waiting.tenants(), now).len();
+                let cap = self.shares.cap(active);
+                let capped: HashSet<Tenant> = state
+                    .waiting
+                    .tenants()
+                    .filter(|t| self.shares.holding(t) >= cap)
+                    .cloned()
+                    .collect();
+                if let Some(first) = state.waiting.pop(&HashSet::new(), |t| !capped.contains(t)) {
+                    self.free.pop();
+                    let (jobs, state) = self.fill(&inbox, state, first, &capped);
+                    let alone = jobs.len() == 1
+                        && self.shares.busy_workers() == 0
+                        && state.waiting.is_empty()
+                        && active <= 1;
+                    return Some(Formed {
+                        worker,
+                        jobs,
+                        alone,
+                        active,
+                    });
+                }
+                if !state.waiting.is_empty() {
+                    // Every waiting frame's tenant holds its share: keep the worker for the
+                    // others, until a worker finishes, another tenant's frame comes, or an
+                    // idle tenant stops counting as active.
+                    self.metrics.share_deferrals.inc();
+                    until = self.shares.next_expiry(now);
+                }
+            }
+            state = inbox.wait(state, until);
+        }
+    }
+
+    /// Adds frames to a batch that starts with `first`: up to `max_batch_size`, of tenants not
+    /// in `capped`, waiting up to `max_queue_delay` for more.
+    fn fill<'a>(
+        &self,
+        inbox: &'a Inbox,
+        mut state: MutexGuard<'a, InboxState>,
+        first: Job,
+        capped: &HashSet<Tenant>,
+    ) -> (Vec<Job>, MutexGuard<'a, InboxState>) {
+        let max_batch = self.config.max_batch_size.max(1);
+        let window_end = Instant::now() + self.config.max_queue_delay;
+        let mut in_batch: HashSet<Arc<str>> = HashSet::from([first.session.id.clone()]);
         let mut batch = Vec::with_capacity(max_batch);
-        let window_end = Instant::now() + config.max_queue_delay;
+        batch.push(first);
         while batch.len() < max_batch {
-            if let Some(job) = waiting.pop(&in_batch) {
+            if let Some(job) = state.waiting.pop(&in_batch, |t| !capped.contains(t)) {
                 in_batch.insert(job.session.id.clone());
                 batch.push(job);
                 continue;
             }
             // Nothing else can join: wait for more within the batching window, if any.
-            let wait = window_end.saturating_duration_since(Instant::now());
-            match queue.recv_timeout(wait) {
-                Ok(job) => waiting.push(job),
-                Err(_) => break,
+            if Instant::now() >= window_end || !state.open {
+                break;
             }
+            state = inbox.wait(state, Some(window_end));
         }
-        metrics.queue_depth.sub(batch.len() as i64);
+        self.metrics.queue_depth.sub(batch.len() as i64);
+        (batch, state)
+    }
 
+    /// Workers that finished since the last look become idle; their tenants hold one fewer.
+    fn take_finished(&mut self, state: &mut InboxState, now: Instant) {
+        for worker in std::mem::take(&mut state.finished) {
+            for t in self.shares.release(worker, now) {
+                self.metrics
+                    .tenant_workers
+                    .record(t.name(), self.shares.holding(&t), false);
+            }
+            self.free.push(worker);
+        }
+    }
+
+    /// Answers the stale frames and hands the rest to the worker.
+    fn dispatch(&mut self, formed: Formed) {
+        let Formed {
+            worker,
+            jobs,
+            alone,
+            active,
+        } = formed;
         let now = Instant::now();
-        let (live, stale): (Vec<Job>, Vec<Job>) = batch.into_iter().partition(|j| j.deadline > now);
+        let (live, stale): (Vec<Job>, Vec<Job>) = jobs.into_iter().partition(|j| j.deadline > now);
         for job in stale {
             let waited = now.duration_since(job.received);
             job.reject(ServiceError::DeadlineExceeded(format!(
@@ -190,11 +270,20 @@ fn batcher_loop(
             )));
         }
         if live.is_empty() {
-            idle_worker = Some(worker);
-            continue;
+            self.free.push(worker);
+            return;
         }
-        if let Err(mpsc::SendError(batch)) = workers[worker].send(live) {
-            for job in batch {
+        let tenants: Vec<Tenant> = live.iter().map(|j| j.session.owner.clone()).collect();
+        self.shares.assign(worker, tenants.clone());
+        for t in &tenants {
+            self.metrics
+                .tenant_workers
+                .record(t.name(), self.shares.holding(t), active > 1);
+        }
+        let batch = Batch { jobs: live, alone };
+        if let Err(mpsc::SendError(batch)) = self.workers[worker].send(batch) {
+            self.shares.release(worker, now);
+            for job in batch.jobs {
                 job.reject(ServiceError::Internal(format!(
                     "worker {worker} has stopped"
                 )));
@@ -206,31 +295,22 @@ fn batcher_loop(
 fn worker_loop(
     index: usize,
     mut worker: Box<dyn BackendWorker>,
-    batches: Receiver<Vec<Job>>,
-    idle: Sender<usize>,
+    batches: Receiver<Batch>,
+    inbox: &Inbox,
     metrics: &Metrics,
 ) {
-    if idle.send(index).is_err() {
-        return;
-    }
     for mut batch in batches {
         run_batch(index, worker.as_mut(), &mut batch, metrics);
-        if idle.send(index).is_err() {
-            return;
-        }
+        inbox.finished(index);
     }
 }
 
-fn run_batch(
-    index: usize,
-    worker: &mut dyn BackendWorker,
-    batch: &mut Vec<Job>,
-    metrics: &Metrics,
-) {
+fn run_batch(index: usize, worker: &mut dyn BackendWorker, batch: &mut Batch, metrics: &Metrics) {
     metrics.workers_busy.inc();
     let started = Instant::now();
+    let alone = batch.alone;
+    let batch = &mut batch.jobs;
     let n = batch.len();
-    let alone = n == 1 && metrics.workers_busy.get() == 1 && metrics.queue_depth.get() == 0;
     let results = {
         let mut items: Vec<BatchItem<'_>> = batch
             .iter_mut()

@@ -39,20 +39,35 @@ impl FairQueue {
         }
     }
 
-    /// The oldest frame of the next tenant in turn whose session is not in `busy`; that tenant
-    /// then goes to the back. Frames of a busy session stay, in order, for a later batch.
-    pub fn pop(&mut self, busy: &HashSet<Arc<str>>) -> Option<Job> {
-        for _ in 0..self.lanes.len() {
-            let (tenant, mut lane) = self.lanes.pop_front()?;
-            let found = lane.iter().position(|j| !busy.contains(&j.session.id));
-            let job = found.and_then(|i| lane.remove(i));
-            if !lane.is_empty() {
+    /// The tenants with frames waiting.
+    pub fn tenants(&self) -> impl Iterator<Item = &Tenant> {
+        self.lanes.iter().map(|(t, _)| t)
+    }
+
+    /// The oldest frame, of a session not in `busy`, of the first tenant in turn that
+    /// `may_take` allows; that tenant then goes to the back. Tenants passed over keep their
+    /// turn, and frames of a busy session stay, in order, for a later batch.
+    pub fn pop(
+        &mut self,
+        busy: &HashSet<Arc<str>>,
+        may_take: impl Fn(&Tenant) -> bool,
+    ) -> Option<Job> {
+        for i in 0..self.lanes.len() {
+            let (tenant, lane) = &mut self.lanes[i];
+            if !may_take(tenant) {
+                continue;
+            }
+            let Some(at) = lane.iter().position(|j| !busy.contains(&j.session.id)) else {
+                continue;
+            };
+            let job = lane.remove(at)?;
+            if let Some((tenant, lane)) = self.lanes.remove(i)
+                && !lane.is_empty()
+            {
                 self.lanes.push_back((tenant, lane));
             }
-            if let Some(job) = job {
-                self.len -= 1;
-                return Some(job);
-            }
+            self.len -= 1;
+            return Some(job);
         }
         None
     }
@@ -141,7 +156,7 @@ mod tests {
         q.push(job(&quiet, 1).await);
         assert_eq!(q.len(), 7);
         let none = HashSet::new();
-        let order: Vec<(String, u64)> = std::iter::from_fn(|| q.pop(&none))
+        let order: Vec<(String, u64)> = std::iter::from_fn(|| q.pop(&none, |_| true))
             .map(|j| (j.session.id.to_string(), j.seq))
             .collect();
         // The quiet tenant's one frame goes second, not after the flood's six.
@@ -163,11 +178,29 @@ mod tests {
         let mut q = FairQueue::default();
         q.extend([job(&a, 1).await, job(&a, 2).await, job(&b, 1).await]);
         let busy: HashSet<Arc<str>> = HashSet::from(["a".into()]);
-        assert_eq!(&*q.pop(&busy).unwrap().session.id, "b");
-        assert!(q.pop(&busy).is_none(), "only a's frames are left");
-        let seqs: Vec<u64> = std::iter::from_fn(|| q.pop(&HashSet::new()))
+        assert_eq!(&*q.pop(&busy, |_| true).unwrap().session.id, "b");
+        assert!(q.pop(&busy, |_| true).is_none(), "only a's frames are left");
+        let seqs: Vec<u64> = std::iter::from_fn(|| q.pop(&HashSet::new(), |_| true))
             .map(|j| j.seq)
             .collect();
         assert_eq!(seqs, [1, 2]);
+    }
+
+    #[tokio::test]
+    async fn a_tenant_passed_over_keeps_its_turn() {
+        let flood = session("flood", Tenant::anonymous());
+        let quiet = session("quiet", Tenant::internal());
+        let mut q = FairQueue::default();
+        q.extend([job(&flood, 1).await, job(&flood, 2).await]);
+        q.push(job(&quiet, 1).await);
+        let none = HashSet::new();
+        let not_flood = |t: &Tenant| t.is_internal();
+        assert_eq!(&*q.pop(&none, not_flood).unwrap().session.id, "quiet");
+        assert!(
+            q.pop(&none, not_flood).is_none(),
+            "only the flood's frames are left"
+        );
+        assert_eq!(q.tenants().count(), 1);
+        assert_eq!(q.pop(&none, |_| true).unwrap().seq, 1);
     }
 }

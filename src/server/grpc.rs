@@ -118,6 +118,29 @@ pub fn frame_from_proto(
     })
 }
 
+/// A `CreateSession` request's start, decoded and validated against `limits`.
+pub fn create_from_proto(
+    request: proto::CreateSessionRequest,
+    limits: InputLimits,
+) -> Result<StartInput, ServiceError> {
+    let start = request
+        .start
+        .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
+    start_from_proto(start, limits)
+}
+
+/// A `TrackFrame` request's session id (checked), frame (present, not yet decoded: that waits
+/// for the frame's admission) and `top_k` override.
+pub fn unary_frame(
+    request: proto::TrackFrameRequest,
+) -> Result<(String, proto::Frame, Option<u32>), ServiceError> {
+    validate_session_id(&request.session_id)?;
+    let frame = request
+        .frame
+        .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
+    Ok((request.session_id, frame, request.top_k))
+}
+
 /// Admits a frame of `session` (see [`Service::admit_frame`]) and decodes it.
 fn admit_and_decode(
     svc: &Service,
@@ -246,11 +269,7 @@ impl proto::tracker_server::Tracker for TrackerService {
     ) -> Result<Response<proto::SessionInfo>, Status> {
         let svc = &self.svc;
         let tenant = caller(&request)?;
-        let start = request
-            .into_inner()
-            .start
-            .ok_or_else(|| ServiceError::InvalidArgument("start is missing".to_string()))?;
-        let input = start_from_proto(start, svc.limits())?;
+        let input = create_from_proto(request.into_inner(), svc.limits())?;
         let session = svc.create_session(&tenant, input).await?;
         Ok(Response::new(session_info(&session)))
     }
@@ -265,13 +284,10 @@ impl proto::tracker_server::Tracker for TrackerService {
         let svc = &self.svc;
         let deadline = svc.frame_deadline(received, client_deadline);
         let req = request.into_inner();
-        let admitted = {
-            let session = svc.session_for(&tenant, &req.session_id)?;
-            let frame = req
-                .frame
-                .ok_or_else(|| ServiceError::InvalidArgument("frame is missing".to_string()))?;
-            admit_and_decode(svc, session, frame, req.top_k, received)
-        };
+        let admitted = unary_frame(req).and_then(|(id, frame, top_k)| {
+            let session = svc.session_for(&tenant, &id)?;
+            admit_and_decode(svc, session, frame, top_k, received)
+        });
         let (ticket, input) = admitted.inspect_err(|e| svc.metrics.frame_rejected(e))?;
         let track = svc.track(ticket, input, deadline);
         let reply = match client_deadline {

@@ -4,7 +4,10 @@
 //! servers in one process (the integration tests) must not share counters. Names and types are
 //! listed in docs/serving.md#metrics, all with the `bevtrack_` prefix; no label ever carries a session id.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::sync::Mutex;
+use std::sync::PoisonError;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -110,6 +113,51 @@ impl Histogram {
     }
 }
 
+/// Workers per tenant: how many step its frames now, and the most it was given while other
+/// tenants were active (the share cap of `share.rs` holds when that is at most
+/// `ceil(workers / active tenants)`). Tenants come from the keys file, so the labels are as
+/// few as its lines.
+#[derive(Debug, Default)]
+pub struct TenantWorkers(Mutex<BTreeMap<String, (usize, usize)>>);
+
+impl TenantWorkers {
+    /// `tenant` holds `busy` workers now; `shared`: other tenants are active.
+    pub fn record(&self, tenant: &str, busy: usize, shared: bool) {
+        let mut map = self.0.lock().unwrap_or_else(PoisonError::into_inner);
+        let entry = map.entry(tenant.to_string()).or_default();
+        entry.0 = busy;
+        if shared {
+            entry.1 = entry.1.max(busy);
+        }
+    }
+
+    fn render(&self, out: &mut String) {
+        let map = self.0.lock().unwrap_or_else(PoisonError::into_inner);
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_tenant_workers_busy Workers stepping frames of the tenant now.\n# TYPE bevtrack_tenant_workers_busy gauge"
+        );
+        for (tenant, (busy, _)) in map.iter() {
+            let _ = writeln!(
+                out,
+                "bevtrack_tenant_workers_busy{{tenant=\"{}\"}} {busy}",
+                escape_label(tenant)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_tenant_workers_shared_peak The most workers the tenant was given at once while other tenants were active.\n# TYPE bevtrack_tenant_workers_shared_peak gauge"
+        );
+        for (tenant, (_, peak)) in map.iter() {
+            let _ = writeln!(
+                out,
+                "bevtrack_tenant_workers_shared_peak{{tenant=\"{}\"}} {peak}",
+                escape_label(tenant)
+            );
+        }
+    }
+}
+
 /// What happened to one frame request (the `outcome` label of `bevtrack_frames_total`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -207,6 +255,10 @@ pub struct Metrics {
     /// Refusals by a tenant's quota (docs/serving.md#quotas).
     pub quota_rejected_sessions: Counter,
     pub quota_rejected_frames: Counter,
+    pub tenant_workers: TenantWorkers,
+    /// Times the batcher kept an idle worker back because every waiting frame's tenant held
+    /// its share of the workers.
+    pub share_deferrals: Counter,
     build_info: Vec<(&'static str, String)>,
 }
 
@@ -233,6 +285,8 @@ impl Metrics {
             decode_wait_seconds: Histogram::new(&LATENCY_BUCKETS),
             quota_rejected_sessions: Counter::default(),
             quota_rejected_frames: Counter::default(),
+            tenant_workers: TenantWorkers::default(),
+            share_deferrals: Counter::default(),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -370,6 +424,13 @@ impl Metrics {
             self.quota_rejected_sessions.get(),
             self.quota_rejected_frames.get()
         );
+        self.tenant_workers.render(&mut out);
+        counter(
+            &mut out,
+            "bevtrack_share_deferrals_total",
+            "Times the batcher kept an idle worker back because every waiting frame's tenant held its share of the workers.",
+            self.share_deferrals.get(),
+        );
         let labels = self
             .build_info
             .iter()
@@ -414,7 +475,12 @@ mod tests {
         let m = Metrics::new("baseline", "v\"1");
         m.frame(Outcome::Overloaded).inc();
         m.quota_rejected_frames.add(2);
+        m.tenant_workers.record("alpha", 2, true);
+        m.tenant_workers.record("alpha", 1, false);
+        m.tenant_workers.record("alpha", 3, false);
         let text = m.render();
+        assert!(text.contains("bevtrack_tenant_workers_busy{tenant=\"alpha\"} 3\n"));
+        assert!(text.contains("bevtrack_tenant_workers_shared_peak{tenant=\"alpha\"} 2\n"));
         assert!(text.contains("bevtrack_quota_rejected_total{quota=\"frames_per_second\"} 2\n"));
         assert!(text.contains("bevtrack_quota_rejected_total{quota=\"sessions\"} 0\n"));
         assert!(text.contains("bevtrack_frames_total{outcome=\"overloaded\"} 1"));

@@ -22,3 +22,21 @@ fn fuzz_corpus_track_request() {
 fn fuzz_corpus_rest_body() {
     harness::replay(corpus(), "rest_body", harness::rest_body);
 }
+
+#[test]
+fn fuzz_corpus_track_frame_request() {
+    harness::replay(
+        corpus(),
+        "track_frame_request",
+        harness::track_frame_request,
+    );
+}
+
+#[test]
+fn fuzz_corpus_create_session_request() {
+    harness::replay(
+        corpus(),
+        "create_session_request",
+        harness::create_session_request,
+    );
+}

@@ -17,3 +17,4 @@ mod learned;
 mod lifecycle;
 mod live_page;
 mod security;
+mod share;
