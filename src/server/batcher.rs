@@ -102,11 +102,11 @@ impl Engine {
         };
         self.metrics.queue_depth.dec();
         Err(match refused {
-            Refused::Full(_) => ServiceError::overloaded(format!(
+            Refused::Full => ServiceError::overloaded(format!(
                 "the frame queue is full ({} frames); retry later",
                 self.inbox.capacity()
             )),
-            Refused::Closed(_) => {
+            Refused::Closed => {
                 ServiceError::Unavailable("the server is shutting down".to_string())
             }
         })

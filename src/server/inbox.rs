@@ -19,10 +19,11 @@ pub struct InboxState {
     pub open: bool,
 }
 
-/// Why a frame was not queued; the job comes back so the caller decides its answer.
+/// Why a frame was not queued (the job is dropped, releasing its session).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refused {
-    Full(Job),
-    Closed(Job),
+    Full,
+    Closed,
 }
 
 pub struct Inbox {
@@ -51,11 +52,18 @@ impl Inbox {
     /// Queues a frame unless the inbox is full or closed; never waits for room.
     pub fn submit(&self, job: Job) -> Result<(), Refused> {
         let mut state = self.lock();
-        if !state.open {
-            return Err(Refused::Closed(job));
-        }
-        if state.waiting.len() >= self.capacity {
-            return Err(Refused::Full(job));
+        let refused = if !state.open {
+            Some(Refused::Closed)
+        } else if state.waiting.len() >= self.capacity {
+            Some(Refused::Full)
+        } else {
+            None
+        };
+        if let Some(r) = refused {
+            // Dropped outside the lock: dropping a job answers its waiting caller.
+            drop(state);
+            drop(job);
+            return Err(r);
         }
         state.waiting.push(job);
         drop(state);
