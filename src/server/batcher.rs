@@ -106,9 +106,7 @@ impl Engine {
                 "the frame queue is full ({} frames); retry later",
                 self.inbox.capacity()
             )),
-            Refused::Closed => {
-                ServiceError::Unavailable("the server is shutting down".to_string())
-            }
+            Refused::Closed => ServiceError::Unavailable("the server is shutting down".to_string()),
         })
     }
 
