@@ -60,12 +60,12 @@ pub fn scan_single_actor(
     };
     let scene = FrameScene::new(ground, vec![object], sensor, config.sweep_seconds);
     let poses = firing_poses(&unit, &scene);
-    let result = scan(&unit, &scene, &poses, 1, mix64(seed, 1));
+    let result = scan(&unit, &scene, &poses, &[f64::INFINITY], mix64(seed, 1));
     let velo_box = Box3::new([x, y, -config.height + 0.5 * dims[2]], dims, yaw);
     ProbeResult {
         points_in_box: result.cloud.count_in(&velo_box),
         visible_rays: result.first_hits[0],
-        unoccluded_rays: unoccluded_hits(&unit, &scene, &poses, 0),
+        unoccluded_rays: unoccluded_hits(&unit, &scene, &poses, 0, f64::INFINITY).all,
         cloud: result.cloud,
         velo_box,
     }

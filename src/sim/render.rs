@@ -2,7 +2,7 @@
 //! 2D box, truncation, occlusion from the visible ray fraction, DontCare regions;
 //! docs/simulator.md#labels).
 
-use super::scan::{ScanResult, firing_poses, scan, unoccluded_hits};
+use super::scan::{ScanResult, Unoccluded, firing_poses, scan, unoccluded_hits};
 use super::scene::SequencePlan;
 use super::sensor::SensorUnit;
 use super::world::{FrameScene, SceneObject, SensorPose};
@@ -17,6 +17,16 @@ const RENDER_RADIUS: f64 = 110.0;
 /// Camera azimuth (from the optical axis) beyond which KITTI labels nothing: its labelled
 /// objects sit within ±44° (p1/p99), the image's edge.
 const LABEL_AZIMUTH_DEG: f64 = 45.0;
+
+/// Height above its base up to which the annotator model judges a vehicle's visibility: KITTI's
+/// annotators rated a vehicle by its body, so a van whose body is hidden behind a parked car is
+/// "largely occluded" though its roof shows above the car. Measured on KITTI's labels (the
+/// camera's view of the labelled boxes): with the visible fraction of the whole box, vans that
+/// show 60–80 % of it are largely occluded in 58 % of the cases (cars in 10 %); with the fraction
+/// below 1.5 m, KITTI's mean car height, 30 % against 10 %
+/// (docs/simulator.md#occlusion-of-tall-objects). Cars lie under it almost entirely, so only vans
+/// and trucks are judged on a part of themselves.
+pub const LOWER_BODY_M: f64 = 1.5;
 
 /// What the label file may say about one actor in one frame; `sim::label_rows` decides
 /// which of these become labels (the annotator model, docs/simulator.md#labels).
@@ -172,6 +182,17 @@ pub fn occlusion_level(visible: u32, unoccluded: u32) -> i32 {
     }
 }
 
+/// The occlusion level the annotator model gives: judged on the lower body
+/// ([`LOWER_BODY_M`]) when rays reach it, else on the whole object (a lower body below the
+/// lowest laser, or a near object seen only from above).
+pub fn body_occlusion(visible: u32, visible_lower: u32, alone: Unoccluded) -> i32 {
+    if alone.lower > 0 {
+        occlusion_level(visible_lower.min(alone.lower), alone.lower)
+    } else {
+        occlusion_level(visible.min(alone.all), alone.all)
+    }
+}
+
 pub fn render_frame(
     plan: &SequencePlan,
     unit: &SensorUnit,
@@ -234,7 +255,25 @@ pub fn render_frame(
         unit.config.sweep_seconds,
     );
     let poses = firing_poses(unit, &scene);
-    let ScanResult { cloud, first_hits } = scan(unit, &scene, &poses, candidates.len(), frame_key);
+    let lower_z: Vec<f64> = candidates
+        .iter()
+        .map(|c| {
+            let track = &plan.actors[c.actor];
+            let s = track.states[frame];
+            match track.class() {
+                ObjectClass::Car | ObjectClass::Van | ObjectClass::Truck => {
+                    plan.layout.surface_height(s.x, s.y) + LOWER_BODY_M
+                }
+                // The labels measured are the vehicles'; people are judged as a whole.
+                _ => f64::INFINITY,
+            }
+        })
+        .collect();
+    let ScanResult {
+        cloud,
+        first_hits,
+        lower_hits,
+    } = scan(unit, &scene, &poses, &lower_z, frame_key);
     let mut observations = Vec::new();
     for (slot, c) in candidates.iter().enumerate() {
         let track = &plan.actors[c.actor];
@@ -250,20 +289,109 @@ pub fn render_frame(
         if azimuth > LABEL_AZIMUTH_DEG {
             continue;
         }
-        let alone = unoccluded_hits(unit, &scene, &poses, c.object);
+        let alone = unoccluded_hits(unit, &scene, &poses, c.object, lower_z[slot]);
         observations.push(Observation::Label {
             actor: c.actor,
             class: track.class(),
             truncated: c.truncated,
-            occluded: occlusion_level(first_hits[slot].min(alone), alone),
+            occluded: body_occlusion(first_hits[slot], lower_hits[slot], alone),
             bbox2d: c.bbox2d,
             velo_box: c.velo_box,
             visible_rays: first_hits[slot],
-            hidden: first_hits[slot] == 0 && alone > 0,
+            hidden: first_hits[slot] == 0 && alone.all > 0,
         });
     }
     RenderedFrame {
         cloud,
         observations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::sim::actors::{self, Body, CarStyle, Pose};
+    use crate::sim::geom::Material;
+    use crate::sim::scan::{firing_poses, scan, unoccluded_hits};
+    use crate::sim::sensor::SensorConfig;
+    use crate::sim::world::{FrameScene, Ground, Motion, SceneObject, SensorPose};
+
+    /// Occlusion levels (whole object, annotator model) of `target` (slot 1) behind a sedan
+    /// parked 8 m ahead in the sensor's line of sight (slot 0).
+    fn levels_behind_a_car(target: Body, dims: [f64; 3], x: f64) -> (i32, i32, Unoccluded) {
+        let config = SensorConfig::default();
+        let unit = SensorUnit::new(&config, &mut ChaCha8Rng::seed_from_u64(3));
+        let ground = Ground {
+            camber: 0.0,
+            half_width: 1e4,
+            roughness: 0.0,
+            markings: vec![],
+            asphalt: Material::solid(0.3),
+            paint: Material::solid(0.6),
+            curbs: None,
+        };
+        let pose = Pose {
+            phase: 0.0,
+            swing: 0.0,
+        };
+        let sedan = Body::Car {
+            style: CarStyle::Sedan,
+            paint: 0.3,
+        };
+        let objects = vec![
+            SceneObject::new(
+                Motion::fixed([8.0, 0.0, 0.0], 0.0),
+                actors::build(&sedan, [3.9, 1.62, 1.51], pose),
+                Some(0),
+            ),
+            SceneObject::new(
+                Motion::fixed([x, 0.0, 0.0], 0.0),
+                actors::build(&target, dims, pose),
+                Some(1),
+            ),
+        ];
+        let sensor = SensorPose {
+            position: [0.0, 0.0, config.height],
+            yaw: 0.0,
+            pitch: 0.0,
+            roll: 0.0,
+            velocity: [0.0; 3],
+            yaw_rate: 0.0,
+        };
+        let scene = FrameScene::new(ground, objects, sensor, config.sweep_seconds);
+        let poses = firing_poses(&unit, &scene);
+        let lower_z = [LOWER_BODY_M; 2];
+        let r = scan(&unit, &scene, &poses, &lower_z, 11);
+        let alone = unoccluded_hits(&unit, &scene, &poses, 1, LOWER_BODY_M);
+        let whole = occlusion_level(r.first_hits[1].min(alone.all), alone.all);
+        let body = body_occlusion(r.first_hits[1], r.lower_hits[1], alone);
+        (whole, body, alone)
+    }
+
+    #[test]
+    fn a_van_whose_body_hides_behind_a_car_is_largely_occluded_though_its_roof_shows() {
+        let (whole, body, alone) =
+            levels_behind_a_car(Body::Van { paint: 0.3 }, [5.0, 1.9, 2.2], 20.0);
+        assert!(alone.lower > 0 && alone.lower < alone.all, "{alone:?}");
+        assert_eq!(
+            whole, 1,
+            "the roof above the car is 40 % or more of the van's rays"
+        );
+        assert_eq!(body, 2, "below 1.5 m the van is hidden");
+    }
+
+    #[test]
+    fn a_car_behind_a_car_is_judged_as_a_whole() {
+        let hatch = Body::Car {
+            style: CarStyle::Hatchback,
+            paint: 0.3,
+        };
+        let (whole, body, alone) = levels_behind_a_car(hatch, [3.9, 1.62, 1.45], 15.0);
+        assert_eq!(alone.lower, alone.all, "a car lies below 1.5 m");
+        assert_eq!(whole, body);
+        assert!(whole >= 1, "the hatchback is partly hidden");
     }
 }

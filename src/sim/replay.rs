@@ -752,7 +752,7 @@ pub fn simulate_kitti_layout(
                     FrameScene::new(replay.ground.clone(), objects, pose, sensor.sweep_seconds);
                 let poses = firing_poses(&unit, &scene_k);
                 let key = mix64(scene_seed, 0xf00 + k as u64);
-                let cloud = scan(&unit, &scene_k, &poses, 0, key).cloud;
+                let cloud = scan(&unit, &scene_k, &poses, &[], key).cloud;
                 points.fetch_add(cloud.len() as u64, std::sync::atomic::Ordering::Relaxed);
                 write_velodyne(&layout::velodyne_path(out_dir, scene, k as u32), &cloud)?;
                 bar.inc(1);

@@ -19,6 +19,17 @@ pub struct ScanResult {
     /// Per visibility slot: firings whose first geometric hit was the slot's object (before any
     /// drop), the numerator of the visible fraction.
     pub first_hits: Vec<u32>,
+    /// Per visibility slot: those of `first_hits` that met the object below its slot's
+    /// `lower_z` (the lower body the annotator model judges, `render::LOWER_BODY_M`).
+    pub lower_hits: Vec<u32>,
+}
+
+/// Firings that would meet one object if it were alone: all of them, and those that meet it
+/// below a height (the lower body).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Unoccluded {
+    pub all: u32,
+    pub lower: u32,
 }
 
 /// Per-firing ray origin and direction rotation, shared by all lasers.
@@ -39,21 +50,25 @@ pub fn firing_poses(unit: &SensorUnit, scene: &FrameScene) -> FiringPoses {
     FiringPoses { origin, rot }
 }
 
+/// One sweep. `lower_z[s]` is the world height below which a first hit on slot `s` also counts
+/// as a lower-body hit; its length is the number of visibility slots.
 pub fn scan(
     unit: &SensorUnit,
     scene: &FrameScene,
     poses: &FiringPoses,
-    n_slots: usize,
+    lower_z: &[f64],
     frame_key: u64,
 ) -> ScanResult {
     let n = unit.n_firings();
+    let n_slots = lower_z.len();
     let cfg = &unit.config;
     let per_laser: Vec<(Vec<[f32; 4]>, Vec<u32>)> = (0..N_LASERS)
         .into_par_iter()
         .map(|laser| {
             let mut rng = ChaCha8Rng::seed_from_u64(mix64(frame_key, laser as u64));
             let mut pts = Vec::with_capacity(n);
-            let mut hits = vec![0u32; n_slots];
+            // First hits of every slot, then lower-body first hits.
+            let mut hits = vec![0u32; 2 * n_slots];
             if unit.dead[laser] {
                 return (pts, hits);
             }
@@ -69,7 +84,11 @@ pub fn scan(
                     continue;
                 };
                 if let Some(s) = h.slot {
-                    hits[s as usize] += 1;
+                    let s = s as usize;
+                    hits[s] += 1;
+                    if poses.origin[k][2] + h.hit.t * dw[2] < lower_z[s] {
+                        hits[n_slots + s] += 1;
+                    }
                 }
                 let drop: f64 = rng.random();
                 if drop < unit.random_drop {
@@ -100,27 +119,31 @@ pub fn scan(
         .collect();
     let total: usize = per_laser.iter().map(|(p, _)| p.len()).sum();
     let mut points = Vec::with_capacity(total);
-    let mut first_hits = vec![0u32; n_slots];
+    let mut hits = vec![0u32; 2 * n_slots];
     for (p, h) in per_laser {
         points.extend_from_slice(&p);
-        for (a, b) in first_hits.iter_mut().zip(h) {
+        for (a, b) in hits.iter_mut().zip(h) {
             *a += b;
         }
     }
+    let lower_hits = hits.split_off(n_slots);
     ScanResult {
         cloud: PointCloud::new(points),
-        first_hits,
+        first_hits: hits,
+        lower_hits,
     }
 }
 
 /// Firings that would hit object `index` if it were alone in the world (the denominator of the
-/// visible fraction), restricted to the object's angular window.
+/// visible fraction), restricted to the object's angular window; `lower` counts those meeting it
+/// below the world height `lower_z`.
 pub fn unoccluded_hits(
     unit: &SensorUnit,
     scene: &FrameScene,
     poses: &FiringPoses,
     index: usize,
-) -> u32 {
+    lower_z: f64,
+) -> Unoccluded {
     let obj = &scene.objects[index];
     let bb = obj.world_bounds(scene.sweep_seconds);
     let corners: Vec<V3> = bb
@@ -131,7 +154,7 @@ pub fn unoccluded_hits(
     let center = scene.sensor.to_sensor(bb.center());
     let horizontal = (center[0] * center[0] + center[1] * center[1]).sqrt();
     if horizontal < 1.0 {
-        return 0;
+        return Unoccluded { all: 0, lower: 0 };
     }
     let az_c = center[1].atan2(center[0]);
     let mut spread = 0.0f64;
@@ -161,7 +184,7 @@ pub fn unoccluded_hits(
     } else {
         [idx(lo)..n, 0..idx(hi)]
     };
-    let mut count = 0u32;
+    let mut count = Unoccluded { all: 0, lower: 0 };
     for laser in 0..N_LASERS {
         let el = unit.elevation[laser];
         if el < el_lo || el > el_hi {
@@ -172,11 +195,11 @@ pub fn unoccluded_hits(
                 continue;
             }
             let dw = rotate(&poses.rot[k], unit.direction(laser, k));
-            if obj
-                .intersect(poses.origin[k], dw, unit.fire_time[k], CAST_LIMIT, 0)
-                .is_some()
-            {
-                count += 1;
+            if let Some(h) = obj.intersect(poses.origin[k], dw, unit.fire_time[k], CAST_LIMIT, 0) {
+                count.all += 1;
+                if poses.origin[k][2] + h.t * dw[2] < lower_z {
+                    count.lower += 1;
+                }
             }
         }
     }
