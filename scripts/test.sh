@@ -30,9 +30,11 @@ cargo clippy --all-targets -- -D warnings
 echo "== cargo test"
 cargo test --all-targets
 cargo test --doc
-echo "== ruff + pytest (training/)"
+echo "== ruff + pytest (training/); ruff (scripts/)"
 .venv/bin/ruff check training
 .venv/bin/ruff format --check training
+.venv/bin/ruff check --line-length 100 scripts
+.venv/bin/ruff format --check --line-length 100 scripts
 (cd training && ../.venv/bin/python -m pytest -q)
 echo "== Python client (clients/python): pip install (stubs from proto/), ruff, pytest vs bevtrack serve"
 .venv/bin/python -m pip install --quiet --disable-pip-version-check ./clients/python
