@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     cfg0 = load_config()
     dev = torch.device(a.device)
+    mp, sp = cfg0.bev.model_size_px, cfg0.bev.search_size_px
     b, m = a.batch, cfg0.rpn.samples_per_frame
     for n in a.points:
         cfg = replace(cfg0, siamese3d=replace(cfg0.siamese3d, points=n))
@@ -37,8 +38,8 @@ def main(argv: list[str] | None = None) -> int:
             model = DoubleSiamese(cfg, w).to(dev)
             opt = make_optimizer(model, cfg.train.optim())
             t = {
-                "model_bev": torch.rand(b, 3, 127, 127, device=dev),
-                "search_bev": torch.rand(b, 3, 255, 255, device=dev),
+                "model_bev": torch.rand(b, 3, mp, mp, device=dev),
+                "search_bev": torch.rand(b, 3, sp, sp, device=dev),
                 "anchor_index": torch.randint(0, 1445, (b, m), device=dev),
                 "cls_label": torch.zeros(b, m, device=dev),
                 "positive": torch.zeros(b, m, dtype=torch.bool, device=dev),

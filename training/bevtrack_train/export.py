@@ -15,6 +15,7 @@ training-code commit, validation metrics, ORT-vs-PyTorch differences when onnxru
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import json
 import os
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_linear_bn_eval
 
 from .anchors import make_anchors, top_proposals
 from .bev import model_bev, search_bev, to_canonical
@@ -60,9 +62,21 @@ class SearchGraph(nn.Module):
 
 
 class PointNetGraph(nn.Module):
+    """The PointNet encoder with each BatchNorm folded into the Linear layer before it: the
+    exporter folds BatchNorm only into convolutions, and ONNX Runtime fuses no Gemm +
+    BatchNormalization, which then cost 16 % of the graph's time (docs/performance.md). The
+    folded layers keep their state-dict names; the BatchNorms become identities."""
+
     def __init__(self, m: DoubleSiamese):
         super().__init__()
-        self.encoder = m.siamese3d.encoder
+        self.encoder = copy.deepcopy(m.siamese3d.encoder).eval()
+        layers = self.encoder.mlp
+        for i, layer in enumerate(layers):
+            if isinstance(layer, nn.BatchNorm1d):
+                linear = layers[i - 1]
+                assert isinstance(linear, nn.Linear), "every BatchNorm follows a Linear layer"
+                layers[i - 1] = fuse_linear_bn_eval(linear, layer)
+                layers[i] = nn.Identity()
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         return self.encoder(points)

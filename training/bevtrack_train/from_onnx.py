@@ -9,11 +9,14 @@ bundled BEV RPN — the completion ablation, a PointNet variant — gets it:
     python -m bevtrack_train.train --stage siamese3d --init runs/bundled.pt ...
     python -m bevtrack_train.export --checkpoint runs/bundled.pt --siamese3d-from runs/B/best.pt
 
-Named initializers map to the state dict by name. The exporter decomposes each GroupNorm into
-InstanceNormalization → Mul → Add with anonymous (C, 1, 1) constants; those are matched to the
-backbone's GroupNorm layers in graph order. The shape-completion decoder is not exported and
-stays at its seeded initialisation. The rebuilt network must reproduce the golden outputs saved
-at export (≤ 1e-4), so a wrong mapping is an error, not a silent mismatch.
+Named initializers map to the state dict by name. The exporter folds each backbone BatchNorm
+into the convolution before it, so a graph holds one anonymous (weight, bias) pair per backbone
+convolution, in graph order: the search graph's pairs become the shared convolutions (with
+identity search BatchNorms), and the template BatchNorms become the per-channel ratio of the
+template graph's folded weights to those. The PointNet graph's Linear layers carry its folded
+BatchNorms, which become identities. The shape-completion decoder is not exported and stays at
+its seeded initialisation. The rebuilt network must reproduce the golden outputs saved at
+export (≤ 1e-4), so a wrong mapping is an error, not a silent mismatch.
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ from .model import DoubleSiamese
 GOLDEN_TOLERANCE = 1e-4
 # The branch prefix each graph's named initializers lack in the DoubleSiamese state dict.
 GRAPH_PREFIX = {"template.onnx": "", "search_rpn.onnx": "", "pointnet.onnx": "siamese3d."}
+# The backbone branch whose BatchNorms each RPN graph has folded into its convolutions.
+BRANCH_OF_GRAPH = {"template.onnx": "template", "search_rpn.onnx": "search"}
 
 
 class RebuildError(ValueError):
@@ -42,8 +47,8 @@ class RebuildError(ValueError):
 
 
 def _graph_weights(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
-    """Named initializers, and the (scale, shift) constant pairs of decomposed GroupNorms in
-    graph order."""
+    """Named initializers, and the anonymous (weight, bias) pairs of folded convolutions in graph
+    order."""
     import onnx
     from onnx import numpy_helper
 
@@ -53,37 +58,59 @@ def _graph_weights(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[np.nda
         raise RebuildError(f"{path}: not a readable ONNX model ({e})") from e
     inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
     named = {k: v for k, v in inits.items() if not k.startswith("onnx::")}
-
-    def affine_input(node: Any) -> np.ndarray | None:
-        for name in node.input:
-            v = inits.get(name)
-            anonymous = name.startswith("onnx::")
-            if v is not None and anonymous and v.ndim == 3 and v.shape[1:] == (1, 1):
-                return v
-        return None
-
-    pairs: list[tuple[np.ndarray, np.ndarray]] = []
-    scale: np.ndarray | None = None
-    for node in graph.node:
-        v = affine_input(node)
-        if v is None:
-            continue
-        if node.op_type == "Mul" and scale is None:
-            scale = v
-        elif node.op_type == "Add" and scale is not None:
-            pairs.append((scale, v))
-            scale = None
-        else:
-            raise RebuildError(f"{path}: unexpected {node.op_type} on a per-channel constant")
-    return named, pairs
-
-
-def _group_norms(model: DoubleSiamese) -> list[tuple[str, nn.GroupNorm]]:
-    return [
-        (f"rpn.backbone.{n}", m)
-        for n, m in model.rpn.backbone.named_modules()
-        if isinstance(m, nn.GroupNorm)
+    folded = [
+        (inits[n.input[1]], inits[n.input[2]])
+        for n in graph.node
+        if n.op_type == "Conv" and len(n.input) == 3 and n.input[1].startswith("onnx::")
     ]
+    return named, folded
+
+
+def _identity_norm(state: dict[str, torch.Tensor], name: str, eps: float) -> set[str]:
+    """Sets BatchNorm `name` to scale 1 and shift 0 in eval mode; returns the keys it filled."""
+    c = state[f"{name}.weight"].shape[0]
+    state[f"{name}.weight"] = torch.ones(c)
+    state[f"{name}.bias"] = torch.zeros(c)
+    state[f"{name}.running_mean"] = torch.zeros(c)
+    # A variance whose sum with eps is exactly 1 in float32, so that folding the identity again
+    # reproduces the weights bit for bit.
+    var = torch.tensor(1.0) - torch.tensor(eps)
+    while float(var + torch.tensor(eps)) != 1.0:
+        var = torch.nextafter(var, torch.tensor(2.0 if float(var + eps) < 1.0 else 0.0))
+    state[f"{name}.running_var"] = torch.full((c,), float(var))
+    return {f"{name}.{k}" for k in ("weight", "bias", "running_mean", "running_var")}
+
+
+def _unfold_backbone(
+    model: DoubleSiamese,
+    state: dict[str, torch.Tensor],
+    folded: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+    path: Path,
+) -> set[str]:
+    """Shared convolutions and both branches' BatchNorms from each graph's folded convolutions."""
+    bb = model.rpn.backbone
+    n = len(bb.convs)
+    for branch in bb.BRANCHES:
+        if len(folded.get(branch, [])) < n:
+            raise RebuildError(
+                f"{path}: the {branch} graph has {len(folded.get(branch, []))} folded "
+                f"convolutions, not {n}; exported from another design?"
+            )
+    filled: set[str] = set()
+    for i in range(n):
+        ws, bs = (torch.from_numpy(v.copy()) for v in folded["search"][i])
+        wt, bt = (torch.from_numpy(v.copy()) for v in folded["template"][i])
+        conv = f"rpn.backbone.convs.{i}"
+        state[f"{conv}.weight"], state[f"{conv}.bias"] = ws, bs
+        filled |= {f"{conv}.weight", f"{conv}.bias"}
+        eps = bb.norms["search"][i].eps
+        filled |= _identity_norm(state, f"rpn.backbone.norms.search.{i}", eps)
+        name = f"rpn.backbone.norms.template.{i}"
+        filled |= _identity_norm(state, name, eps)
+        flat_s, flat_t = ws.reshape(ws.shape[0], -1), wt.reshape(wt.shape[0], -1)
+        ratio = (flat_s * flat_t).sum(1) / (flat_s * flat_s).sum(1).clamp_min(1e-30)
+        state[f"{name}.weight"], state[f"{name}.bias"] = ratio, bt - ratio * bs
+    return filled
 
 
 def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
@@ -102,6 +129,7 @@ def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
     model = DoubleSiamese(cfg, width)
     state = model.state_dict()
     filled: set[str] = set()
+    folded: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for file, prefix in GRAPH_PREFIX.items():
         named, pairs = _graph_weights(models / file)
         for name, value in named.items():
@@ -110,28 +138,19 @@ def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
                 want = None if key not in state else tuple(state[key].shape)
                 raise RebuildError(
                     f"{models / file}: initializer {name} {value.shape} has no match "
-                    f"(state dict: {want}); exported at another width?"
+                    f"(state dict: {want}); exported at another width or design?"
                 )
             tensor = torch.from_numpy(value.copy())
             if key in filled and not torch.equal(state[key], tensor):
                 raise RebuildError(f"{models / file}: {name} differs from the other graph's")
             state[key] = tensor
             filled.add(key)
-        if not pairs:
-            continue
-        norms = _group_norms(model)
-        if len(pairs) != len(norms):
-            raise RebuildError(
-                f"{models / file}: {len(pairs)} GroupNorm affine pairs, "
-                f"the backbone has {len(norms)}"
-            )
-        for (name, _), (scale, shift) in zip(norms, pairs, strict=True):
-            for key, value in ((f"{name}.weight", scale), (f"{name}.bias", shift)):
-                tensor = torch.from_numpy(value.reshape(-1).copy())
-                if key in filled and not torch.equal(state[key], tensor):
-                    raise RebuildError(f"{models / file}: {key} differs from the other graph's")
-                state[key] = tensor
-                filled.add(key)
+        if file in BRANCH_OF_GRAPH:
+            folded[BRANCH_OF_GRAPH[file]] = pairs
+    filled |= _unfold_backbone(model, state, folded, models)
+    for name, m in model.siamese3d.encoder.named_modules():
+        if isinstance(m, nn.BatchNorm1d) and f"siamese3d.encoder.{name}.weight" not in filled:
+            filled |= _identity_norm(state, f"siamese3d.encoder.{name}", m.eps)
     # Everything the graphs carry must have been found in them; BatchNorm's step counter is
     # the one tensor no graph holds.
     missing = [

@@ -11,8 +11,6 @@ product) instead of a grouped convolution, so the exported graph keeps a dynamic
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -24,32 +22,46 @@ def _w(c: int, width: float) -> int:
     return max(8, int(round(c * width)))
 
 
-def _norm(c: int) -> nn.GroupNorm:
-    # GroupNorm, not BatchNorm: the shared backbone sees template and search rasters in separate
-    # passes, so BatchNorm's running statistics (a mix of both) would not match either at eval
-    # time (measured: validation RPN recall collapsed from 1.0 in batch-statistics mode to 0).
-    return nn.GroupNorm(math.gcd(c, 8), c)
-
-
 class Backbone(nn.Module):
-    """AlexNet as SiamRPN uses it: 127 px → 6×6, 255 px → 22×22, 256·width channels."""
+    """SiamRPN's AlexNet cut for a CPU: 127 px -> 22x22 and 63 px -> 6x6 at a total stride of 4,
+    256·width channels.
+
+    The rasters have half the paper's resolution (7.9 cm pixels, config [bev]), so a 5x5 stem of
+    stride 2 and one pooling reach the same 31 cm feature spacing as the paper's 11x11 stem and
+    two poolings at 3.9 cm; the search branch costs 0.32 GFLOP at width 0.25 instead of 2.7 at
+    width 0.5 (docs/performance.md has the profile).
+
+    The convolutions are shared between the template and the search branch, but each branch has
+    its own BatchNorm layers: one BatchNorm for both would keep running statistics of a mix of
+    127 px and 63 px rasters that match neither at eval time (with GroupNorm instead, measured
+    earlier, nothing folds and normalisation cost 5-8 % of the search graph). Each exported
+    graph is one branch, so its BatchNorms fold into its convolutions (export.py)."""
+
+    BRANCHES = ("template", "search")
 
     def __init__(self, in_channels: int, width: float):
         super().__init__()
         c1, c2, c3, c4, c5 = (_w(c, width) for c in (96, 256, 384, 384, 256))
         self.out_channels = c5
-        self.features = nn.Sequential(
-            nn.Conv2d(in_channels, c1, 11, stride=2), _norm(c1), nn.ReLU(inplace=True),
-            nn.MaxPool2d(3, 2),
-            nn.Conv2d(c1, c2, 5), _norm(c2), nn.ReLU(inplace=True),
-            nn.MaxPool2d(3, 2),
-            nn.Conv2d(c2, c3, 3), _norm(c3), nn.ReLU(inplace=True),
-            nn.Conv2d(c3, c4, 3), _norm(c4), nn.ReLU(inplace=True),
-            nn.Conv2d(c4, c5, 3), _norm(c5),
-        )  # fmt: skip
+        # (in, out, kernel, stride) per convolution; the pooling follows the first.
+        shapes = ((in_channels, c1, 5, 2), (c1, c2, 3, 1), (c2, c3, 3, 1), (c3, c4, 3, 1),
+                  (c4, c5, 3, 1))  # fmt: skip
+        self.convs = nn.ModuleList(nn.Conv2d(i, o, k, stride=s) for i, o, k, s in shapes)
+        self.pool = nn.MaxPool2d(3, 2)
+        self.norms = nn.ModuleDict(
+            {b: nn.ModuleList(nn.BatchNorm2d(o) for _, o, _, _ in shapes) for b in self.BRANCHES}
+        )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.features(x)
+    def forward(self, x: torch.Tensor, branch: str) -> torch.Tensor:
+        norms = self.norms[branch]
+        last = len(self.convs) - 1
+        for i, (conv, norm) in enumerate(zip(self.convs, norms, strict=True)):
+            x = norm(conv(x))
+            if i < last:
+                x = torch.relu(x)
+            if i == 0:
+                x = self.pool(x)
+        return x
 
 
 class BevSiameseRpn(nn.Module):
@@ -67,8 +79,8 @@ class BevSiameseRpn(nn.Module):
         self.reg_adjust = nn.Conv2d(2 * self.k, 2 * self.k, 1)
 
     def template(self, model_bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Model raster (B, C_in, 127, 127) → kernels (B, K, c·t²) and (B, 2K, c·t²)."""
-        f = self.backbone(model_bev)
+        """Model raster (B, C_in, M, M) → kernels (B, K, c·t²) and (B, 2K, c·t²)."""
+        f = self.backbone(model_bev, "template")
         b = f.shape[0]
         cls = self.cls_kernel(f)
         reg = self.reg_kernel(f)
@@ -89,8 +101,8 @@ class BevSiameseRpn(nn.Module):
     def search(
         self, search_bev: torch.Tensor, cls_kernel: torch.Tensor, reg_kernel: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Search raster (B, C, 255, 255), kernels → cls logits (B, K, S, S), reg (B, 2K, S, S)"""
-        f = self.backbone(search_bev)
+        """Search raster (B, C, S, S), kernels → cls logits (B, K, S, S), reg (B, 2K, S, S)"""
+        f = self.backbone(search_bev, "search")
         cls = self._correlate(self.cls_search(f), cls_kernel)
         reg = self.reg_adjust(self._correlate(self.reg_search(f), reg_kernel))
         return cls, reg

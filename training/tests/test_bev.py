@@ -12,14 +12,14 @@ def test_point_lands_in_the_expected_pixel(config):
     b = config.bev
     cell = b.cell_m
     s = b.search_size_px
-    # Canonical (x, y) inside pixel (row 140, col 100): lo + (r + 0.5)·cell.
+    # Canonical (x, y) inside pixel (row 100, col 70): lo + (r + 0.5)·cell.
     lo = -0.5 * s * cell
-    p = np.array([[lo + 140.5 * cell, lo + 100.5 * cell, 0.5]], dtype=np.float32)
+    p = np.array([[lo + 100.5 * cell, lo + 70.5 * cell, 0.5]], dtype=np.float32)
     r = rasterise(p, s, b)
     assert r.shape == (3, s, s)
-    assert np.argwhere(r[0]).tolist() == [[140, 100]]
-    assert r[1, 140, 100] == np.float32((0.5 - b.z_min_m) / (b.z_max_m - b.z_min_m))
-    assert r[2, 140, 100] == np.float32(math.log(2) / math.log(b.density_log_norm))
+    assert np.argwhere(r[0]).tolist() == [[100, 70]]
+    assert r[1, 100, 70] == np.float32((0.5 - b.z_min_m) / (b.z_max_m - b.z_min_m))
+    assert r[2, 100, 70] == np.float32(math.log(2) / math.log(b.density_log_norm))
     assert np.count_nonzero(r) == 3
 
 
@@ -76,4 +76,5 @@ def test_order_independent_and_search_uses_reference_frame(config):
 
 
 def test_model_raster_size(config):
-    assert model_bev(np.zeros((1, 3), dtype=np.float32), config.bev).shape == (3, 127, 127)
+    m = config.bev.model_size_px
+    assert model_bev(np.zeros((1, 3), dtype=np.float32), config.bev).shape == (3, m, m)

@@ -16,7 +16,7 @@ def test_repository_config_has_paper_layout(config):
     assert math.isclose(math.degrees(yaws[-1]), config.rpn.anchor_yaw_half_range_deg)
     assert config.splits.test == (19, 20)
     assert config.train.optim("paper").lambda_comp == pytest.approx(1e-6)
-    # The AlexNet features (22 search, 6 model) give the score map: 22 − 6 + 1 = 17.
+    # The backbone's features (22 search, 6 model) give the score map: 22 − 6 + 1 = 17.
     assert (
         config.bev.search_size_px - config.bev.model_size_px
     ) // config.rpn.stride_px + 1 == config.rpn.score_size
@@ -36,7 +36,7 @@ def test_unknown_training_config_is_rejected(config):
 
 
 def test_even_raster_size_is_rejected(tmp_path: Path):
-    text = DEFAULT_CONFIG_PATH.read_text().replace("model_size_px = 127", "model_size_px = 128")
+    text = DEFAULT_CONFIG_PATH.read_text().replace("model_size_px = 63", "model_size_px = 64")
     p = tmp_path / "c.toml"
     p.write_text(text)
     with pytest.raises(ConfigError, match="odd"):

@@ -11,6 +11,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from bevtrack_train.config import load_config  # noqa: E402
 from bevtrack_train.kitti import Dataset  # noqa: E402
 from bevtrack_train.losses import chamfer_sum, gather_anchors, rank_loss, total_loss  # noqa: E402
 from bevtrack_train.model import DoubleSiamese  # noqa: E402
@@ -25,13 +26,12 @@ def small_cfg(config):
 
 def test_feature_and_score_map_sizes(config):
     m = DoubleSiamese(config, 0.25)
-    f_model = m.rpn.backbone(torch.zeros(1, 3, config.bev.model_size_px, config.bev.model_size_px))
-    f_search = m.rpn.backbone(
-        torch.zeros(1, 3, config.bev.search_size_px, config.bev.search_size_px)
-    )
+    mp, sp = config.bev.model_size_px, config.bev.search_size_px
+    f_model = m.rpn.backbone(torch.zeros(1, 3, mp, mp), "template")
+    f_search = m.rpn.backbone(torch.zeros(1, 3, sp, sp), "search")
     assert f_model.shape[-2:] == (6, 6) and f_search.shape[-2:] == (22, 22)
     assert DoubleSiamese(config, 1.0).rpn.backbone.out_channels == 256
-    cls, reg = m.rpn(torch.zeros(3, 3, 127, 127), torch.zeros(3, 3, 255, 255))
+    cls, reg = m.rpn(torch.zeros(3, 3, mp, mp), torch.zeros(3, 3, sp, sp))
     s, k = config.rpn.score_size, config.rpn.anchor_count
     assert cls.shape == (3, k, s, s) and reg.shape == (3, 2 * k, s, s)
 
@@ -69,7 +69,7 @@ def test_losses_shapes_and_chamfer(config, tiny_root: Path, small_cfg):
     assert set(parts) == {"loss", "cls", "reg", "tr", "comp", "rank"}
     assert all(v.dim() == 0 and torch.isfinite(v) for v in parts.values())
     parts["loss"].backward()
-    assert m.rpn.backbone.features[0].weight.grad is not None
+    assert m.rpn.backbone.convs[0].weight.grad is not None
 
 
 def test_batches_are_deterministic(tiny_root: Path, small_cfg):
@@ -132,7 +132,7 @@ def test_export_round_trip(tmp_path: Path, small_cfg):
     assert all(g["within_25MB"] for g in man["graphs"].values())
     assert man["graphs"]["search_rpn"]["inputs"][0] == {
         "name": "search_bev",
-        "shape": [-1, 3, 255, 255],
+        "shape": [-1, 3, small_cfg.bev.search_size_px, small_cfg.bev.search_size_px],
     }
     assert man["graphs"]["pointnet"]["inputs"][0]["shape"] == [-1, -1, 3]
     cases = json.loads((tmp_path / "golden" / "bev_cases.json").read_text())["cases"]
@@ -148,17 +148,25 @@ def test_export_round_trip(tmp_path: Path, small_cfg):
     assert np.abs(emb - ref).max() < 1e-4
 
 
-def test_rpn_is_batch_independent_so_eval_matches_training(config):
-    # The shared backbone sees template and search in separate passes: with batch statistics
-    # its eval-time behaviour drifted from training (see model._norm). One sample alone must
-    # score as it does within a batch, in train and eval mode alike.
+def test_each_branch_keeps_its_own_batch_statistics(config):
+    # The shared convolutions see template and search rasters in separate passes; one set of
+    # BatchNorm statistics for both would match neither at eval time (see model.Backbone).
     torch.manual_seed(0)
     m = DoubleSiamese(config, 0.125)
-    mb, sb = torch.rand(3, 3, 127, 127), torch.rand(3, 3, 255, 255)
+    mp, sp = config.bev.model_size_px, config.bev.search_size_px
+    mb, sb = torch.rand(3, 3, mp, mp), 3.0 * torch.rand(3, 3, sp, sp)
+    bb = m.rpn.backbone
     with torch.no_grad():
-        cls_train, _ = m.train().rpn(mb, sb)
-        cls_eval, _ = m.eval().rpn(mb[:1], sb[:1])
-    assert torch.allclose(cls_train[:1], cls_eval, atol=1e-5)
+        m.train().rpn(mb, sb)
+        for branch, x in (("template", mb), ("search", sb)):
+            mean = bb.convs[0](x).mean(dim=(0, 2, 3))
+            momentum = bb.norms[branch][0].momentum
+            got = bb.norms[branch][0].running_mean
+            assert torch.allclose(got, momentum * mean, atol=1e-5), branch
+        # In eval mode a sample scores alone as it does within a batch.
+        cls_all, _ = m.eval().rpn(mb, sb)
+        cls_one, _ = m.rpn(mb[:1], sb[:1])
+    assert torch.allclose(cls_all[:1], cls_one, atol=1e-5)
 
 
 def test_samples_without_rasters_draw_the_same_3d_fields(tiny_root: Path, small_cfg):
@@ -330,19 +338,33 @@ def test_a_checkpoint_rebuilt_from_exported_graphs_holds_their_weights(
     assert rebuild_main(["--models", str(models), "--out", str(rebuilt)]) == 0
     trained = torch.load(joint / "last.pt", weights_only=False)["model"]
     got = torch.load(rebuilt, weights_only=False)
-    exported = [
+    # Weights the exporter keeps as they are come back bit for bit; the backbone's and the
+    # PointNet's, folded with their BatchNorms at export, come back as an equivalent network.
+    kept = [
         k
         for k, v in trained.items()
-        if (k.startswith("rpn.") or k.startswith("siamese3d.encoder."))
-        and v.dtype.is_floating_point
+        if k.startswith(("rpn.cls_", "rpn.reg_")) and v.dtype.is_floating_point
     ]
-    assert len(exported) > 20 and all(torch.equal(trained[k], got["model"][k]) for k in exported)
+    assert len(kept) == 10 and all(torch.equal(trained[k], got["model"][k]) for k in kept)
     assert got["meta"]["width"] == 0.125
-    assert got["meta"]["rebuilt_from"]["golden_max_abs_diff"] < 1e-6
-    # Exported again, the BEV graphs are the same bytes: the rebuilt RPN is the original one.
+    assert got["meta"]["rebuilt_from"]["golden_max_abs_diff"] < 1e-5
+    cfg = load_config()
+    cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, points=got["meta"]["points"]))
+    original, again_net = DoubleSiamese(cfg, 0.125).eval(), DoubleSiamese(cfg, 0.125).eval()
+    original.load_state_dict(trained)
+    again_net.load_state_dict(got["model"])
+    mp, sp = cfg.bev.model_size_px, cfg.bev.search_size_px
+    mb, sb, pts = torch.rand(2, 3, mp, mp), torch.rand(2, 3, sp, sp), torch.randn(3, 50, 3)
+    with torch.no_grad():
+        for a, b in zip(original.rpn(mb, sb), again_net.rpn(mb, sb), strict=True):
+            assert (a - b).abs().max() < 1e-5
+        emb = original.siamese3d.encoder(pts) - again_net.siamese3d.encoder(pts)
+        assert emb.abs().max() < 1e-5
+    # Exported again, the search and PointNet graphs are the same bytes (the identity
+    # BatchNorms fold exactly); the template graph's folded weights agree to rounding.
     again = tmp_path / "again"
     assert export_main(["--checkpoint", str(rebuilt), "--out", str(again)]) == 0
-    for graph in ("template.onnx", "search_rpn.onnx", "pointnet.onnx"):
+    for graph in ("search_rpn.onnx", "pointnet.onnx"):
         assert (again / graph).read_bytes() == (models / graph).read_bytes(), graph
     # So an export beside them can keep only what differs: the rest become links.
     linked = tmp_path / "linked"
@@ -350,7 +372,7 @@ def test_a_checkpoint_rebuilt_from_exported_graphs_holds_their_weights(
     assert export_main(args) == 0
     graph = linked / "search_rpn.onnx"
     assert graph.is_symlink() and graph.resolve() == (models / "search_rpn.onnx").resolve()
-    assert (linked / "golden" / "reg.npy").is_symlink()
+    assert (linked / "golden" / "search_bev.npy").is_symlink()
     assert not (linked / "manifest.json").is_symlink()
     # Golden outputs the graphs do not reproduce are refused, naming the file.
     prob = models / "golden" / "cls_prob.npy"
