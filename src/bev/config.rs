@@ -80,7 +80,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("bogus_key"), "{err}");
-        let even = DEFAULT_CONFIG_TOML.replace("model_size_px = 127", "model_size_px = 128");
+        let even = DEFAULT_CONFIG_TOML.replace("model_size_px = 63", "model_size_px = 64");
         let err = Config::from_toml(&even, "t.toml").unwrap_err().to_string();
         assert!(err.contains("t.toml") && err.contains("odd"), "{err}");
     }

@@ -159,11 +159,31 @@ pub struct LearnedArgs {
     /// Exported model directory (default: BEVTRACK_MODELS, else `models/`).
     #[arg(long, value_name = "DIR")]
     pub models: Option<PathBuf>,
+    /// Another model directory timed in the same run on the same frames (e.g. an earlier
+    /// release's models); prints the 2-thread p50 ratio.
+    #[arg(long, value_name = "DIR")]
+    pub baseline: Option<PathBuf>,
+    /// The configuration file the --baseline models were exported with, where their rasters
+    /// or anchors differ from this configuration's.
+    #[arg(long, value_name = "FILE", requires = "baseline")]
+    pub baseline_config: Option<PathBuf>,
+    /// Also time the same pipeline in Python (NumPy rasters and crops, the training package's
+    /// network in PyTorch eager mode, `python -m bevtrack_train.eager`) on the same frames and
+    /// print the ratio; skipped with a message where Python or PyTorch is missing.
+    #[arg(long)]
+    pub compare_eager: bool,
+    /// Python interpreter for --compare-eager (default: `.venv/bin/python` if present, else
+    /// `python3`).
+    #[arg(long, env = "BEVTRACK_PYTHON", value_name = "PATH")]
+    pub python: Option<PathBuf>,
+    /// The training package's directory for --compare-eager.
+    #[arg(long, value_name = "DIR", default_value = "training")]
+    pub training: PathBuf,
 }
 
 fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
-    use crate::bench::latency::{load_work, measure};
-    use crate::learned::{ModelBundle, Stage, default_models_dir};
+    use crate::bench::latency::load_work;
+    use crate::learned::default_models_dir;
 
     anyhow::ensure!(args.frames > 0, "--frames must be positive");
     let dataset = Dataset::open(&args.data, true)
@@ -195,10 +215,43 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
         args.candidates,
         dir.display()
     );
+    let p50 = time_models(config, &dir, &options, &work)?;
+    if let Some(base) = &args.baseline {
+        let base_config = match &args.baseline_config {
+            Some(path) => Config::load(Some(path))?,
+            None => config.clone(),
+        };
+        println!("baseline models {}:", base.display());
+        let base_p50 = time_models(&base_config, base, &options, &work)?;
+        println!(
+            "2 threads: p50 {p50:.2} ms against the baseline's {base_p50:.2} ms = {:.2} of it ({:.1}× faster; {:.1} frames/s)",
+            p50 / base_p50,
+            base_p50 / p50,
+            1e3 / p50
+        );
+    }
+    if args.compare_eager {
+        compare_eager(args, &dir, p50)?;
+    }
+    Ok(())
+}
+
+/// Times the learned tracker of the model set `dir` at 1 and 2 intra-op threads on `work`,
+/// printing a line each; returns the 2-thread step p50 (ms).
+fn time_models(
+    config: &Config,
+    dir: &std::path::Path,
+    options: &TrackerOptions,
+    work: &crate::bench::latency::Work,
+) -> anyhow::Result<f64> {
+    use crate::bench::latency::measure;
+    use crate::learned::{ModelBundle, Stage};
+
+    let mut p50 = f64::NAN;
     for intra in [1usize, 2] {
-        let bundle = ModelBundle::open(&dir, config, intra)
+        let bundle = ModelBundle::open(dir, config, intra)
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
-        let run = measure(&config.tracker, &options, &bundle, &work)?;
+        let run = measure(&config.tracker, options, &bundle, work)?;
         let t = &run.timings;
         let stages = Stage::ALL
             .iter()
@@ -220,7 +273,74 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
             run.failed_frames,
             run.startup_ms
         );
+        p50 = t.total_ms(0.5);
     }
+    Ok(p50)
+}
+
+/// What `python -m bevtrack_train.eager` prints.
+#[derive(serde::Deserialize)]
+struct EagerReport {
+    frames: usize,
+    p50_ms: f64,
+    p99_ms: f64,
+}
+
+/// Runs the Python eager pipeline on the same frames and prints its p50 beside ours.
+fn compare_eager(args: &LearnedArgs, models: &std::path::Path, p50: f64) -> anyhow::Result<()> {
+    let python = args.python.clone().unwrap_or_else(|| {
+        let venv = PathBuf::from(".venv/bin/python");
+        if venv.is_file() {
+            venv
+        } else {
+            PathBuf::from("python3")
+        }
+    });
+    let absolute = |p: &std::path::Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let output = std::process::Command::new(&python)
+        .current_dir(&args.training)
+        .args(["-m", "bevtrack_train.eager", "--threads", "2"])
+        .arg("--models")
+        .arg(absolute(models))
+        .arg("--data")
+        .arg(absolute(&args.data))
+        .args(["--split", &args.split, "--class", &args.class.to_string()])
+        .args(["--frames", &args.frames.to_string()])
+        .args(["--candidates", &args.candidates.to_string()])
+        .output();
+    let output = match output {
+        Ok(o) => o,
+        Err(e) => {
+            println!(
+                "eager comparison skipped: cannot run {} ({e}); give --python",
+                python.display()
+            );
+            return Ok(());
+        }
+    };
+    if !output.status.success() {
+        let err = String::from_utf8_lossy(&output.stderr);
+        let last = err.lines().last().unwrap_or("no message");
+        println!(
+            "eager comparison skipped: {} -m bevtrack_train.eager in {} failed: {last}",
+            python.display(),
+            args.training.display()
+        );
+        return Ok(());
+    }
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let report: EagerReport = stdout
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str(l).ok())
+        .with_context(|| format!("bevtrack_train.eager printed no report: {stdout}"))?;
+    println!(
+        "PyTorch eager + NumPy, 2 threads: step p50 {:.2} ms, p99 {:.2} ms over {} frames; ÷ bevtrack's 2-thread p50 {p50:.2} ms = {:.1}×",
+        report.p50_ms,
+        report.p99_ms,
+        report.frames,
+        report.p50_ms / p50
+    );
     Ok(())
 }
 

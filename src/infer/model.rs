@@ -30,6 +30,26 @@ pub struct Signature {
     pub outputs: Vec<TensorSpec>,
 }
 
+impl Signature {
+    /// Whether a file whose ONNX Runtime signature is `actual` can stand for `self`: the same
+    /// names, inputs exactly alike (dynamic dimensions included: a model exported with a fixed
+    /// batch where a dynamic one is expected would fail later, under load), and outputs alike
+    /// except where ONNX Runtime cannot infer a dimension (e.g. after a Reshape of a symbolic
+    /// shape); those are checked on every run instead ([`OnnxModel::run`]).
+    pub fn admits(&self, actual: &Signature) -> bool {
+        let outputs_fit = self.outputs.len() == actual.outputs.len()
+            && self.outputs.iter().zip(&actual.outputs).all(|(e, a)| {
+                e.name == a.name
+                    && e.shape.len() == a.shape.len()
+                    && e.shape
+                        .iter()
+                        .zip(&a.shape)
+                        .all(|(e, a)| e == a || *a == -1)
+            });
+        self.inputs == actual.inputs && outputs_fit
+    }
+}
+
 impl std::fmt::Display for Signature {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let side = |specs: &[TensorSpec]| {
@@ -165,14 +185,12 @@ impl OnnxModel {
             inputs: outlet_specs(session.inputs()).map_err(fail)?,
             outputs: outlet_specs(session.outputs()).map_err(fail)?,
         };
-        // Exact equality, dynamic dimensions included: a model exported with a fixed batch where
-        // a dynamic one is expected would fail later, under load, so it fails here.
-        if expected != &actual {
+        if !expected.admits(&actual) {
             return Err(fail(format!("its signature is {actual}")));
         }
         Ok(OnnxModel {
             path: path.to_path_buf(),
-            signature: actual,
+            signature: expected.clone(),
             session,
         })
     }
@@ -224,6 +242,15 @@ impl OnnxModel {
             let (shape, data) = value.try_extract_tensor::<f32>().map_err(|e| {
                 Error::Inference(format!("{}: output {}: {e}", path.display(), spec.name))
             })?;
+            if !shape_fits(&spec.shape, shape) {
+                return Err(Error::Inference(format!(
+                    "{}: output {} has shape {:?}, the model declares {:?}",
+                    path.display(),
+                    spec.name,
+                    &shape[..],
+                    spec.shape
+                )));
+            }
             if let Some(i) = data.iter().position(|v| !v.is_finite()) {
                 return Err(Error::Inference(format!(
                     "{}: output {} has a non-finite value at index {i}",

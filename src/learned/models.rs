@@ -58,27 +58,6 @@ pub fn expected_signatures(config: &LearnedConfig, kernel: i64) -> [Signature; 3
     ]
 }
 
-/// The signature the ONNX file itself carries: the declared one, except that torch's export
-/// leaves the template's kernel dimensions symbolic (they come out of a Reshape). Nothing is
-/// lost: the search graph's inputs pin those dimensions, and `OnnxModel::run` checks every
-/// kernel the template produces against them.
-fn file_signature(name: &str, declared: Signature) -> Signature {
-    if name != TEMPLATE {
-        return declared;
-    }
-    Signature {
-        outputs: declared
-            .outputs
-            .into_iter()
-            .map(|o| TensorSpec {
-                shape: vec![-1; o.shape.len()],
-                ..o
-            })
-            .collect(),
-        ..declared
-    }
-}
-
 /// What a manifest that agrees with our configuration declares.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CheckedManifest {
@@ -131,10 +110,9 @@ pub fn check_manifest(manifest: &Manifest, ours: &LearnedConfig) -> Result<Check
 struct GraphFile {
     path: PathBuf,
     bytes: Vec<u8>,
-    /// What the file must carry (checked by ONNX Runtime at load).
+    /// What the manifest and our configuration say; ONNX Runtime checks the file against it at
+    /// load and every run's outputs against it ([`Signature::admits`]).
     signature: Signature,
-    /// What the manifest and our configuration say, symbolic dimensions resolved.
-    declared: Signature,
 }
 
 /// A verified model directory: the manifest, each graph's bytes (checked against its sha256)
@@ -176,8 +154,7 @@ impl ModelBundle {
             graphs.push(GraphFile {
                 path,
                 bytes,
-                signature: file_signature(name, signature.clone()),
-                declared: signature,
+                signature,
             });
         }
         let graphs: [GraphFile; 3] = match graphs.try_into() {
@@ -197,32 +174,26 @@ impl ModelBundle {
     }
 
     /// Loads every graph (ONNX Runtime checks each file's signature) and runs the template once
-    /// on an empty raster: its kernel dimensions are symbolic in the file, so this is where a
-    /// template of another width or anchor count fails, at start-up.
+    /// on an empty raster: where its kernel dimensions are symbolic in the file (older exports),
+    /// this is where a template of another width or anchor count fails, at start-up.
     fn check_template_outputs(&self) -> Result<()> {
         let g = &self.graphs[0];
         let mut template = self.sessions()?.template;
-        let input = &g.declared.inputs[0];
-        let shape: Vec<i64> = input.shape.iter().map(|&d| d.max(1)).collect();
+        let shape: Vec<i64> = g.signature.inputs[0]
+            .shape
+            .iter()
+            .map(|&d| d.max(1))
+            .collect();
         let zeros = crate::infer::Tensor::new(
             shape.clone(),
             vec![0.0; shape.iter().product::<i64>() as usize],
         )?;
-        for (out, spec) in template.run(&[zeros])?.iter().zip(&g.declared.outputs) {
-            let fits = out.shape.len() == spec.shape.len()
-                && out
-                    .shape
-                    .iter()
-                    .zip(&spec.shape)
-                    .all(|(a, b)| *b == -1 || a == b);
-            if !fits {
-                return Err(Error::Model {
-                    path: g.path.clone(),
-                    message: format!("output {} came out with shape {:?}", spec.name, out.shape),
-                    expected: g.declared.to_string(),
-                });
-            }
-        }
+        // The run checks each output's shape against the declared one.
+        template.run(&[zeros]).map_err(|e| Error::Model {
+            path: g.path.clone(),
+            message: e.to_string(),
+            expected: g.signature.to_string(),
+        })?;
         Ok(())
     }
 

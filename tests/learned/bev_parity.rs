@@ -215,11 +215,12 @@ fn search_bev_speed_on_a_120k_frame() {
         let t = std::time::Instant::now();
         let r = search_bev(&frame, &reference, &cfg);
         times.push(t.elapsed().as_secs_f64() * 1e3);
-        assert_eq!(r.len(), 3 * 255 * 255);
+        assert_eq!(r.len(), 3 * cfg.search_size_px * cfg.search_size_px);
     }
     times.sort_by(f64::total_cmp);
+    let s = cfg.search_size_px;
     println!(
-        "search_bev 120k points -> 3x255x255: p50 {:.3} ms, max {:.3} ms",
+        "search_bev 120k points -> 3x{s}x{s}: p50 {:.3} ms, max {:.3} ms",
         times[times.len() / 2],
         times[times.len() - 1]
     );

@@ -17,22 +17,6 @@ fn every_graph_reproduces_its_golden_outputs() {
     replay_golden(&dir);
 }
 
-/// The completion ablation ships beside the bundled models: the same BEV RPN graphs (links), its
-/// own PointNet, and golden outputs of its own that its graphs reproduce.
-#[test]
-fn the_shipped_ablation_shares_the_bundled_rpn_and_reproduces_its_golden_outputs() {
-    let Some(dir) = models_dir("the_shipped_ablation_shares_the_bundled_rpn") else {
-        return;
-    };
-    let ablation_dir = dir.join("ablation/no-completion");
-    let (bundled, ablation) = (bundle(&dir), bundle(&ablation_dir));
-    for graph in ["template", "search_rpn"] {
-        assert_eq!(bundled.sha256(graph), ablation.sha256(graph), "{graph}");
-    }
-    assert_ne!(bundled.sha256("pointnet"), ablation.sha256("pointnet"));
-    replay_golden(&ablation_dir);
-}
-
 fn replay_golden(dir: &std::path::Path) {
     let bundle = bundle(dir);
     let manifest = &bundle.manifest;

@@ -278,10 +278,10 @@ fn a_damaged_model_directory_fails_at_start_up_naming_the_file() {
     // An export for other rasters: the key and both values.
     let tmp = copy_models(&dir);
     let t = tmp.path();
-    edit_manifest(t, |m| m["config"]["bev"]["search_size_px"] = 127.into());
+    edit_manifest(t, |m| m["config"]["bev"]["search_size_px"] = 255.into());
     let e = open_err(t);
     assert!(
-        e.contains("search_size_px") && e.contains("127") && e.contains("255"),
+        e.contains("search_size_px") && e.contains("255") && e.contains("127"),
         "{e}"
     );
 
