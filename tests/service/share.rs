@@ -112,9 +112,20 @@ async fn a_flooding_tenant_gets_only_its_share_of_the_workers_while_another_is_a
         metric(&text, "bevtrack_share_deferrals_total") > 0.0,
         "a worker was never kept back for the quiet tenant ({flood_frames} flood frames)"
     );
+    // A worker lowers its tenant's gauge after it has answered, so the last flood frame's
+    // worker may still count for a moment after the client has its answer.
+    let mut busy = f64::NAN;
+    for _ in 0..200 {
+        let text = server.metrics_text().await;
+        busy = metric(&text, "bevtrack_tenant_workers_busy{tenant=\"flood\"}");
+        if busy == 0.0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     assert_eq!(
-        metric(&text, "bevtrack_tenant_workers_busy{tenant=\"flood\"}"),
-        0.0
+        busy, 0.0,
+        "the flood's workers never went back to 0 after it stopped"
     );
     server.shutdown().await;
 }
