@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,9 @@ def run(a: argparse.Namespace) -> dict[str, float | int]:
     torch.set_num_threads(a.threads)
     cfg = load_config(a.config)
     ckpt = rebuild(a.models, cfg)
+    # The shape size the models were trained with, as the Rust tracker takes it from the manifest.
+    points = int(ckpt["meta"].get("points", cfg.siamese3d.points))
+    cfg = replace(cfg, siamese3d=replace(cfg.siamese3d, points=points))
     net = DoubleSiamese(cfg, float(ckpt["meta"]["width"]))
     net.load_state_dict(ckpt["model"])
     net.eval()

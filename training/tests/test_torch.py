@@ -380,3 +380,28 @@ def test_a_checkpoint_rebuilt_from_exported_graphs_holds_their_weights(
     with pytest.raises(SystemExit) as err:
         rebuild_main(["--models", str(models), "--out", str(tmp_path / "bad.pt")])
     assert err.value.code == 2 and not (tmp_path / "bad.pt").exists()
+
+
+def test_the_eager_pipeline_and_the_profiler_run_an_export(tiny_root: Path, tmp_path: Path):
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    import argparse
+
+    from bevtrack_train.eager import run as eager_run
+    from bevtrack_train.export import main as export_main
+    from bevtrack_train.profile import graph_inputs, profile_graph
+
+    _, joint = tiny_joint_run(tiny_root, tmp_path)
+    models = tmp_path / "models"
+    assert export_main(["--checkpoint", str(joint / "last.pt"), "--out", str(models)]) == 0
+    args = argparse.Namespace(
+        models=models, data=tiny_root, config=None, split="train", cls="Car", frames=4,
+        threads=1, candidates=4,
+    )  # fmt: skip
+    report = eager_run(args)
+    assert report["frames"] == 4 and 0 < report["p50_ms"] <= report["p99_ms"]
+    feeds = graph_inputs(models, 32)
+    assert feeds["pointnet.onnx"]["points"].shape == (17, 32, 3)
+    prof = profile_graph(models / "search_rpn.onnx", feeds["search_rpn.onnx"], 1, 3)
+    shares = {op: share for op, share, _ in prof["ops"]}
+    assert "Conv" in shares and abs(sum(shares.values()) - 100.0) < 1e-6
