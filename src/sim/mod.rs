@@ -206,6 +206,27 @@ pub struct SimReport {
 }
 
 impl SimReport {
+    /// Counts the labelled rows of the object classes (Car, Van, Pedestrian, Cyclist, Truck).
+    pub(crate) fn count_labelled(&mut self, rows: &[LabelRow]) {
+        for r in rows {
+            if matches!(
+                r.class,
+                ObjectClass::Car
+                    | ObjectClass::Van
+                    | ObjectClass::Pedestrian
+                    | ObjectClass::Cyclist
+                    | ObjectClass::Truck
+            ) {
+                *self
+                    .labelled_frames
+                    .entry(r.class.as_str().to_string())
+                    .or_default() += 1;
+            }
+        }
+    }
+}
+
+impl SimReport {
     pub fn frames_per_second(&self) -> f64 {
         if self.wall_seconds > 0.0 {
             self.frames as f64 / self.wall_seconds
@@ -464,21 +485,7 @@ pub fn simulate(opts: &SimOptions, out_dir: &Path, progress: bool) -> Result<Sim
                 .unwrap_or(out_dir),
         )
         .map_err(|e| Error::io(out_dir, e))?;
-        for r in &rows {
-            if matches!(
-                r.class,
-                ObjectClass::Car
-                    | ObjectClass::Van
-                    | ObjectClass::Pedestrian
-                    | ObjectClass::Cyclist
-                    | ObjectClass::Truck
-            ) {
-                *report
-                    .labelled_frames
-                    .entry(r.class.as_str().to_string())
-                    .or_default() += 1;
-            }
-        }
+        report.count_labelled(&rows);
         write_label_file(&layout::label_path(out_dir, id), &rows)?;
         calib.write(&layout::calib_path(out_dir, id))?;
         report.sequences += 1;

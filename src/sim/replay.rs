@@ -759,21 +759,7 @@ pub fn simulate_kitti_layout(
                 Ok(())
             })
             .collect::<Result<()>>()?;
-        for r in rows.iter().filter(|r| {
-            matches!(
-                r.class,
-                ObjectClass::Car
-                    | ObjectClass::Van
-                    | ObjectClass::Pedestrian
-                    | ObjectClass::Cyclist
-                    | ObjectClass::Truck
-            )
-        }) {
-            *report
-                .labelled_frames
-                .entry(r.class.as_str().to_string())
-                .or_default() += 1;
-        }
+        report.count_labelled(&rows);
         crate::kitti::write_label_file(&layout::label_path(out_dir, scene), &rows)?;
         calib.write(&layout::calib_path(out_dir, scene))?;
         report.sequences += 1;

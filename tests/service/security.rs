@@ -24,7 +24,7 @@ fn create(id: &str) -> proto::CreateSessionRequest {
 }
 
 /// `message` carrying `authorization: Bearer key`.
-fn with_key<T>(key: &str, message: T) -> tonic::Request<T> {
+pub(crate) fn with_key<T>(key: &str, message: T) -> tonic::Request<T> {
     let mut request = tonic::Request::new(message);
     request
         .metadata_mut()

@@ -18,13 +18,7 @@ const QUIET_KEY: &str = "quiet-fedcba9876543210";
 const WORKERS: usize = 4;
 const FLOOD_SESSIONS: usize = 8;
 
-fn with_key<T>(key: &str, message: T) -> tonic::Request<T> {
-    let mut request = tonic::Request::new(message);
-    request
-        .metadata_mut()
-        .insert("authorization", format!("Bearer {key}").parse().unwrap());
-    request
-}
+use super::security::with_key;
 
 async fn create(client: &mut TrackerClient<Channel>, key: &str, id: &str) {
     let start = start_message(id, &tiny_box(), &tiny_cloud(), 1);
