@@ -16,6 +16,12 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG_PATH = REPO_ROOT / "configs" / "bevtrack.toml"
 
+# The tracked classes (docs/protocol.md) and the sections a `[classes.<Class>.<section>]` table
+# may override (the learned tracker's; [tracker] is the paper's for every class); the Rust crate
+# merges the same tables the same way (src/config.rs).
+OBJECT_CLASSES = ("Car", "Van", "Pedestrian", "Cyclist")
+CLASS_SECTIONS = ("bev", "rpn", "siamese3d", "train")
+
 
 class ConfigError(ValueError):
     """A missing or malformed configuration key; the message names the file and key."""
@@ -151,6 +157,8 @@ class TrackerSubset:
 class Config:
     origin: str
     raw: dict[str, Any]
+    # The class whose `[classes.<Class>]` overrides are merged in (None: the base sections).
+    object_class: str | None
     splits: Splits
     tracker: TrackerSubset
     bev: BevConfig
@@ -205,8 +213,45 @@ def _validate(c: Config) -> None:
         raise ConfigError(f"{c.origin}: " + "; ".join(problems))
 
 
-def load_config(path: Path | str | None = None) -> Config:
-    """Reads and validates the configuration (default: the repository's configs/bevtrack.toml)."""
+def merge_class(raw: dict[str, Any], object_class: str | None, origin: str) -> dict[str, Any]:
+    """`raw` with `[classes.<object_class>.<section>]` keys put over `[<section>]`'s.
+
+    An override names a key its section already has (a misspelt key would otherwise be ignored),
+    and only the sections in CLASS_SECTIONS; every class table is checked, not only the one asked.
+    """
+    classes = raw.get("classes", {})
+    if not isinstance(classes, dict):
+        raise ConfigError(f"{origin}: [classes] must be a table of class tables")
+    for name, sections in classes.items():
+        if name not in OBJECT_CLASSES:
+            raise ConfigError(
+                f"{origin}: [classes.{name}]: unknown class (known: {', '.join(OBJECT_CLASSES)})"
+            )
+        for section, keys in sections.items():
+            where = f"[classes.{name}.{section}]"
+            if section not in CLASS_SECTIONS or not isinstance(keys, dict):
+                raise ConfigError(
+                    f"{origin}: {where}: a class may override only {', '.join(CLASS_SECTIONS)}"
+                )
+            base = _section(raw, section, origin)
+            for key in keys:
+                if key not in base:
+                    raise ConfigError(f"{origin}: {where} {key}: [{section}] has no such key")
+    if object_class is None:
+        return raw
+    if object_class not in OBJECT_CLASSES:
+        raise ConfigError(
+            f"unknown object class '{object_class}' (known: {', '.join(OBJECT_CLASSES)})"
+        )
+    merged = copy.deepcopy(raw)
+    for section, keys in classes.get(object_class, {}).items():
+        merged[section] |= copy.deepcopy(keys)
+    return merged
+
+
+def load_config(path: Path | str | None = None, object_class: str | None = None) -> Config:
+    """Reads and validates the configuration (default: the repository's configs/bevtrack.toml),
+    with `object_class`'s `[classes.<Class>]` overrides merged in when one is given."""
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     origin = str(p)
     try:
@@ -216,6 +261,7 @@ def load_config(path: Path | str | None = None) -> Config:
         raise ConfigError(f"{origin}: configuration file not found") from e
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{origin}: {e}") from e
+    raw = merge_class(raw, object_class, origin)
     sp = _section(raw, "splits", origin)
     splits = Splits(*(tuple(_get(sp, k, origin, "splits")) for k in ("train", "val", "test")))
     tr = _section(raw, "tracker", origin)
@@ -234,6 +280,7 @@ def load_config(path: Path | str | None = None) -> Config:
     cfg = Config(
         origin=origin,
         raw=raw,
+        object_class=object_class,
         splits=splits,
         tracker=tracker,
         bev=_build(BevConfig, _section(raw, "bev", origin), origin, "bev"),

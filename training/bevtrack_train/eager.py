@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from .anchors import make_anchors, top_proposals
 from .bev import model_bev, search_bev
 from .config import Config, load_config
-from .from_onnx import rebuild
+from .from_onnx import models_class, rebuild
 from .geometry import Box
 from .kitti import Dataset
 from .model import DoubleSiamese
@@ -79,7 +79,7 @@ class EagerTracker:
 
 def run(a: argparse.Namespace) -> dict[str, float | int]:
     torch.set_num_threads(a.threads)
-    cfg = load_config(a.config)
+    cfg = load_config(a.config, models_class(a.models))
     ckpt = rebuild(a.models, cfg)
     # The shape size the models were trained with, as the Rust tracker takes it from the manifest.
     points = int(ckpt["meta"].get("points", cfg.siamese3d.points))

@@ -423,6 +423,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.checkpoint is not None:
         st = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
         meta = st["meta"]
+        # The class's own [classes.<Class>] settings, as the tracker will read them.
+        cfg = load_config(a.config, meta.get("class"))
         cfg = replace(
             cfg, siamese3d=replace(cfg.siamese3d, points=meta.get("points", cfg.siamese3d.points))
         )

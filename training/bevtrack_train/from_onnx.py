@@ -113,6 +113,16 @@ def _unfold_backbone(
     return filled
 
 
+def models_class(models: Path) -> str | None:
+    """The class a model directory was trained for (its manifest's training.class), if it says."""
+    try:
+        training = json.loads((models / "manifest.json").read_text()).get("training") or {}
+    except (OSError, ValueError):
+        return None
+    cls = training.get("class")
+    return cls if isinstance(cls, str) else None
+
+
 def rebuild(models: Path, cfg: Config) -> dict[str, Any]:
     """The checkpoint (the format train.py saves) of the network behind `models/`."""
     manifest_path = models / "manifest.json"
@@ -209,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
     a = ap.parse_args(argv)
-    cfg = load_config(a.config)
+    cfg = load_config(a.config, models_class(a.models))
     try:
         ckpt = rebuild(a.models, cfg)
     except RebuildError as e:

@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
 
-    cfg = load_config(a.config)
+    cfg = load_config(a.config, a.cls)
     tc = cfg.train
     opt = tc.optim(a.config_name)
     if a.lr is not None:

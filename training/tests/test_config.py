@@ -41,3 +41,34 @@ def test_even_raster_size_is_rejected(tmp_path: Path):
     p.write_text(text)
     with pytest.raises(ConfigError, match="odd"):
         load_config(p)
+
+
+def test_class_overrides_replace_their_keys_only(config):
+    van = load_config(None, "Van")
+    assert van.object_class == "Van"
+    assert van.bev.search_extent_m != config.bev.search_extent_m
+    assert van.bev.search_size_px == config.bev.search_size_px
+    assert van.rpn == config.rpn
+    assert load_config(None, "Car").bev == config.bev
+    # The snapshot a model set's manifest records is the merged one.
+    assert van.snapshot()["bev"]["search_extent_m"] == van.bev.search_extent_m
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ("[classes.Truck.bev]\nsearch_extent_m = 9.0\n", "unknown class"),
+        ("[classes.Car.tracker]\ncrop_scale = 1.5\n", "may override only"),
+        ("[classes.Car.bev]\nsearch_extent = 9.0\n", r"\[bev\] has no such key"),
+    ],
+)
+def test_bad_class_tables_are_named(tmp_path: Path, table: str, message: str):
+    p = tmp_path / "c.toml"
+    p.write_text(DEFAULT_CONFIG_PATH.read_text() + "\n" + table)
+    with pytest.raises(ConfigError, match=message):
+        load_config(p)
+
+
+def test_unknown_class_is_refused():
+    with pytest.raises(ConfigError, match="unknown object class 'Tram'"):
+        load_config(None, "Tram")
