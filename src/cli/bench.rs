@@ -13,7 +13,7 @@ use anyhow::Context;
 use crate::config::Config;
 use crate::eval::{RunOptions, run_tracklets};
 use crate::geometry::{Box3, iou3d};
-use crate::kitti::{ClassFilter, Dataset};
+use crate::kitti::{ClassFilter, Dataset, ObjectClass};
 use crate::tracker::{Aggregation, ScorerKind, SearchKind, SingleObjectTracker, TrackerOptions};
 
 #[derive(Debug, clap::Args)]
@@ -215,14 +215,19 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
         args.candidates,
         dir.display()
     );
-    let p50 = time_models(config, &dir, &options, &work)?;
+    // The model set timed: the class's own (with --class All, the default set).
+    let class = match args.class {
+        ClassFilter::Only(c) => Some(c),
+        ClassFilter::All => None,
+    };
+    let p50 = time_models(config, &dir, class, &options, &work)?;
     if let Some(base) = &args.baseline {
         let base_config = match &args.baseline_config {
             Some(path) => Config::load(Some(path))?,
             None => config.clone(),
         };
         println!("baseline models {}:", base.display());
-        let base_p50 = time_models(&base_config, base, &options, &work)?;
+        let base_p50 = time_models(&base_config, base, class, &options, &work)?;
         println!(
             "2 threads: p50 {p50:.2} ms against the baseline's {base_p50:.2} ms = {:.2} of it ({:.1}× faster; {:.1} frames/s)",
             p50 / base_p50,
@@ -236,22 +241,23 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Times the learned tracker of the model set `dir` at 1 and 2 intra-op threads on `work`,
-/// printing a line each; returns the 2-thread step p50 (ms).
+/// Times the learned tracker of `dir`'s model set for `class` at 1 and 2 intra-op threads on
+/// `work`, printing a line each; returns the 2-thread step p50 (ms).
 fn time_models(
     config: &Config,
     dir: &std::path::Path,
+    class: Option<ObjectClass>,
     options: &TrackerOptions,
     work: &crate::bench::latency::Work,
 ) -> anyhow::Result<f64> {
     use crate::bench::latency::measure;
-    use crate::learned::{ModelBundle, Stage};
+    use crate::learned::{ModelSets, Stage};
 
     let mut p50 = f64::NAN;
     for intra in [1usize, 2] {
-        let bundle = ModelBundle::open(dir, config, intra)
+        let sets = ModelSets::open(dir, config, intra)
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
-        let run = measure(&config.tracker, options, &bundle, work)?;
+        let run = measure(&config.tracker, options, sets.for_class(class), work)?;
         let t = &run.timings;
         let stages = Stage::ALL
             .iter()
@@ -425,7 +431,7 @@ fn bench_eval(
         let records = run_tracklets(
             &dataset,
             &tracklets,
-            || SingleObjectTracker::new(&config.tracker, &options),
+            |_| SingleObjectTracker::new(&config.tracker, &options),
             &RunOptions::default(),
         )?;
         let wall = start.elapsed().as_secs_f64();
@@ -656,11 +662,15 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     threads.dedup();
     let mut in_process_p50 = None;
     for intra in threads {
-        let bundle = crate::compose::open_models(&options, &dir, config, intra)?;
+        let sets = crate::compose::open_models(&options, &dir, config, intra)?;
+        // The load sessions are Car sessions.
+        let bundle = sets
+            .as_ref()
+            .map(|s| &**s.for_class(Some(ObjectClass::Car)));
         let (p50, p99, n) = load::in_process_latency(
             &config.tracker,
             &options,
-            bundle.as_ref(),
+            bundle,
             &sequence,
             args.in_process_frames,
         )?;

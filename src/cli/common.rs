@@ -61,7 +61,9 @@ impl DataArgs {
 /// sessions get.
 #[derive(Debug, clap::Args)]
 pub struct ModelArgs {
-    /// Exported model directory (default: BEVTRACK_MODELS, else `models/` of the source tree).
+    /// Model directory: one set per class (`Car/`, `Van/`, ...; each tracklet runs on its
+    /// class's set, or Car's) or one exported set for all (default: BEVTRACK_MODELS, else
+    /// `models/` of the source tree).
     #[arg(long, value_name = "DIR")]
     pub models: Option<PathBuf>,
     /// ONNX Runtime intra-op threads per tracker (default: max(1, cores / --threads)).

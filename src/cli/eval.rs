@@ -93,8 +93,12 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         tracing::info!(models = %dir.display(), intra_threads = intra, "learned models verified");
     }
     // Building one tracker up front turns a bad setting into one clear error before any work.
-    compose::build_tracker(tracker_config, &options, models.as_ref())
-        .context("invalid tracker settings")?;
+    compose::build_tracker(
+        tracker_config,
+        &options,
+        models.as_ref().map(|m| &**m.default_set()),
+    )
+    .context("invalid tracker settings")?;
     let frames: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     tracing::info!(
         tracklets = tracklets.len(),
@@ -115,7 +119,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         eval::run_tracklets(
             &*dataset,
             &tracklets,
-            || compose::build_tracker(tracker_config, &options, models.as_ref()),
+            |class| compose::build_class_tracker(tracker_config, &options, models.as_ref(), class),
             &run_options,
         )?
     } else {

@@ -14,7 +14,7 @@ use crate::eval::experiment::{
     self, ClassSubset, ExperimentContext, GraphShas, Inputs, MAIN_CLASSES,
 };
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
-use crate::learned::ModelBundle;
+use crate::learned::{ModelBundle, ModelSets};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -132,7 +132,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     let (per_class, subset) = select_tracklets(&args, &dataset, &scenes)?;
     let dir = args.learned.dir();
     let intra = args.learned.intra_threads(args.threads);
-    let models = ModelBundle::open(&dir, config, intra)
+    let models = ModelSets::open(&dir, config, intra)
         .with_context(|| format!("the experiment needs the model directory {}", dir.display()))?;
     let ablation = ablation_dir(args.ablation_models.as_deref(), &dir)
         .map(|d| {
@@ -152,7 +152,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         base: base_config(&args),
         data_fingerprint: dataset.fingerprint(&scenes)?,
         settings_sha256: experiment::settings_fingerprint(config)?,
-        models: GraphShas::of(&models),
+        models: GraphShas::of_sets(&models),
         ablation: ablation.as_ref().map(GraphShas::of),
         command: command_line(),
         subset,

@@ -57,8 +57,9 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     let options = args.tracker.options();
     let dir = args.learned.dir();
     let models = compose::open_models(&options, &dir, config, args.learned.intra_threads(1))?;
-    let mut tracker = compose::build_tracker(&config.tracker, &options, models.as_ref())
-        .context("invalid tracker settings")?;
+    let mut tracker =
+        compose::build_class_tracker(&config.tracker, &options, models.as_ref(), args.class)
+            .context("invalid tracker settings")?;
     tracing::info!(scans = scans.len(), frames = %args.frames.display(), "tracking");
     let boxes = track_scans(
         &scans,

@@ -10,20 +10,22 @@ use std::path::Path;
 
 use crate::config::{Config, cli_name};
 use crate::error::{Error, Result};
-use crate::learned::{ModelBundle, RpnProposals, SharedTimings, SiameseScorer, models};
+use crate::kitti::ObjectClass;
+use crate::learned::{ModelBundle, ModelSets, RpnProposals, SharedTimings, SiameseScorer, models};
 use crate::tracker::{
     CandidateScorer, ProposalGenerator, SingleObjectTracker, TrackerConfig, TrackerOptions,
     classical_generator, classical_scorer, models_missing, validate_settings,
 };
 
-/// The model set `options` need, opened and verified from `dir`; None when they need none.
-/// `intra_threads` is each ONNX Runtime session's intra-op thread count.
+/// The model sets `options` need (one per class, [`ModelSets`]), opened and verified from
+/// `dir`; None when they need none. `intra_threads` is each ONNX Runtime session's intra-op
+/// thread count.
 pub fn open_models(
     options: &TrackerOptions,
     dir: &Path,
     config: &Config,
     intra_threads: usize,
-) -> Result<Option<ModelBundle>> {
+) -> Result<Option<ModelSets>> {
     if !options.needs_models() {
         return Ok(None);
     }
@@ -35,7 +37,7 @@ pub fn open_models(
         learned.push(format!("--scorer {}", cli_name(&options.scorer)));
     }
     let verb = if learned.len() > 1 { "need" } else { "needs" };
-    ModelBundle::open(dir, config, intra_threads)
+    ModelSets::open(dir, config, intra_threads)
         .map(Some)
         .map_err(|e| {
             Error::InvalidArgument(format!(
@@ -66,6 +68,17 @@ pub fn build_tracker(
     models: Option<&ModelBundle>,
 ) -> Result<SingleObjectTracker> {
     build_tracker_timed(config, options, models, None)
+}
+
+/// The tracker `options` ask for, for an object of `class`: its learned parts run on the
+/// class's own model set, or the default set where the class has none ([`ModelSets::for_class`]).
+pub fn build_class_tracker(
+    config: &TrackerConfig,
+    options: &TrackerOptions,
+    models: Option<&ModelSets>,
+    class: ObjectClass,
+) -> Result<SingleObjectTracker> {
+    build_tracker(config, options, models.map(|m| &**m.for_class(Some(class))))
 }
 
 /// [`build_tracker`] whose learned parts add their stage times to `timings`.

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use super::record::{BestProposal, FrameRecord, ScoredBox, record_order};
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud, iou3d};
-use crate::kitti::{Dataset, Tracklet, TrackletFrame};
+use crate::kitti::{Dataset, ObjectClass, Tracklet, TrackletFrame};
 use crate::tracker::{SingleObjectTracker, StepOutput};
 
 /// Where the runner gets a frame's points from ([`Dataset`] on disk; a service may feed its own).
@@ -71,7 +71,8 @@ fn splitmix64(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Tracks every tracklet with a fresh tracker from `make_tracker` and returns all frame records
+/// Tracks every tracklet with a fresh tracker from `make_tracker` (given the tracklet's class)
+/// and returns all frame records
 /// sorted by (class, scene, track_id, frame). Data errors (unreadable scans) abort the run; a
 /// tracker failure on a frame is recorded on that frame and tracking goes on.
 pub fn run_tracklets<S, F>(
@@ -82,7 +83,7 @@ pub fn run_tracklets<S, F>(
 ) -> Result<Vec<FrameRecord>>
 where
     S: PointSource,
-    F: Fn() -> Result<SingleObjectTracker> + Sync,
+    F: Fn(ObjectClass) -> Result<SingleObjectTracker> + Sync,
 {
     if options.threads == 0 {
         return Err(Error::InvalidArgument(
@@ -101,7 +102,7 @@ where
         tracklets
             .par_iter()
             .map(|t| {
-                let mut tracker = make_tracker()?;
+                let mut tracker = make_tracker(t.class)?;
                 run_tracklet(source, t, &mut tracker, options, &progress)
             })
             .collect::<Result<_>>()

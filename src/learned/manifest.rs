@@ -11,6 +11,7 @@ use sha2::{Digest, Sha256};
 use super::config::LearnedConfig;
 use crate::error::{Error, Result};
 use crate::infer::TensorSpec;
+use crate::kitti::ObjectClass;
 
 /// One exported graph.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -31,6 +32,10 @@ pub struct Manifest {
     pub graphs: BTreeMap<String, GraphEntry>,
     /// The configuration snapshot of the export (`[siamese3d] points` as trained).
     pub config: serde_json::Value,
+    /// The training run's settings (`class`, width, seeds, data, ...); absent for untrained
+    /// pipeline exports.
+    #[serde(default)]
+    pub training: Option<serde_json::Value>,
     #[serde(skip)]
     pub path: PathBuf,
 }
@@ -152,6 +157,27 @@ impl Manifest {
         Ok(n as usize)
     }
 
+    /// The class the graphs were trained for (`training.class`); None when the manifest does
+    /// not say (an untrained export). A class outside the four tracked ones is an error.
+    pub fn trained_class(&self) -> Result<Option<ObjectClass>> {
+        let Some(name) = self.training.as_ref().and_then(|t| t.get("class")) else {
+            return Ok(None);
+        };
+        let bad =
+            |why: &str| Error::invalid_file(&self.path, format!("training.class {name}: {why}"));
+        let class: ObjectClass = name
+            .as_str()
+            .ok_or_else(|| bad("not a string"))?
+            .parse()
+            .map_err(|e: String| bad(&e))?;
+        if !ObjectClass::SOT.contains(&class) {
+            return Err(bad(
+                "not one of the tracked classes Car, Pedestrian, Van, Cyclist",
+            ));
+        }
+        Ok(Some(class))
+    }
+
     /// Rejects an export whose rasters, anchors or crops differ from ours, naming the key and
     /// both values.
     pub fn check_config(&self, ours: &LearnedConfig) -> Result<()> {
@@ -209,6 +235,31 @@ mod tests {
             r#"{{"format": 1, "graphs": {{}}, "config": {{"siamese3d": {{"points": {points}}}}}}}"#
         );
         Manifest::parse(&text, PathBuf::from("m/manifest.json")).expect("parses")
+    }
+
+    #[test]
+    fn the_trained_class_is_one_of_the_tracked_four() {
+        let with = |training: &str| {
+            let text = format!(r#"{{"format": 1, "graphs": {{}}, "config": {{}}{training}}}"#);
+            Manifest::parse(&text, PathBuf::from("m/manifest.json")).expect("parses")
+        };
+        assert_eq!(with("").trained_class().expect("no class"), None);
+        let van = with(r#", "training": {"class": "Van"}"#);
+        assert_eq!(van.trained_class().expect("Van"), Some(ObjectClass::Van));
+        for bad in [
+            r#"{"class": "Tram"}"#,
+            r#"{"class": "Bus"}"#,
+            r#"{"class": 3}"#,
+        ] {
+            let e = with(&format!(r#", "training": {bad}"#))
+                .trained_class()
+                .expect_err(bad)
+                .to_string();
+            assert!(
+                e.contains("m/manifest.json") && e.contains("training.class"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //!
 //! - [`manifest`]: the exported model directory (`manifest.json`), checked against our config.
 //! - [`models`]: the three graphs, verified once ([`ModelBundle`]), sessions per tracker.
+//! - [`sets`]: a models directory's sets, one per class ([`ModelSets`]).
 //! - [`anchors`]: the mirror of `training/bevtrack_train/anchors.py` (layout, decoding, ranking).
 //! - [`rpn`]: [`RpnProposals`], the BEV proposal generator.
 //! - [`siamese`]: [`SiameseScorer`], the PointNet candidate scorer.
@@ -17,6 +18,7 @@ pub mod manifest;
 pub mod models;
 pub mod npy;
 pub mod rpn;
+pub mod sets;
 pub mod siamese;
 pub mod timings;
 
@@ -26,5 +28,6 @@ pub use models::{
     CheckedManifest, GRAPH_NAMES, LearnedModels, ModelBundle, check_manifest, default_models_dir,
 };
 pub use rpn::RpnProposals;
+pub use sets::ModelSets;
 pub use siamese::SiameseScorer;
 pub use timings::{SharedTimings, Stage, StageTimings};

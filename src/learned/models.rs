@@ -8,6 +8,7 @@ use super::manifest::Manifest;
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::infer::{OnnxModel, Signature, TensorSpec};
+use crate::kitti::ObjectClass;
 
 pub const TEMPLATE: &str = "template";
 pub const SEARCH: &str = "search_rpn";
@@ -120,6 +121,9 @@ struct GraphFile {
 /// sessions get. Shared (behind an `Arc`) by every tracker of a process.
 pub struct ModelBundle {
     pub manifest: Manifest,
+    /// The class the set was trained for (Car where the manifest does not say); `config` is our
+    /// configuration as that class sees it ([`Config::for_class`]).
+    pub class: ObjectClass,
     pub config: LearnedConfig,
     /// PointNet input size the model was trained with (the manifest's `siamese3d.points`).
     pub shape_points: usize,
@@ -131,6 +135,7 @@ impl std::fmt::Debug for ModelBundle {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ModelBundle")
             .field("manifest", &self.manifest.path)
+            .field("class", &self.class)
             .field("shape_points", &self.shape_points)
             .field("intra_threads", &self.intra_threads)
             .finish()
@@ -138,12 +143,14 @@ impl std::fmt::Debug for ModelBundle {
 }
 
 impl ModelBundle {
-    /// Reads and checks `dir`: manifest, config agreement, files and checksums, declared
-    /// signatures, then loads one session of each graph so a file ONNX Runtime cannot run (or
-    /// whose real signature differs) fails here, at start-up, naming itself.
+    /// Reads and checks `dir`: manifest, config agreement (with the settings of the class the
+    /// set was trained for), files and checksums, declared signatures, then loads one session
+    /// of each graph so a file ONNX Runtime cannot run (or whose real signature differs) fails
+    /// here, at start-up, naming itself.
     pub fn open(dir: &Path, config: &Config, intra_threads: usize) -> Result<ModelBundle> {
-        let ours = LearnedConfig::from_config(config)?;
         let manifest = Manifest::read(dir)?;
+        let class = manifest.trained_class()?.unwrap_or(ObjectClass::Car);
+        let ours = LearnedConfig::from_config(&config.for_class(class)?)?;
         let CheckedManifest {
             shape_points,
             signatures,
@@ -164,6 +171,7 @@ impl ModelBundle {
         };
         let bundle = ModelBundle {
             manifest,
+            class,
             config: ours,
             shape_points,
             intra_threads,

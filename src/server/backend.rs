@@ -7,6 +7,7 @@ use std::any::Any;
 use std::panic::AssertUnwindSafe;
 
 use crate::geometry::{Box3, PointCloud};
+use crate::kitti::ObjectClass;
 
 use super::error::ServiceError;
 use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
@@ -23,6 +24,8 @@ pub struct SessionStart {
     pub seed: u64,
     /// The session's own tracker settings; None takes the backend's.
     pub options: Option<TrackerOptions>,
+    /// The tracked object's class, which picks the model set; None takes the default set.
+    pub class: Option<ObjectClass>,
 }
 
 /// The result of stepping one frame.
@@ -51,9 +54,10 @@ pub struct ModelInfo {
     pub name: String,
     pub version: String,
     pub backend: String,
-    /// The model file's sha256; "baseline" for backends without a model file.
+    /// The default model set's search graph sha256; "baseline" for backends without a model
+    /// file.
     pub sha256: String,
-    /// Every graph of the model directory, as its manifest lists it (empty for the baseline).
+    /// Every graph of every model set, as its manifest lists it (empty for the baseline).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub graphs: Vec<GraphInfo>,
 }
@@ -61,6 +65,8 @@ pub struct ModelInfo {
 /// One ONNX graph behind a model.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct GraphInfo {
+    /// The class whose model set holds the graph.
+    pub class: String,
     pub name: String,
     pub file: String,
     pub sha256: String,

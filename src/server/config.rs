@@ -51,8 +51,10 @@ pub struct ServiceSettings {
     /// Candidate scorer: the learned 3D Siamese PointNet, or the Chamfer distance.
     #[arg(long, value_enum, default_value = "siamese", env = "BEVTRACK_SCORER")]
     pub scorer: ScorerKind,
-    /// Exported model directory (manifest.json + graphs), needed by `--search rpn` and
-    /// `--scorer siamese` (default: `models/` of the source tree).
+    /// Model directory, needed by `--search rpn` and `--scorer siamese`: one set per class
+    /// (`Car/`, `Van/`, `Pedestrian/`, `Cyclist/`, each a manifest.json + graphs; a session runs
+    /// on its class's set, or Car's where its class has none), or one exported set for every
+    /// class (default: `models/` of the source tree).
     #[arg(long, value_name = "DIR", env = "BEVTRACK_MODELS")]
     pub models: Option<PathBuf>,
     /// Worker threads stepping batches (default: one per CPU core).

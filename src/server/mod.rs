@@ -87,7 +87,7 @@ pub async fn run(
     let intra = config.settings.intra_op_threads;
     let backend: Arc<dyn TrackerBackend> =
         match crate::compose::open_models(&options, &dir, &config.app, intra)? {
-            Some(bundle) => Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?),
+            Some(sets) => Arc::new(PooledBackend::new(tracker, options, Arc::new(sets))?),
             None => Arc::new(BaselineBackend::new(tracker, options)?),
         };
     run_with_backend(

@@ -1,7 +1,8 @@
 //! The learned tracker behind a shared ONNX Runtime pool: every worker owns one set of
-//! sessions (template, search + RPN, PointNet — `Session::run` takes `&mut self`) and lends
-//! them to whichever tracking session it steps, so N workers serve any number of clients with
-//! N sessions per model, as Triton's instance groups do. A session holds only its tracker state
+//! sessions (template, search + RPN, PointNet — `Session::run` takes `&mut self`) per model set
+//! (one per class, opened when it first steps a session of that class) and lends them to
+//! whichever tracking session it steps, so N workers serve any number of clients with N
+//! sessions per model, as Triton's instance groups do. A session holds only its tracker state
 //! (model point cloud, last box, RNG, and a classical sampler's own state when it uses one).
 
 use std::sync::Arc;
@@ -14,7 +15,8 @@ use super::error::ServiceError;
 use crate::compose;
 use crate::error::{Error, Result};
 use crate::geometry::Box3;
-use crate::learned::{ModelBundle, RpnProposals, SiameseScorer, models};
+use crate::kitti::ObjectClass;
+use crate::learned::{ModelBundle, ModelSets, RpnProposals, SiameseScorer, models};
 use crate::tracker::{
     CandidateScorer, Parts, ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind,
     SingleObjectTracker, TrackerConfig, TrackerOptions,
@@ -51,17 +53,19 @@ impl CandidateScorer for LentByWorker {
     }
 }
 
-/// A session of the pool: its tracker and which parts the worker lends it.
+/// A session of the pool: its tracker, which parts the worker lends it, and from which model
+/// set (the session's class's, [`ModelSets::index_for`]).
 struct PooledSession {
     tracker: SingleObjectTracker,
     lend_rpn: bool,
     lend_scorer: bool,
+    set: usize,
 }
 
 pub struct PooledBackend {
     config: TrackerConfig,
     options: TrackerOptions,
-    models: Arc<ModelBundle>,
+    models: Arc<ModelSets>,
 }
 
 impl PooledBackend {
@@ -69,18 +73,29 @@ impl PooledBackend {
     pub fn new(
         config: TrackerConfig,
         options: TrackerOptions,
-        models: Arc<ModelBundle>,
+        models: Arc<ModelSets>,
     ) -> Result<Self> {
+        for bundle in models.sets() {
+            tracing::info!(
+                class = %bundle.class,
+                manifest = %bundle.manifest.path.display(),
+                "model set"
+            );
+        }
         let backend = PooledBackend {
             config,
             options,
             models,
         };
-        backend.session_tracker(&options)?;
+        backend.session_tracker(&options, None)?;
         Ok(backend)
     }
 
-    fn session_tracker(&self, options: &TrackerOptions) -> Result<PooledSession> {
+    fn session_tracker(
+        &self,
+        options: &TrackerOptions,
+        class: Option<ObjectClass>,
+    ) -> Result<PooledSession> {
         let lend_rpn = options.search.is_learned();
         let lend_scorer = options.scorer.is_learned();
         // The classical parts are built as usual (they carry per-session state); the learned
@@ -115,6 +130,7 @@ impl PooledBackend {
             tracker,
             lend_rpn,
             lend_scorer,
+            set: self.models.index_for(class),
         })
     }
 }
@@ -132,20 +148,24 @@ impl TrackerBackend for PooledBackend {
             backend: "onnxruntime".to_string(),
             sha256: self
                 .models
+                .default_set()
                 .sha256(models::SEARCH)
                 .unwrap_or("unknown")
                 .to_string(),
-            graphs: models::GRAPH_NAMES
-                .iter()
-                .map(|&name| GraphInfo {
-                    name: name.to_string(),
-                    file: self
-                        .models
-                        .manifest
-                        .graph(name)
-                        .map(|g| g.file.clone())
-                        .unwrap_or_default(),
-                    sha256: self.models.sha256(name).unwrap_or("unknown").to_string(),
+            graphs: self
+                .models
+                .sets()
+                .flat_map(|set| {
+                    models::GRAPH_NAMES.iter().map(move |&name| GraphInfo {
+                        class: set.class.to_string(),
+                        name: name.to_string(),
+                        file: set
+                            .manifest
+                            .graph(name)
+                            .map(|g| g.file.clone())
+                            .unwrap_or_default(),
+                        sha256: set.sha256(name).unwrap_or("unknown").to_string(),
+                    })
                 })
                 .collect(),
         }
@@ -156,7 +176,7 @@ impl TrackerBackend for PooledBackend {
         start: &SessionStart,
     ) -> std::result::Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut session = self.session_tracker(options)?;
+        let mut session = self.session_tracker(options, start.class)?;
         session
             .tracker
             .start(&start.init_box, &start.points, start.seed);
@@ -167,22 +187,42 @@ impl TrackerBackend for PooledBackend {
         &self,
         _index: usize,
     ) -> std::result::Result<Box<dyn BackendWorker>, ServiceError> {
-        let m = &self.models;
-        let networks = |threads| -> std::result::Result<Networks, ServiceError> {
+        // Sessions of a model set are opened on a worker when it first steps a session of it:
+        // a server whose clients track only cars never holds the other classes' sessions.
+        Ok(Box::new(PoolWorker {
+            models: self.models.clone(),
+            sets: (0..self.models.sets().count()).map(|_| None).collect(),
+        }))
+    }
+}
+
+/// A worker's sessions of one model set. With the shared pool it keeps two: one thread of its
+/// own for frames stepped beside others (the workers then fill the cores without
+/// oversubscribing), and the pool of every core for a frame alone on the server.
+struct SetNetworks {
+    narrow: Networks,
+    wide: Option<Networks>,
+}
+
+impl SetNetworks {
+    fn open(m: &ModelBundle) -> Result<SetNetworks> {
+        let networks = |threads| -> Result<Networks> {
             Ok(Networks {
                 rpn: compose::rpn_proposals_with_threads(m, None, threads)?,
                 scorer: compose::siamese_scorer_with_threads(m, None, threads)?,
             })
         };
-        // With the shared pool a worker keeps two sets: one thread of its own for frames
-        // stepped beside others (the workers then fill the cores without oversubscribing), and
-        // the pool of every core for a frame alone on the server.
-        let (narrow, wide) = if m.intra_threads == crate::infer::SHARED_POOL {
-            (networks(1)?, Some(networks(crate::infer::SHARED_POOL)?))
+        Ok(if m.intra_threads == crate::infer::SHARED_POOL {
+            SetNetworks {
+                narrow: networks(1)?,
+                wide: Some(networks(crate::infer::SHARED_POOL)?),
+            }
         } else {
-            (networks(m.intra_threads)?, None)
-        };
-        Ok(Box::new(PoolWorker { narrow, wide }))
+            SetNetworks {
+                narrow: networks(m.intra_threads)?,
+                wide: None,
+            }
+        })
     }
 }
 
@@ -192,10 +232,27 @@ struct Networks {
     scorer: SiameseScorer,
 }
 
-/// One worker's ONNX Runtime sessions.
+/// One worker's ONNX Runtime sessions, per model set (None until it first needs them).
 struct PoolWorker {
-    narrow: Networks,
-    wide: Option<Networks>,
+    models: Arc<ModelSets>,
+    sets: Vec<Option<SetNetworks>>,
+}
+
+impl PoolWorker {
+    fn networks(&mut self, set: usize) -> std::result::Result<&mut SetNetworks, ServiceError> {
+        let bundle = self.models.sets().nth(set).ok_or_else(|| {
+            ServiceError::Internal(format!("a session of model set {set}, which is not loaded"))
+        })?;
+        let slot = self
+            .sets
+            .get_mut(set)
+            .ok_or_else(|| ServiceError::Internal(format!("no worker slot for model set {set}")))?;
+        if slot.is_none() {
+            *slot = Some(SetNetworks::open(bundle)?);
+        }
+        slot.as_mut()
+            .ok_or_else(|| ServiceError::Internal("a model set's sessions vanished".into()))
+    }
 }
 
 impl BackendWorker for PoolWorker {
@@ -206,9 +263,10 @@ impl BackendWorker for PoolWorker {
                 item.session_id
             ))
         })?;
-        let networks = match &mut self.wide {
+        let set = self.networks(session.set)?;
+        let networks = match &mut set.wide {
             Some(wide) if item.alone => wide,
-            _ => &mut self.narrow,
+            _ => &mut set.narrow,
         };
         let parts = Parts {
             proposals: session

@@ -386,6 +386,7 @@ impl Service {
             points: input.points,
             seed,
             options,
+            class: input.class,
         };
         let backend = self.backend.clone();
         let state = tokio::task::spawn_blocking(move || backend.start_session(&start))

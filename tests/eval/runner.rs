@@ -120,7 +120,7 @@ fn first_frame_is_the_ground_truth_and_is_recorded() {
     let records = run_tracklets(
         &frames,
         &tracklets,
-        || SingleObjectTracker::new(&config, &options(SearchKind::Kalman)),
+        |_| SingleObjectTracker::new(&config, &options(SearchKind::Kalman)),
         &RunOptions::default(),
     )
     .unwrap();
@@ -149,7 +149,7 @@ fn a_failed_frame_keeps_the_last_good_box_and_tracking_goes_on() {
     let records = run_tracklets(
         &frames,
         &tracklets,
-        || {
+        |_| {
             Ok(SingleObjectTracker::with_parts(
                 &config,
                 &opts,
@@ -202,7 +202,7 @@ fn oracle_centres_the_search_on_the_current_ground_truth() {
         run_tracklets(
             &frames,
             &tracklets,
-            || SingleObjectTracker::new(&config, &options_with(SearchKind::Exhaustive, 147)),
+            |_| SingleObjectTracker::new(&config, &options_with(SearchKind::Exhaustive, 147)),
             &RunOptions {
                 oracle,
                 best_proposal: true,
@@ -234,7 +234,7 @@ fn records_are_sorted_and_independent_of_threads() {
         run_tracklets(
             &frames,
             &reversed,
-            || SingleObjectTracker::new(&config, &options(SearchKind::Particle)),
+            |_| SingleObjectTracker::new(&config, &options(SearchKind::Particle)),
             &RunOptions {
                 threads,
                 seed: 42,
@@ -267,7 +267,7 @@ fn a_missing_frame_aborts_with_an_error_and_zero_threads_are_rejected() {
     let (mut frames, tracklets) = scene(1, 3);
     frames.0.remove(&(20, 2));
     let config = tracker_config();
-    let make = || SingleObjectTracker::new(&config, &options(SearchKind::Kalman));
+    let make = |_| SingleObjectTracker::new(&config, &options(SearchKind::Kalman));
     let err = run_tracklets(&frames, &tracklets, make, &RunOptions::default()).unwrap_err();
     assert!(err.to_string().contains("20/2"), "{err}");
     let err = run_tracklets(

@@ -225,3 +225,32 @@ fn search_bev_speed_on_a_120k_frame() {
         times[times.len() - 1]
     );
 }
+
+/// Each class's merged `[bev]`, `[rpn]`, `[siamese3d]` and `[train]` equal the Python merge's
+/// (tests/fixtures/class_configs.json, written by `python -m bevtrack_train.parity`).
+#[test]
+fn class_overrides_merge_as_in_python() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/class_configs.json");
+    let text = std::fs::read_to_string(&path).expect("class fixture present");
+    let python: serde_json::Value = serde_json::from_str(&text).expect("class fixture parses");
+    let base = Config::load(None).expect("embedded config");
+    let mut differs_from_base = 0;
+    for class in bevtrack::kitti::ObjectClass::SOT {
+        let ours = base.for_class(class).expect("merges");
+        let json = |v: Result<serde_json::Value, _>| v.expect("serialises");
+        let sections = [
+            ("bev", json(serde_json::to_value(&ours.bev))),
+            ("rpn", json(serde_json::to_value(&ours.rpn))),
+            ("siamese3d", json(serde_json::to_value(&ours.siamese3d))),
+            ("train", json(serde_json::to_value(&ours.train))),
+        ];
+        for (name, value) in sections {
+            assert_eq!(value, python[class.as_str()][name], "{class} [{name}]");
+        }
+        differs_from_base += usize::from(ours.bev != base.bev);
+    }
+    assert!(
+        differs_from_base > 0,
+        "no class overrides [bev]: nothing checked"
+    );
+}

@@ -2,19 +2,23 @@
 //! anchor ranking / decoding against the Python's proposal case (golden/proposals.json).
 //! Skips cleanly without a model directory.
 
+use bevtrack::kitti::ObjectClass;
 use bevtrack::learned::anchors::ProposalRanker;
 use bevtrack::learned::npy::read_npy;
 use bevtrack::learned::{GRAPH_NAMES, LearnedConfig, Manifest};
 use serde::Deserialize;
 
-use crate::learned_support::{bundle, config, models_dir};
+use crate::learned_support::{bundle, config, model_set_dirs, models_dir};
 
 #[test]
 fn every_graph_reproduces_its_golden_outputs() {
-    let Some(dir) = models_dir("every_graph_reproduces_its_golden_outputs") else {
+    let Some(_) = models_dir("every_graph_reproduces_its_golden_outputs") else {
         return;
     };
-    replay_golden(&dir);
+    for dir in model_set_dirs() {
+        println!("{}", dir.display());
+        replay_golden(&dir);
+    }
 }
 
 fn replay_golden(dir: &std::path::Path) {
@@ -82,9 +86,16 @@ fn nms_matches_the_python_proposal_case() {
 /// Replays golden/`name` through our ranker; `configured`: the case must use our `[rpn]`
 /// settings (else only its window influence must, and its own NMS radius is applied).
 fn replay_proposal_case(name: &str, configured: bool) {
-    let Some(dir) = models_dir(name) else {
+    let Some(_) = models_dir(name) else {
         return;
     };
+    for dir in model_set_dirs() {
+        replay_proposal_case_of(&dir, name, configured);
+    }
+}
+
+/// [`replay_proposal_case`] for the model set `dir`, under the settings of its class.
+fn replay_proposal_case_of(dir: &std::path::Path, name: &str, configured: bool) {
     let path = dir.join("golden").join(name);
     if !path.is_file() {
         println!(
@@ -95,11 +106,16 @@ fn replay_proposal_case(name: &str, configured: bool) {
     }
     let case: ProposalCase =
         serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("parse");
-    let ours = LearnedConfig::from_config(&config()).expect("learned config");
-    Manifest::read(&dir)
-        .expect("manifest")
+    let manifest = Manifest::read(dir).expect("manifest");
+    let class = manifest
+        .trained_class()
+        .expect("a tracked class")
+        .unwrap_or(ObjectClass::Car);
+    let ours = LearnedConfig::from_config(&config().for_class(class).expect("merges"))
+        .expect("learned config");
+    manifest
         .check_config(&ours)
-        .expect("export agrees with our config");
+        .expect("export agrees with its class's configuration");
     assert_eq!(case.window_influence, ours.rpn.window_influence);
     if configured {
         assert_eq!(case.nms_radius_m, ours.rpn.nms_radius_m);
@@ -124,4 +140,38 @@ fn replay_proposal_case(name: &str, configured: bool) {
             );
         }
     }
+}
+
+/// The bundled model directory stays lean: every graph at most 25 MB, all files together at
+/// most 100 MB.
+#[test]
+fn the_model_sets_stay_within_their_size_budget() {
+    let Some(_) = models_dir("the_model_sets_stay_within_their_size_budget") else {
+        return;
+    };
+    let mut total = 0u64;
+    for dir in model_set_dirs() {
+        for entry in walk(&dir) {
+            let bytes = std::fs::metadata(&entry).expect("metadata").len();
+            if entry.extension().is_some_and(|e| e == "onnx") {
+                assert!(bytes <= 25_000_000, "{}: {bytes} B", entry.display());
+            }
+            total += bytes;
+        }
+    }
+    println!("model sets: {total} B");
+    assert!(total > 0 && total <= 100_000_000, "{total} B");
+}
+
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).expect("readable").flatten() {
+        let path = entry.path();
+        if path.is_dir() {
+            out.extend(walk(&path));
+        } else {
+            out.push(path);
+        }
+    }
+    out
 }

@@ -102,6 +102,66 @@ async fn pooled_sessions_track_exactly_like_the_in_process_learned_tracker() {
     server.shutdown().await;
 }
 
+/// A server on the whole model directory serves each session from its class's set: every
+/// class's stream gives exactly the in-process tracker on that class's set, and a session that
+/// names no class runs on the Car set.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_class_is_tracked_by_its_own_model_set() {
+    let _cores = shared().await;
+    let Some(car_dir) = learned_support::models_dir("each_class_is_tracked_by_its_own_...") else {
+        return;
+    };
+    let sets = learned_support::model_set_dirs();
+    let root = bevtrack::learned::default_models_dir();
+    let server = TestServer::start(learned_settings(root)).await;
+    server.wait_ready().await;
+    let seq = car_sequence(7);
+    let mut cases: Vec<(String, Vec<Box3>)> = sets
+        .iter()
+        .map(|dir| {
+            let bundle = learned_support::bundle(dir);
+            let expected = in_process(&bundle, &seq.boxes, &seq.frames, 7);
+            (bundle.class.to_string(), expected)
+        })
+        .collect();
+    let car = in_process(
+        &learned_support::bundle(&car_dir),
+        &seq.boxes,
+        &seq.frames,
+        7,
+    );
+    cases.push((String::new(), car));
+    let mut client = server.client().await;
+    for (class, expected) in &cases {
+        let mut stream = TrackStream::open(&mut client).await;
+        let mut start = start_message(&format!("class-{class}"), &seq.boxes[0], &seq.frames[0], 7);
+        start.object_class = class.clone();
+        stream.ok(start_request(start)).await;
+        for (i, frame) in seq.frames.iter().enumerate().skip(1) {
+            let r = stream.ok(frame_request(i as u64, frame)).await;
+            assert_eq!(
+                from_proto_box(r.r#box.as_ref().unwrap()),
+                expected[i - 1],
+                "class '{class}' frame {i}: not the tracker of its own model set"
+            );
+        }
+    }
+    let distinct: std::collections::BTreeSet<String> =
+        cases.iter().map(|(_, b)| format!("{b:?}")).collect();
+    println!(
+        "{} model sets, {} distinct tracks",
+        sets.len(),
+        distinct.len()
+    );
+    if sets.len() > 1 {
+        assert!(
+            distinct.len() > 1,
+            "every set tracked alike: the test cannot tell them apart"
+        );
+    }
+    server.shutdown().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_sessions_take_their_own_tracker_settings_and_bad_ones_are_named() {
     let _cores = shared().await;

@@ -21,12 +21,15 @@ from typing import Any
 import numpy as np
 
 from .bev import model_bev, search_bev
-from .config import REPO_ROOT, BevConfig, load_config
+from .config import CLASS_SECTIONS, OBJECT_CLASSES, REPO_ROOT, BevConfig, load_config
 from .geometry import Box
 from .shapes import crop_canonical
 from .synthetic import box_surface_points
 
 FIXTURE_PATH = REPO_ROOT / "tests" / "fixtures" / "bev_cases.json"
+# Every class's merged learned sections, replayed against the Rust merge by
+# tests/learned/bev_parity.rs.
+CLASS_FIXTURE_PATH = REPO_ROOT / "tests" / "fixtures" / "class_configs.json"
 SEED = 20191209
 
 
@@ -183,11 +186,21 @@ def _crop_cases(cases: list[dict[str, Any]], scale: float) -> list[dict[str, Any
     return out
 
 
+def build_class_fixture() -> dict[str, dict[str, Any]]:
+    """Per class, the sections a class may override as that class sees them."""
+    out = {}
+    for cls in OBJECT_CLASSES:
+        raw = load_config(None, cls).raw
+        out[cls] = {section: raw[section] for section in CLASS_SECTIONS}
+    return out
+
+
 def write_fixture(path: Path = FIXTURE_PATH) -> dict[str, Any]:
     config = load_config()
     fixture = build_fixture(config.bev, config.tracker.crop_scale)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(fixture, separators=(",", ":")) + "\n")
+    CLASS_FIXTURE_PATH.write_text(json.dumps(build_class_fixture(), indent=1) + "\n")
     return fixture
 
 

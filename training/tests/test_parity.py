@@ -10,7 +10,12 @@ import numpy as np
 
 from bevtrack_train.bev import model_bev, search_bev
 from bevtrack_train.geometry import Box
-from bevtrack_train.parity import FIXTURE_PATH, build_fixture
+from bevtrack_train.parity import (
+    CLASS_FIXTURE_PATH,
+    FIXTURE_PATH,
+    build_class_fixture,
+    build_fixture,
+)
 
 
 def test_fixture_equals_current_python_output(config):
@@ -47,3 +52,11 @@ def test_stored_expectations_decode_to_the_rasters(config):
         want = np.zeros(case["expected"]["shape"], dtype=np.float32).reshape(-1)
         want[case["expected"]["index"]] = np.array(case["expected"]["value"], dtype=np.float32)
         np.testing.assert_array_equal(got.reshape(-1), want, err_msg=case["name"])
+
+
+def test_class_fixture_equals_current_python_merge():
+    stored = json.loads(CLASS_FIXTURE_PATH.read_text())
+    fresh = json.loads(json.dumps(build_class_fixture()))
+    assert stored == fresh, "a class override changed: run python -m bevtrack_train.parity"
+    # The fixture is only a check if some class differs from the base.
+    assert any(stored[c]["bev"] != stored["Car"]["bev"] for c in stored)

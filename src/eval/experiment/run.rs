@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::eval::runner::{RunOptions, run_tracklets};
 use crate::eval::summary::EvalConfig;
 use crate::kitti::{Dataset, ObjectClass, Tracklet};
-use crate::learned::{ModelBundle, Stage};
+use crate::learned::{ModelBundle, ModelSets, Stage};
 use crate::tracker::SearchKind;
 
 /// Steps timed per thread count for the report's latency breakdown.
@@ -62,7 +62,8 @@ pub struct Inputs<'a> {
     pub dataset: &'a Dataset,
     /// Per class, the tracklets every run of that class tracks.
     pub tracklets: &'a [(ObjectClass, Vec<Tracklet>)],
-    pub models: &'a ModelBundle,
+    /// The model sets; each class's runs use its own ([`ModelSets::for_class`]).
+    pub models: &'a ModelSets,
     /// Where `models` came from: the latency step opens it again per intra-op thread count.
     pub models_dir: &'a Path,
     pub ablation: Option<&'a ModelBundle>,
@@ -130,7 +131,7 @@ fn run_one(
         .map(|(_, t)| t)
         .ok_or_else(|| Error::InvalidArgument(format!("a planned {class} run has no tracklets")))?;
     let chosen = match spec.models {
-        ModelVariant::Default => inputs.models,
+        ModelVariant::Default => &**inputs.models.for_class(Some(class)),
         ModelVariant::NoCompletion => inputs.ablation.ok_or_else(|| {
             Error::InvalidArgument("the ablation run needs --ablation-models".into())
         })?,
@@ -154,7 +155,7 @@ fn run_one(
     let records = run_tracklets(
         inputs.dataset,
         tracklets,
-        || compose::build_tracker(&inputs.config.tracker, &options, Some(chosen)),
+        |_| compose::build_tracker(&inputs.config.tracker, &options, Some(chosen)),
         &run_options,
     )?;
     let r = ctx.save(class, spec, &records)?;
@@ -187,8 +188,9 @@ fn latency_breakdown(
     let options = RunSpec::new(SearchKind::Rpn, 16).tracker_options();
     let mut out = Vec::new();
     for intra in latency_threads(cores) {
-        let bundle = ModelBundle::open(inputs.models_dir, inputs.config, intra)?;
-        let run = measure(&inputs.config.tracker, &options, &bundle, &work)?;
+        let sets = ModelSets::open(inputs.models_dir, inputs.config, intra)?;
+        let bundle = sets.for_class(Some(ObjectClass::Car));
+        let run = measure(&inputs.config.tracker, &options, bundle, &work)?;
         let t = &run.timings;
         let mut stages: Vec<(String, f64, f64, f64)> = Stage::ALL
             .iter()

@@ -17,10 +17,10 @@ use crate::error::{Error, Result};
 use crate::eval::record::FrameRecord;
 use crate::eval::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
 use crate::kitti::{ClassFilter, ObjectClass};
-use crate::learned::ModelBundle;
 use crate::learned::manifest::sha256_hex;
 use crate::learned::models::GRAPH_NAMES;
 use crate::learned::timings::quantile;
+use crate::learned::{ModelBundle, ModelSets};
 
 /// The sha256 of each graph of one model directory. A run is keyed by the graphs it reads only,
 /// so retraining the RPN keeps the Kalman / particle runs, which never call it.
@@ -28,6 +28,22 @@ use crate::learned::timings::quantile;
 pub struct GraphShas(pub BTreeMap<String, String>);
 
 impl GraphShas {
+    /// Per graph, the sha256 of that graph of every set, with its class (`Car=…,Van=…`): a
+    /// retrained class set recomputes the runs that read the retrained graphs.
+    pub fn of_sets(sets: &ModelSets) -> Self {
+        let mut out: BTreeMap<String, String> = BTreeMap::new();
+        for bundle in sets.sets() {
+            for (graph, sha) in GraphShas::of(bundle).0 {
+                let joined = out.entry(graph).or_default();
+                if !joined.is_empty() {
+                    joined.push(',');
+                }
+                joined.push_str(&format!("{}={sha}", bundle.class));
+            }
+        }
+        GraphShas(out)
+    }
+
     /// The sha256 of every graph `bundle` holds.
     pub fn of(bundle: &ModelBundle) -> Self {
         GraphShas(
@@ -56,7 +72,13 @@ impl GraphShas {
 /// One hash over every setting the tracking step reads, so a saved run whose crop, rasters,
 /// anchors or selection differ from the current configuration is recomputed.
 pub fn settings_fingerprint(config: &Config) -> Result<String> {
-    let sections = (&config.tracker, &config.bev, &config.rpn, &config.siamese3d);
+    let sections = (
+        &config.tracker,
+        &config.bev,
+        &config.rpn,
+        &config.siamese3d,
+        &config.classes,
+    );
     let json = serde_json::to_string(&sections).map_err(|e| Error::Config {
         origin: "tracking settings".into(),
         message: format!("cannot encode them for their fingerprint: {e}"),
