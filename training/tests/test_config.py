@@ -3,6 +3,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bevtrack_train.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
@@ -72,3 +73,23 @@ def test_bad_class_tables_are_named(tmp_path: Path, table: str, message: str):
 def test_unknown_class_is_refused():
     with pytest.raises(ConfigError, match="unknown object class 'Tram'"):
         load_config(None, "Tram")
+
+
+def test_class_stats_reads_motion_and_the_class_raster(tiny_root: Path):
+    from bevtrack_train.class_stats import class_rows
+    from bevtrack_train.kitti import Dataset
+
+    ds = Dataset(tiny_root, apply_rect=True)
+    car = class_rows(ds, [0, 1], "Car")
+    tracklets = ds.tracklets([0, 1], "Car")
+    assert car["boxes"] == sum(len(t.frames) for t in tracklets)
+    steps = [
+        math.hypot(b.box.x - a.box.x, b.box.y - a.box.y)
+        for t in tracklets
+        for a, b in zip(t.frames, t.frames[1:], strict=False)
+    ]
+    assert car["motion_p50"] == pytest.approx(float(np.median(steps)))
+    cfg = load_config(None, "Car")
+    assert car["model_extent_m"] == pytest.approx(cfg.bev.cell_m * cfg.bev.model_size_px)
+    # No pedestrians in the fixture: no row rather than a row of zeros.
+    assert class_rows(ds, [0, 1], "Pedestrian") == {}
