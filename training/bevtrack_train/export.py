@@ -196,6 +196,22 @@ def proposal_case(cls_prob: np.ndarray, reg: np.ndarray, cfg: Config, top: int) 
     }
 
 
+PATH_KEYS = ("data", "checkpoint", "models")
+
+
+def portable_paths(meta: Any) -> Any:
+    """`meta` with every path the training machine wrote cut to its last component: a manifest
+    ships with the models, and the data fingerprint, not a path, names the data."""
+    if isinstance(meta, dict):
+        return {
+            k: Path(v).name if k in PATH_KEYS and isinstance(v, str) else portable_paths(v)
+            for k, v in meta.items()
+        }
+    if isinstance(meta, list):
+        return [portable_paths(v) for v in meta]
+    return meta
+
+
 def export(model: DoubleSiamese, cfg: Config, out: Path, extra: dict[str, Any]) -> dict[str, Any]:
     model = model.eval().cpu()
     out.mkdir(parents=True, exist_ok=True)
@@ -434,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
             extra["siamese3d_from"] = take_siamese3d(model, a.siamese3d_from, meta)
         root = Path(meta["data"])
         extra |= {
-            "training": meta,
+            "training": portable_paths(meta),
             "step": st["step"],
             "validation": st.get("val"),
             "data_fingerprint": dataset_fingerprint(

@@ -405,3 +405,20 @@ def test_the_eager_pipeline_and_the_profiler_run_an_export(tiny_root: Path, tmp_
     prof = profile_graph(models / "search_rpn.onnx", feeds["search_rpn.onnx"], 1, 3)
     shares = {op: share for op, share, _ in prof["ops"]}
     assert "Conv" in shares and abs(sum(shares.values()) - 100.0) < 1e-6
+
+
+def test_manifests_carry_no_machine_paths():
+    from bevtrack_train.export import portable_paths
+
+    meta = {
+        "data": "/home/me/data/train",
+        "width": 0.25,
+        "init_from": {"checkpoint": "/tmp/runs/rpn/best.pt", "meta": {"data": "rel/train"}},
+        "scenes": [{"data": "/x/y"}],
+    }
+    assert portable_paths(meta) == {
+        "data": "train",
+        "width": 0.25,
+        "init_from": {"checkpoint": "best.pt", "meta": {"data": "train"}},
+        "scenes": [{"data": "y"}],
+    }
