@@ -15,6 +15,8 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../configs/bevtrack.toml");
 pub struct Config {
     pub splits: SplitsConfig,
     pub tracker: crate::tracker::TrackerConfig,
+    /// `[lost]`: the confidence's label, the state machine's hysteresis, re-acquisition.
+    pub lost: crate::tracker::LostConfig,
     /// `[bev]`: the rasters shared with the Python trainer (validated on load when present).
     #[serde(default)]
     pub bev: Option<crate::bev::BevConfig>,
@@ -102,6 +104,10 @@ impl Config {
         if let Some(bev) = &config.bev {
             bev.validate(&where_)?;
         }
+        config.lost.validate().map_err(|e| Error::Config {
+            origin: where_.clone(),
+            message: e.to_string(),
+        })?;
         config.raw = raw;
         config.origin = origin.to_string();
         config.object_class = object_class;

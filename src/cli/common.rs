@@ -7,7 +7,7 @@ use anyhow::Context;
 use crate::config::Config;
 use crate::kitti::{ClassFilter, Dataset};
 use crate::learned::default_models_dir;
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use crate::tracker::{Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackerOptions};
 
 /// How a client command reaches `bevtrack serve` instances.
 #[derive(Debug, clap::Args)]
@@ -107,6 +107,26 @@ impl TrackerArgs {
             aggregation: self.aggregation,
             scorer: self.scorer,
         }
+    }
+}
+
+/// Whether and how a command's trackers judge their steps (docs/lost.md).
+#[derive(Debug, Clone, clap::Args)]
+pub struct LostArgs {
+    /// While a track is LOST: search as usual (off), run the generator over a grid of tiles
+    /// around the predicted box (tiles), or score a coarse grid of boxes there (scan). Default:
+    /// `[lost] reacquire` of the configuration.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub reacquire: Option<ReacquireMode>,
+    /// Judge no step: no confidence, no LOST state, no re-acquisition (the paper's tracker).
+    #[arg(long, conflicts_with = "reacquire")]
+    pub no_lost: bool,
+}
+
+impl LostArgs {
+    /// `--reacquire`, else the configuration's.
+    pub fn mode(&self, config: &Config) -> ReacquireMode {
+        self.reacquire.unwrap_or(config.lost.reacquire)
     }
 }
 

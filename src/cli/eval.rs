@@ -5,13 +5,14 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use super::common::{DataArgs, ModelArgs, TrackerArgs, command_line, parse_class};
+use super::common::{DataArgs, LostArgs, ModelArgs, TrackerArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
 use crate::config::cli_name;
 use crate::eval::{self, EvalConfig, RunInfo, RunOptions};
 use crate::kitti::{ClassFilter, Dataset, Tracklet};
-use crate::tracker::TrackerOptions;
+use crate::learned::ModelBundle;
+use crate::tracker::{LostPlan, ReacquireMode, TrackerOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,6 +25,12 @@ pub struct Args {
     pub class: ClassFilter,
     #[command(flatten)]
     pub tracker: TrackerArgs,
+    #[command(flatten)]
+    pub lost: LostArgs,
+    /// Record each step's confidence features in frames.jsonl (`features`, in the order of
+    /// docs/lost.md; local evaluation only).
+    #[arg(long)]
+    pub features: bool,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]
     pub out: PathBuf,
@@ -103,6 +110,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         split = %args.input.split,
         "evaluating"
     );
+    let plan = lost_plan(&args, config, &options, models.as_ref())?;
     let run_options = RunOptions {
         seed: args.seed,
         oracle: args.oracle,
@@ -110,20 +118,44 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         threads: args.threads,
         progress: true,
         top_candidates: top_candidates(&args),
+        lost: plan.clone().map(std::sync::Arc::new),
+        features: args.features,
     };
-    let records = if args.server.is_empty() {
+    let run = |run_options: &RunOptions| {
         eval::run_tracklets(
             &*dataset,
             &tracklets,
             || compose::build_tracker(tracker_config, &options, models.as_ref()),
-            &run_options,
-        )?
+            run_options,
+        )
+    };
+    let records = if args.server.is_empty() {
+        run(&run_options)?
     } else {
-        fleet_records(&args, dataset.clone(), &tracklets, run_options, options)?
+        fleet_records(
+            &args,
+            dataset.clone(),
+            &tracklets,
+            run_options.clone(),
+            options,
+        )?
     };
 
-    let info = run_info(&args, data_fingerprint);
-    let summary = eval::summarise(&records, &info);
+    let info = run_info(&args, data_fingerprint, plan.as_ref(), config);
+    let mut summary = eval::summarise(&records, &info);
+    if let Some(plan) = plan.as_ref().filter(|p| reacquires(p)) {
+        tracing::info!("the same tracker without re-acquisition, for comparison");
+        let without = LostPlan {
+            mode: ReacquireMode::Off,
+            ..plan.clone()
+        };
+        let plain = run(&RunOptions {
+            lost: Some(std::sync::Arc::new(without)),
+            top_candidates: 0,
+            ..run_options
+        })?;
+        eval::summary::add_without_reacquisition(&mut summary, &plain, &info);
+    }
     eval::report::write_all(&args.out, &records, &summary)
         .with_context(|| format!("cannot write the results to {}", args.out.display()))?;
     if args.render_worst > 0 {
@@ -168,8 +200,40 @@ fn select_tracklets(
     Ok(tracklets)
 }
 
+/// The lost plan of the run: the calibrations of the model directory that fit its classes and
+/// settings; None with `--no-lost` (and for fleet runs, whose servers judge their own steps).
+fn lost_plan(
+    args: &Args,
+    config: &Config,
+    options: &TrackerOptions,
+    models: Option<&ModelBundle>,
+) -> anyhow::Result<Option<LostPlan>> {
+    if args.lost.no_lost || !args.server.is_empty() {
+        return Ok(None);
+    }
+    let plan = compose::lost_plan(
+        &args.learned.dir(),
+        &args.class.classes(),
+        options,
+        models,
+        &config.lost,
+        args.lost.mode(config),
+    )?;
+    Ok(Some(plan))
+}
+
+/// Whether a plan changes the search of some class's lost tracks.
+fn reacquires(plan: &LostPlan) -> bool {
+    plan.mode != ReacquireMode::Off && !plan.calibrations.is_empty()
+}
+
 /// What `summary.json` says the numbers belong to.
-fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
+fn run_info(
+    args: &Args,
+    data_fingerprint: String,
+    plan: Option<&LostPlan>,
+    config: &Config,
+) -> RunInfo {
     RunInfo {
         class: args.class,
         command: command_line(),
@@ -185,14 +249,20 @@ fn run_info(args: &Args, data_fingerprint: String) -> RunInfo {
             seed: args.seed,
             apply_rect: args.input.apply_rect,
             best_proposal: args.best_proposal,
+            lost: plan.map(|p| eval::LostRunConfig {
+                reacquire: cli_name(&p.mode),
+                on_target_iou: config.lost.on_target_iou,
+                calibrated: p.calibrations.keys().map(|c| c.to_string()).collect(),
+            }),
         },
     }
 }
 
-/// One line per class: frames, tracklets, Success and Precision.
+/// One line per class: frames, tracklets, Success and Precision; then how it knew when its
+/// target was lost, where it did.
 fn print_scores(summary: &eval::Summary) {
+    let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
     for (name, s) in &summary.classes.0 {
-        let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
         println!(
             "{name:<10} frames {:>6}  tracklets {:>4}  Success {:>6}  Precision {:>6}",
             s.frames,
@@ -200,6 +270,29 @@ fn print_scores(summary: &eval::Summary) {
             fmt(s.success),
             fmt(s.precision)
         );
+        if let Some(w) = &s.without_reacquisition {
+            println!(
+                "{:<10} without re-acquisition: Success {:>6}  Precision {:>6}",
+                "",
+                fmt(w.success),
+                fmt(w.precision)
+            );
+        }
+        if let (Some(d), Some(l)) = (&s.lost_detection, &s.lost) {
+            println!(
+                "{:<10} lost detection: AUROC {:>5}  ECE {:>5}  LOST {:>5.1} % of frames, {} \
+                 episodes, {} reacquired (frames to reacquire p50 {})",
+                "",
+                d.auroc.map_or_else(|| "–".into(), |v| format!("{v:.3}")),
+                d.ece.map_or_else(|| "–".into(), |v| format!("{v:.3}")),
+                100.0 * l.lost_share,
+                l.episodes,
+                l.reacquired,
+                l.frames_to_reacquire
+                    .as_ref()
+                    .map_or_else(|| "–".into(), |f| format!("{}", f.p50))
+            );
+        }
     }
 }
 

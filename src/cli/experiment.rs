@@ -121,6 +121,7 @@ fn base_config(args: &Args) -> EvalConfig {
         seed: args.seed,
         apply_rect: args.input.apply_rect,
         best_proposal: true,
+        lost: None,
     }
 }
 

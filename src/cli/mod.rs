@@ -2,6 +2,7 @@
 
 pub mod bench;
 mod bench_attack;
+pub mod calibrate;
 pub mod common;
 pub mod eval;
 pub mod experiment;
@@ -48,6 +49,9 @@ pub enum Command {
     Simulate(simulate::Args),
     /// One-pass evaluation (Success/Precision) of a tracker on a KITTI-format data set.
     Eval(eval::Args),
+    /// Fit the per-frame confidence of a class's tracker on a split (the validation split) and
+    /// write the calibration its tracks are judged by (docs/lost.md).
+    Calibrate(calibrate::Args),
     /// The seed paper's experiments (tables 1–3, Fig. 4) as one resumable job: REPORT.md and
     /// charts, every finished run kept for the next job.
     Experiment(experiment::Args),
@@ -68,6 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate::run(args, &config),
         Command::Eval(args) => eval::run(args, &config),
+        Command::Calibrate(args) => calibrate::run(args, &config),
         Command::Experiment(args) => experiment::run(args, &config),
         Command::Bench(args) => bench::run(args, &config),
         Command::Serve(args) => serve::run(args, &config),

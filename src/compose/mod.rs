@@ -6,6 +6,8 @@
 //! [`TrackerOptions::needs_models`] says so, and wires RPN proposals and the Siamese scorer into a
 //! [`SingleObjectTracker`]. The evaluator, the benchmarks and the service all build through it.
 
+mod lost;
+
 use std::path::Path;
 
 use crate::config::{Config, cli_name};
@@ -15,6 +17,8 @@ use crate::tracker::{
     CandidateScorer, ProposalGenerator, SingleObjectTracker, TrackerConfig, TrackerOptions,
     classical_generator, classical_scorer, models_missing, validate_settings,
 };
+
+pub use lost::{calibrate_command, calibration_path, graph_hashes, lost_plan};
 
 /// The model set `options` need, opened and verified from `dir`; None when they need none.
 /// `intra_threads` is each ONNX Runtime session's intra-op thread count.

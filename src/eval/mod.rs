@@ -28,7 +28,9 @@
 //! - `renders/` (only with `--render-worst N`): [`render`]'s pictures of the N worst
 //!   tracklets, linked from `summary.md`.
 
+pub mod calibrate;
 pub mod experiment;
+pub mod lost;
 pub mod markdown;
 pub mod metrics;
 pub mod plot;
@@ -41,4 +43,4 @@ pub mod targets;
 
 pub use record::{BestProposal, FrameRecord, ScoredBox};
 pub use runner::{PointSource, RunOptions, run_tracklets, tracklet_seed};
-pub use summary::{EvalConfig, RunInfo, Summary, summarise};
+pub use summary::{EvalConfig, LostRunConfig, RunInfo, Summary, summarise};

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Box3, iou3d};
 use crate::kitti::ObjectClass;
+use crate::tracker::TrackState;
 
 /// The result of one frame of one tracklet (one line of `frames.jsonl`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -43,6 +44,19 @@ pub struct FrameRecord {
     pub range: f64,
     /// Why the tracker failed on this frame, if it did.
     pub error: Option<String>,
+    /// The calibrated probability that `pred` is on the target; null on the first frame, on
+    /// failed frames and without a calibration for the class and settings.
+    #[serde(default)]
+    pub confidence: Option<f64>,
+    /// The track's state after this frame (TRACKING, LOST, REACQUIRED).
+    #[serde(default)]
+    pub state: TrackState,
+    /// Whether this frame's search was widened (re-acquisition while LOST).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub widened: bool,
+    /// The confidence's features (`tracker::FEATURE_NAMES` order); only with `--features`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<Vec<f64>>,
 }
 
 /// A candidate box and the scorer's score of it.

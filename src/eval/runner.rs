@@ -11,7 +11,7 @@ use super::record::{BestProposal, FrameRecord, ScoredBox, record_order};
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud, iou3d};
 use crate::kitti::{Dataset, Tracklet, TrackletFrame};
-use crate::tracker::{SingleObjectTracker, StepOutput};
+use crate::tracker::{LostPlan, SingleObjectTracker, StepOutput, TrackState};
 
 /// Where the runner gets a frame's points from ([`Dataset`] on disk; a service may feed its own).
 pub trait PointSource: Sync {
@@ -39,6 +39,11 @@ pub struct RunOptions {
     pub progress: bool,
     /// Record each frame's best candidates and their scores (0: none).
     pub top_candidates: usize,
+    /// Judge every step (confidence, state, re-acquisition) by this plan; None: the paper's
+    /// tracker, every frame TRACKING.
+    pub lost: Option<std::sync::Arc<LostPlan>>,
+    /// Record each step's confidence features.
+    pub features: bool,
 }
 
 impl Default for RunOptions {
@@ -50,6 +55,8 @@ impl Default for RunOptions {
             threads: 1,
             progress: false,
             top_candidates: 0,
+            lost: None,
+            features: false,
         }
     }
 }
@@ -139,6 +146,9 @@ pub fn run_tracklet<S: PointSource>(
     };
     let points = source.load_points(tracklet.scene, first.frame)?;
     let seed = tracklet_seed(options.seed, tracklet.scene, tracklet.track_id);
+    if let Some(plan) = &options.lost {
+        tracker.set_lost_setup(Some(plan.setup(Some(tracklet.class))));
+    }
     let started = Instant::now();
     tracker.start(&first.bbox, &points, seed);
     let mut records = TrackletRecords::start(
@@ -149,7 +159,8 @@ pub fn run_tracklet<S: PointSource>(
         options.best_proposal,
         progress,
     )
-    .with_top_candidates(options.top_candidates);
+    .with_top_candidates(options.top_candidates)
+    .with_features(options.features);
     for gt in rest {
         let points = source.load_points(tracklet.scene, gt.frame)?;
         let started = Instant::now();
@@ -173,6 +184,7 @@ pub struct TrackletRecords<'a> {
     tracklet: &'a Tracklet,
     best_proposal: bool,
     top_candidates: usize,
+    features: bool,
     last_good: Box3,
     records: Vec<FrameRecord>,
     progress: &'a ProgressBar,
@@ -204,6 +216,7 @@ impl<'a> TrackletRecords<'a> {
             tracklet,
             best_proposal,
             top_candidates: 0,
+            features: false,
             last_good: first.bbox,
             records,
             progress,
@@ -213,6 +226,12 @@ impl<'a> TrackletRecords<'a> {
     /// Also records each tracked frame's `k` best candidates (0: none).
     pub fn with_top_candidates(mut self, k: usize) -> Self {
         self.top_candidates = k;
+        self
+    }
+
+    /// Also records each tracked frame's confidence features.
+    pub fn with_features(mut self, on: bool) -> Self {
+        self.features = on;
         self
     }
 
@@ -244,17 +263,28 @@ impl<'a> TrackletRecords<'a> {
                         self.top_candidates,
                     ));
                 }
+                if self.features {
+                    rec.features = out.features.map(|f| f.0.to_vec());
+                }
                 rec
             }
-            Err(error) => failed_record(
-                self.tracklet,
-                gt,
-                points,
-                &self.last_good,
-                error,
-                latency_ms,
-                self.best_proposal,
-            ),
+            Err(error) => {
+                let mut rec = failed_record(
+                    self.tracklet,
+                    gt,
+                    points,
+                    &self.last_good,
+                    error,
+                    latency_ms,
+                    self.best_proposal,
+                );
+                // A failed step changes nothing the tracker owns, its state included.
+                rec.state = self
+                    .records
+                    .last()
+                    .map_or(TrackState::Tracking, |r| r.state);
+                rec
+            }
         };
         self.records.push(rec);
         self.progress.inc(1);
@@ -283,6 +313,9 @@ fn tracked_record(
     let mut rec = record(tracklet, gt, points, &out.pred, latency_ms, best);
     rec.score = Some(f64::from(out.score));
     rec.candidates = num_candidates;
+    rec.confidence = out.confidence;
+    rec.state = out.state;
+    rec.widened = out.widened;
     rec
 }
 
@@ -361,5 +394,9 @@ fn record(
         occluded: gt.occluded,
         range: (b.x * b.x + b.y * b.y + b.z * b.z).sqrt(),
         error: None,
+        confidence: None,
+        state: TrackState::Tracking,
+        widened: false,
+        features: None,
     }
 }

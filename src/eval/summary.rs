@@ -6,6 +6,7 @@ use std::collections::BTreeSet;
 
 use serde::{Deserialize, Serialize};
 
+use super::lost::{LostDetection, LostEpisodes, lost_detection, lost_episodes};
 use super::metrics;
 use super::record::FrameRecord;
 use crate::kitti::{ClassFilter, ObjectClass};
@@ -38,6 +39,20 @@ pub struct EvalConfig {
     pub seed: u64,
     pub apply_rect: bool,
     pub best_proposal: bool,
+    /// Lost detection and re-acquisition; absent when the run judged no step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost: Option<LostRunConfig>,
+}
+
+/// How a run judged its steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LostRunConfig {
+    /// CLI spelling of the re-acquisition mode (`off`, `tiles`, `scan`).
+    pub reacquire: String,
+    /// `[lost]` on_target_iou: the IoU from which a frame counts as on target.
+    pub on_target_iou: f64,
+    /// The classes that had a calibration (the others' confidence is null).
+    pub calibrated: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,6 +91,15 @@ pub struct ClassSummary {
     pub by_points: Vec<Bucket>,
     /// KITTI occlusion level 0, 1, 2, 3 (other values, if any, in a last `other` bucket).
     pub by_occlusion: Vec<Bucket>,
+    /// The confidence against the truth (when the class had a calibration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost_detection: Option<LostDetection>,
+    /// The LOST flags and episodes (when the class had a calibration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost: Option<LostEpisodes>,
+    /// The same tracker without re-acquisition, on the same frames (when the run had it on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub without_reacquisition: Option<Scores>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -121,7 +145,7 @@ pub fn summarise(records: &[FrameRecord], info: &RunInfo) -> Summary {
         let of_class: Vec<&FrameRecord> = records.iter().filter(|r| r.class == class).collect();
         table.push((
             class.as_str().to_string(),
-            class_summary(&of_class, info.config.best_proposal),
+            class_summary(&of_class, &info.config),
         ));
     }
     let reported: Vec<&FrameRecord> = records
@@ -129,10 +153,7 @@ pub fn summarise(records: &[FrameRecord], info: &RunInfo) -> Summary {
         .filter(|r| classes.contains(&r.class))
         .collect();
     if matches!(info.class, ClassFilter::All) {
-        table.push((
-            POOLED.to_string(),
-            class_summary(&reported, info.config.best_proposal),
-        ));
+        table.push((POOLED.to_string(), class_summary(&reported, &info.config)));
     }
     Summary {
         classes: ClassTable(table),
@@ -140,6 +161,18 @@ pub fn summarise(records: &[FrameRecord], info: &RunInfo) -> Summary {
         command: info.command.clone(),
         data_fingerprint: info.data_fingerprint.clone(),
         config: info.config.clone(),
+    }
+}
+
+/// Adds the Success / Precision of `plain` (the same run without re-acquisition) to each class
+/// of `summary`.
+pub fn add_without_reacquisition(summary: &mut Summary, plain: &[FrameRecord], info: &RunInfo) {
+    let other = summarise(plain, info);
+    for (name, class) in &mut summary.classes.0 {
+        class.without_reacquisition = other.classes.get(name).map(|o| Scores {
+            success: o.success,
+            precision: o.precision,
+        });
     }
 }
 
@@ -154,7 +187,8 @@ fn report_order(classes: &[ObjectClass]) -> Vec<ObjectClass> {
     ordered
 }
 
-fn class_summary(records: &[&FrameRecord], with_best_proposal: bool) -> ClassSummary {
+fn class_summary(records: &[&FrameRecord], config: &EvalConfig) -> ClassSummary {
+    let with_best_proposal = config.best_proposal;
     let overlaps: Vec<f64> = records.iter().map(|r| r.iou3d).collect();
     let distances: Vec<f64> = records.iter().map(|r| r.distance).collect();
     let tracklets: BTreeSet<(u32, i64)> = records.iter().map(|r| (r.scene, r.track_id)).collect();
@@ -185,6 +219,16 @@ fn class_summary(records: &[&FrameRecord], with_best_proposal: bool) -> ClassSum
             POINT_EDGES.iter().filter(|&&e| r.num_points >= e).count()
         }),
         by_occlusion: occlusion_buckets(records),
+        lost_detection: config
+            .lost
+            .as_ref()
+            .and_then(|l| lost_detection(records, l.on_target_iou)),
+        lost: config
+            .lost
+            .as_ref()
+            .filter(|_| records.iter().any(|r| r.confidence.is_some()))
+            .map(|l| lost_episodes(records, l.on_target_iou)),
+        without_reacquisition: None,
     }
 }
 

@@ -130,6 +130,9 @@ mod tests {
             by_distance: Vec::new(),
             by_points: Vec::new(),
             by_occlusion: Vec::new(),
+            lost_detection: None,
+            lost: None,
+            without_reacquisition: None,
         }
     }
 

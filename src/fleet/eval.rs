@@ -336,5 +336,9 @@ fn step_output(
         score: reply.score,
         candidates: candidates.iter().map(|c| c.1).collect(),
         scores: candidates.iter().map(|c| c.2).collect(),
+        confidence: None,
+        state: crate::tracker::TrackState::Tracking,
+        features: None,
+        widened: false,
     })
 }

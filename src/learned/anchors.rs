@@ -134,6 +134,12 @@ impl ProposalRanker {
         }
     }
 
+    /// The farthest an anchor sits from the search centre along either axis (m): how far one
+    /// search window reaches, what a widened search spaces its windows by.
+    pub fn reach_m(&self) -> f64 {
+        self.anchors.x.iter().fold(0.0, |m: f64, x| m.max(x.abs()))
+    }
+
     /// The top `count` anchors of one score map (cls_prob (K, S, S), reg (2K, S, S), row-major)
     /// with their decoded canonical (x, y, yaw) for a box of `length` × `width`, best first,
     /// skipping any whose centre lies within `nms_radius_m` of a better kept one (the mirror of

@@ -137,6 +137,10 @@ impl ProposalGenerator for RpnProposals {
         self.kernels = None;
     }
 
+    fn reach_m(&self) -> Option<f64> {
+        Some(self.ranker.reach_m())
+    }
+
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> Result<Proposals> {
         let (cls, reg) = self.score_map(ctx.frame, ctx.reference, ctx.model)?;
         let t = Instant::now();

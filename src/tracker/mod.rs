@@ -10,25 +10,34 @@
 //! - [`ChamferScorer`]: the non-learned candidate scorer.
 //! - [`ModelAggregator`]: the model point cloud under an [`Aggregation`] policy.
 //! - `shape`: crops in the canonical box frame and resampling ([`candidate_shape`]).
+//! - [`confidence`], `lost`, `reacquire`, `watch`: the per-step confidence, the TRACKING /
+//!   LOST / REACQUIRED state machine, the widened search of a lost track ([`LostWatch`]).
 //! - [`synthetic`]: synthetic moving-object scenes for tests and speed measurements.
 
 mod chamfer;
+pub mod confidence;
 mod config;
 mod grid;
 mod kalman;
+mod lost;
 mod model;
 mod particle;
+mod reacquire;
 mod sampling;
 mod shape;
 mod single;
 pub mod synthetic;
+mod watch;
 
 pub use chamfer::{ChamferScorer, chamfer_distance};
+pub use confidence::{Calibration, FEATURE_NAMES, Features};
 pub use config::TrackerConfig;
 pub use grid::ExhaustiveGrid;
 pub use kalman::KalmanSampler;
+pub use lost::{LostConfig, LostMonitor, TrackState};
 pub use model::ModelAggregator;
 pub use particle::{ParticleFilter, systematic_resample};
+pub use reacquire::{ReacquireMode, tile_references};
 pub use sampling::{Offset, apply_offset, offset_of, score_weights};
 pub use shape::{
     SearchRegion, candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,
@@ -37,6 +46,7 @@ pub use single::{
     Parts, SingleObjectTracker, classical_generator, classical_scorer, models_missing,
     validate_settings,
 };
+pub use watch::{LostPlan, LostSetup, LostWatch, Verdict};
 
 use serde::{Deserialize, Serialize};
 
@@ -182,6 +192,11 @@ pub trait ProposalGenerator: Send {
     /// Starts a new tracklet whose first (ground-truth) box is `first`.
     fn reset(&mut self, first: &Box3);
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals>;
+    /// How far from its reference one `propose` looks (m), so a widened search can tile the
+    /// ground without gaps; None when it has no fixed reach (samplers).
+    fn reach_m(&self) -> Option<f64> {
+        None
+    }
     /// Feedback after scoring, for samplers that refit on scores (SC3D's Kalman sampler, the
     /// particle filter). `candidates[i]` was scored `scores[i]` (higher is better).
     fn observe(&mut self, _reference: &Box3, _candidates: &[Box3], _scores: &[f32]) {}
@@ -213,4 +228,12 @@ pub struct StepOutput {
     /// Every candidate of this frame and its score, in proposal order.
     pub candidates: Vec<Box3>,
     pub scores: Vec<f32>,
+    /// The calibrated probability that `pred` is on the target; None without a calibration.
+    pub confidence: Option<f64>,
+    /// The track's state after this step (TRACKING without a calibration).
+    pub state: TrackState,
+    /// The confidence's features; None when the tracker has no lost setup.
+    pub features: Option<Features>,
+    /// Whether this step searched wider than usual (the track was LOST).
+    pub widened: bool,
 }

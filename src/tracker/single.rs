@@ -3,10 +3,13 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::confidence::Evidence;
+use super::reacquire::Widened;
+use super::watch::{LostSetup, LostWatch};
 use super::{
     CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
-    ProposalContext, ProposalGenerator, ScorerKind, SearchKind, SearchRegion, StepOutput,
-    TrackerConfig, TrackerOptions, crop_canonical, resample_points,
+    ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind, SearchRegion,
+    StepOutput, TrackState, TrackerConfig, TrackerOptions, crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -35,6 +38,8 @@ pub struct SingleObjectTracker {
     last_box: Box3,
     rng: ChaCha8Rng,
     started: bool,
+    /// Confidence, state and re-acquisition; None leaves every step as the paper's.
+    watch: Option<LostWatch>,
 }
 
 /// The chosen candidate: the highest `scores[i] + weight × prior[i]`, the first on ties; an absent
@@ -49,6 +54,79 @@ fn select(scores: &[f32], prior: Option<&[f32]>, weight: f64) -> usize {
         }
     }
     best
+}
+
+/// What one frame's search looks at.
+struct Search<'a> {
+    frame: &'a PointCloud,
+    reference: &'a Box3,
+    model: &'a PointCloud,
+    count: usize,
+    crop_scale: f64,
+}
+
+impl Search<'_> {
+    /// The frame's candidates: the usual search around the reference, or the widened search
+    /// of a LOST track when `watch` says so.
+    fn propose(
+        &self,
+        proposals: &mut dyn ProposalGenerator,
+        watch: Option<&LostWatch>,
+    ) -> Result<Proposals> {
+        let Some((mode, watch)) = watch.and_then(|w| w.widened().map(|m| (m, w))) else {
+            return proposals.propose(&ProposalContext {
+                reference: self.reference,
+                frame: self.frame,
+                model: self.model,
+                count: self.count,
+            });
+        };
+        let predicted = watch.predicted().unwrap_or(*self.reference);
+        Widened {
+            mode,
+            config: &watch.setup().config,
+            last: self.reference,
+            predicted: &predicted,
+            frame: self.frame,
+            model: self.model,
+            count: self.count,
+            crop_scale: self.crop_scale,
+        }
+        .propose(proposals)
+    }
+}
+
+/// Refuses an empty or non-finite candidate set, naming the generator.
+fn check_candidates(generator: &str, candidates: &[Box3]) -> Result<()> {
+    if candidates.is_empty() {
+        return Err(Error::Tracker(format!(
+            "generator {generator} proposed no candidates"
+        )));
+    }
+    if let Some(i) = candidates.iter().position(|c| !c.is_finite()) {
+        return Err(Error::Tracker(format!(
+            "generator {generator} proposed a non-finite candidate {i}: {:?}",
+            candidates[i]
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses scores that do not match the candidates one to one or are not finite.
+fn check_scores(scorer: &str, scores: &[f32], candidates: usize) -> Result<()> {
+    if scores.len() != candidates {
+        return Err(Error::Tracker(format!(
+            "scorer {scorer} returned {} scores for {candidates} candidates",
+            scores.len()
+        )));
+    }
+    if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
+        return Err(Error::Tracker(format!(
+            "scorer {scorer} gave candidate {i} of {candidates} the non-finite score {}",
+            scores[i]
+        )));
+    }
+    Ok(())
 }
 
 /// Independent sub-seeds from one tracklet seed (SplitMix64 finaliser of seed + stream).
@@ -130,6 +208,7 @@ impl SingleObjectTracker {
             last_box: Box3::new([0.0; 3], [0.0; 3], 0.0),
             rng: ChaCha8Rng::seed_from_u64(0),
             started: false,
+            watch: None,
         }
     }
 
@@ -140,6 +219,9 @@ impl SingleObjectTracker {
         self.proposals.reseed(derive_seed(seed, 2));
         self.proposals.reset(first_box);
         let crop = crop_canonical(first_frame, first_box, self.config.crop_scale);
+        if let Some(w) = &mut self.watch {
+            w.start(first_box, crop.len());
+        }
         self.model.start(crop, &mut self.rng);
         self.last_box = *first_box;
         self.started = true;
@@ -181,27 +263,17 @@ impl SingleObjectTracker {
                 "reference box is not finite: {reference:?}"
             )));
         }
-        let (candidates, proposal_scores) = proposals
-            .propose(&ProposalContext {
-                reference: &reference,
-                frame,
-                model: self.model.model(),
-                count: self.options.candidates,
-            })?
-            .into_parts();
-        if candidates.is_empty() {
-            return Err(Error::Tracker(format!(
-                "generator {} proposed no candidates",
-                proposals.name()
-            )));
-        }
-        if let Some(i) = candidates.iter().position(|c| !c.is_finite()) {
-            return Err(Error::Tracker(format!(
-                "generator {} proposed a non-finite candidate {i}: {:?}",
-                proposals.name(),
-                candidates[i]
-            )));
-        }
+        let widened = self.watch.as_ref().and_then(LostWatch::widened).is_some();
+        let search = Search {
+            frame,
+            reference: &reference,
+            model: self.model.model(),
+            count: self.options.candidates,
+            crop_scale: self.config.crop_scale,
+        };
+        let (candidates, proposal_scores) =
+            search.propose(proposals, self.watch.as_ref())?.into_parts();
+        check_candidates(proposals.name(), &candidates)?;
 
         // Work on a copy of the RNG, kept only if the frame succeeds.
         let mut rng = self.rng.clone();
@@ -214,22 +286,7 @@ impl SingleObjectTracker {
             .collect();
         let model_shape = resample_points(self.model.model(), n, &mut rng);
         let scores = scorer.score(&model_shape, &shapes)?;
-        if scores.len() != candidates.len() {
-            return Err(Error::Tracker(format!(
-                "scorer {} returned {} scores for {} candidates",
-                scorer.name(),
-                scores.len(),
-                candidates.len()
-            )));
-        }
-        if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
-            return Err(Error::Tracker(format!(
-                "scorer {} gave candidate {i} of {} the non-finite score {}",
-                scorer.name(),
-                candidates.len(),
-                scores[i]
-            )));
-        }
+        check_scores(scorer.name(), &scores, candidates.len())?;
 
         let best = select(
             &scores,
@@ -244,14 +301,30 @@ impl SingleObjectTracker {
         };
         // The region covers every candidate as proposed; a generator that changed the size may
         // have proposed a smaller box than the prediction, so fall back to the whole frame.
-        let same_size = pred == candidates[best];
-        let crop = if same_size {
+        let crop = if pred == candidates[best] {
             region.crop_canonical(&pred, scale)
         } else {
             crop_canonical(frame, &pred, scale)
         };
-        self.model.update(crop, &mut rng);
-        proposals.observe(&reference, &candidates, &scores);
+        let verdict = self.watch.as_mut().map(|w| {
+            w.observe(&Evidence {
+                scores: &scores,
+                candidates: &candidates,
+                proposal_scores: proposal_scores.as_deref(),
+                best,
+                previous: &self.last_box,
+                pred: &pred,
+                points: crop.len(),
+            })
+        });
+        // While LOST the model is frozen: the crops of a drifting box would poison it.
+        if verdict.is_none_or(|v| v.state != TrackState::Lost) {
+            self.model.update(crop, &mut rng);
+        }
+        // A sampler refits on the usual search only; tiles around a guess would mislead it.
+        if !widened {
+            proposals.observe(&reference, &candidates, &scores);
+        }
         self.rng = rng;
         self.last_box = pred;
         tracing::trace!(
@@ -266,12 +339,29 @@ impl SingleObjectTracker {
             score: scores[best],
             candidates,
             scores,
+            confidence: verdict.and_then(|v| v.confidence),
+            state: verdict.map_or(TrackState::Tracking, |v| v.state),
+            features: verdict.map(|v| v.features),
+            widened,
         })
     }
 
     /// The generator and scorer, to rebuild a tracker around some of them.
     pub fn into_parts(self) -> (Box<dyn ProposalGenerator>, Box<dyn CandidateScorer>) {
         (self.proposals, self.scorer)
+    }
+
+    /// Judges every later step by `setup` (confidence, state, re-acquisition), from the next
+    /// `start` on; None turns it off.
+    pub fn set_lost_setup(&mut self, setup: Option<LostSetup>) {
+        self.watch = setup.map(LostWatch::new);
+    }
+
+    /// The track's state after the last step (TRACKING without a lost setup).
+    pub fn state(&self) -> TrackState {
+        self.watch
+            .as_ref()
+            .map_or(TrackState::Tracking, LostWatch::state)
     }
 
     pub fn last_box(&self) -> &Box3 {

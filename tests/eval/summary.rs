@@ -37,6 +37,10 @@ fn record(class: ObjectClass, scene: u32, track_id: i64, frame: u32, dx: f64) ->
         occluded: (frame % 4) as i32,
         range: 15.0 + 10.0 * frame as f64,
         error: None,
+        confidence: None,
+        state: Default::default(),
+        widened: false,
+        features: None,
     }
 }
 
@@ -56,6 +60,7 @@ fn info(class: ClassFilter, best_proposal: bool) -> RunInfo {
             seed: 7,
             apply_rect: true,
             best_proposal,
+            lost: None,
         },
     }
 }

@@ -150,6 +150,9 @@ fn run_one(
         threads: ctx.threads,
         progress: true,
         top_candidates: 0,
+        // The paper's tables are the paper's method: no lost detection, no re-acquisition.
+        lost: None,
+        features: false,
     };
     let records = run_tracklets(
         inputs.dataset,

@@ -143,6 +143,7 @@ impl ExperimentContext {
             aggregation: cli_name(&spec.aggregation),
             oracle: spec.oracle,
             best_proposal: true,
+            lost: None,
             scorer: cli_name(&spec.scorer),
             ..self.base.clone()
         }

@@ -23,6 +23,7 @@ pub fn context(out: &Path) -> ExperimentContext {
             seed: 0,
             apply_rect: true,
             best_proposal: true,
+            lost: None,
         },
         data_fingerprint: "d".into(),
         settings_sha256: "s".into(),
@@ -66,5 +67,9 @@ pub fn record(candidates: usize, latency_ms: f64) -> FrameRecord {
         occluded: 0,
         range: 0.0,
         error: None,
+        confidence: None,
+        state: Default::default(),
+        widened: false,
+        features: None,
     }
 }

@@ -1,0 +1,134 @@
+//! Where a tracker's calibrations live and which of them apply: one file per class under the
+//! model directory, `calibration/<Class>/<search>-<candidates>-<scorer>-<aggregation>.json`,
+//! used only while its tracker settings, its graphs and its meaning of "on target" are the
+//! running tracker's.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::config::cli_name;
+use crate::error::Result;
+use crate::kitti::ObjectClass;
+use crate::learned::{ModelBundle, models};
+use crate::tracker::{Calibration, LostConfig, LostPlan, ReacquireMode, TrackerOptions};
+
+/// The calibration file of `class` under `options` in the model directory `dir`: where
+/// `bevtrack calibrate` writes it and trackers look for it.
+pub fn calibration_path(dir: &Path, class: ObjectClass, options: &TrackerOptions) -> PathBuf {
+    dir.join("calibration")
+        .join(class.as_str())
+        .join(calibration_file_name(options))
+}
+
+fn calibration_file_name(options: &TrackerOptions) -> String {
+    format!(
+        "{}-{}-{}-{}.json",
+        cli_name(&options.search),
+        options.candidates,
+        cli_name(&options.scorer),
+        cli_name(&options.aggregation)
+    )
+}
+
+/// The sha256 of each graph a tracker of `options` runs (none for a classical one).
+pub fn graph_hashes(
+    options: &TrackerOptions,
+    models: Option<&ModelBundle>,
+) -> BTreeMap<String, String> {
+    let mut names = Vec::new();
+    if options.search.is_learned() {
+        names.extend([models::TEMPLATE, models::SEARCH]);
+    }
+    if options.scorer.is_learned() {
+        names.push(models::POINTNET);
+    }
+    names
+        .into_iter()
+        .filter_map(|n| Some((n.to_string(), models?.sha256(n)?.to_string())))
+        .collect()
+}
+
+/// Why `calibration` does not fit the running tracker, if it does not.
+fn mismatch(
+    calibration: &Calibration,
+    class: ObjectClass,
+    options: &TrackerOptions,
+    graphs: &BTreeMap<String, String>,
+    config: &LostConfig,
+) -> Option<String> {
+    if calibration.class != class.as_str() {
+        return Some(format!("it was fitted on {}", calibration.class));
+    }
+    if calibration.tracker != *options {
+        return Some(format!(
+            "it was fitted for the tracker settings {:?}",
+            calibration.tracker
+        ));
+    }
+    if calibration.graphs != *graphs {
+        return Some("it was fitted for other model graphs (their sha256 differ)".to_string());
+    }
+    if calibration.on_target_iou != config.on_target_iou {
+        return Some(format!(
+            "it predicts IoU >= {}, [lost] on_target_iou is {}",
+            calibration.on_target_iou, config.on_target_iou
+        ));
+    }
+    None
+}
+
+/// The command that re-makes a calibration.
+pub fn calibrate_command(class: ObjectClass, options: &TrackerOptions) -> String {
+    format!(
+        "bevtrack calibrate --data DIR --split val --class {class} --search {} --candidates {} \
+         --scorer {} --aggregation {}",
+        cli_name(&options.search),
+        options.candidates,
+        cli_name(&options.scorer),
+        cli_name(&options.aggregation)
+    )
+}
+
+/// The lost plan of trackers of `options` for `classes`: the calibrations of the model
+/// directory `dir` that fit them. A class without a file has none (its tracks stay TRACKING); a
+/// file that no longer fits is left out with a warning naming the command that re-makes it; a
+/// file that cannot be read is an error.
+pub fn lost_plan(
+    dir: &Path,
+    classes: &[ObjectClass],
+    options: &TrackerOptions,
+    models: Option<&ModelBundle>,
+    config: &LostConfig,
+    mode: ReacquireMode,
+) -> Result<LostPlan> {
+    let graphs = graph_hashes(options, models);
+    let mut calibrations = BTreeMap::new();
+    for &class in classes {
+        let path = calibration_path(dir, class, options);
+        if !path.is_file() {
+            tracing::info!(
+                class = %class,
+                path = %path.display(),
+                "no calibration: confidence unknown, tracks stay TRACKING"
+            );
+            continue;
+        }
+        let calibration = Calibration::read(&path)?;
+        match mismatch(&calibration, class, options, &graphs, config) {
+            Some(why) => tracing::warn!(
+                path = %path.display(),
+                "calibration not used: {why}; re-make it with `{}`",
+                calibrate_command(class, options)
+            ),
+            None => {
+                calibrations.insert(class, Arc::new(calibration));
+            }
+        }
+    }
+    Ok(LostPlan {
+        config: config.clone(),
+        mode,
+        calibrations,
+    })
+}

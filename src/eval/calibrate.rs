@@ -1,0 +1,215 @@
+//! Fitting a [`Calibration`]: the confidence features of every tracked frame of a run against
+//! whether its box was on target, by an L2-regularised logistic regression over standardised
+//! features (Newton's method; ten coefficients, so a dense solve is all it needs).
+
+use super::lost::{auroc, ece};
+use super::record::FrameRecord;
+use crate::error::{Error, Result};
+use crate::tracker::FEATURE_NAMES;
+use crate::tracker::confidence::FEATURE_COUNT;
+
+/// The L2 penalty on the standardised weights (per frame): enough to keep a feature that
+/// separates the labels perfectly from running off to infinity, too little to bias the fit.
+pub const L2_PENALTY: f64 = 1e-3;
+
+/// Newton steps at most; the log-likelihood is concave, so it converges in a handful.
+const MAX_STEPS: usize = 50;
+
+/// The fitted model: standardisation, weights, bias; and its figures on the frames it saw.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fit {
+    pub mean: Vec<f64>,
+    pub scale: Vec<f64>,
+    pub weights: Vec<f64>,
+    pub bias: f64,
+    pub frames: usize,
+    pub on_target: usize,
+    pub auroc: Option<f64>,
+    pub ece: Option<f64>,
+}
+
+/// The features and labels of the tracked frames of `records` (those that carry features).
+pub fn samples(
+    records: &[FrameRecord],
+    on_target_iou: f64,
+) -> (Vec<[f64; FEATURE_COUNT]>, Vec<bool>) {
+    records
+        .iter()
+        .filter_map(|r| {
+            let f = r.features.as_ref()?;
+            let row: [f64; FEATURE_COUNT] = f.as_slice().try_into().ok()?;
+            Some((row, r.iou3d >= on_target_iou))
+        })
+        .unzip()
+}
+
+/// Fits the logistic model of `labels` on `rows`. Needs frames of both kinds.
+pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<Fit> {
+    let on_target = labels.iter().filter(|&&l| l).count();
+    if rows.len() != labels.len() || on_target == 0 || on_target == labels.len() {
+        return Err(Error::InvalidArgument(format!(
+            "a calibration needs tracked frames both on and off target; these {} frames have {} \
+             on target (use a split with more tracklets, or a lower [lost] on_target_iou)",
+            labels.len(),
+            on_target
+        )));
+    }
+    if let Some(i) = rows.iter().position(|r| !r.iter().all(|x| x.is_finite())) {
+        return Err(Error::InvalidArgument(format!(
+            "frame {i}'s features are not finite: {:?}",
+            rows[i]
+        )));
+    }
+    let n = rows.len() as f64;
+    let mean: Vec<f64> = (0..FEATURE_COUNT)
+        .map(|k| rows.iter().map(|r| r[k]).sum::<f64>() / n)
+        .collect();
+    // A constant feature (a generator without scores) keeps scale 1: its weight then stays 0.
+    let scale: Vec<f64> = (0..FEATURE_COUNT)
+        .map(|k| {
+            let var = rows.iter().map(|r| (r[k] - mean[k]).powi(2)).sum::<f64>() / n;
+            if var > 1e-18 { var.sqrt() } else { 1.0 }
+        })
+        .collect();
+    let z: Vec<[f64; FEATURE_COUNT]> = rows
+        .iter()
+        .map(|r| std::array::from_fn(|k| (r[k] - mean[k]) / scale[k]))
+        .collect();
+    let theta = newton(&z, labels)?;
+    let (weights, bias) = (theta[..FEATURE_COUNT].to_vec(), theta[FEATURE_COUNT]);
+    let p: Vec<f64> = z.iter().map(|x| sigmoid(linear(&theta, x))).collect();
+    Ok(Fit {
+        mean,
+        scale,
+        weights,
+        bias,
+        frames: rows.len(),
+        on_target,
+        auroc: auroc(&p, labels),
+        ece: ece(&p, labels),
+    })
+}
+
+const DIM: usize = FEATURE_COUNT + 1;
+
+fn sigmoid(z: f64) -> f64 {
+    1.0 / (1.0 + (-z).exp())
+}
+
+/// θ·x + bias (θ's last entry).
+fn linear(theta: &[f64; DIM], x: &[f64; FEATURE_COUNT]) -> f64 {
+    theta[FEATURE_COUNT] + x.iter().zip(theta).map(|(a, b)| a * b).sum::<f64>()
+}
+
+/// Maximises the penalised log-likelihood: θ ← θ − H⁻¹ g until the step is tiny.
+fn newton(z: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<[f64; DIM]> {
+    let n = z.len() as f64;
+    let mut theta = [0.0; DIM];
+    for _ in 0..MAX_STEPS {
+        let mut grad = [0.0; DIM];
+        let mut hess = [[0.0; DIM]; DIM];
+        for (x, &y) in z.iter().zip(labels) {
+            let p = sigmoid(linear(&theta, x));
+            let w = (p * (1.0 - p)).max(1e-12);
+            let xs: [f64; DIM] =
+                std::array::from_fn(|k| if k < FEATURE_COUNT { x[k] } else { 1.0 });
+            for a in 0..DIM {
+                grad[a] += (p - f64::from(u8::from(y))) * xs[a] / n;
+                for b in 0..DIM {
+                    hess[a][b] += w * xs[a] * xs[b] / n;
+                }
+            }
+        }
+        for k in 0..FEATURE_COUNT {
+            grad[k] += L2_PENALTY * theta[k];
+            hess[k][k] += L2_PENALTY;
+        }
+        let step = solve(hess, grad).ok_or_else(|| {
+            Error::InvalidArgument("the calibration's fit is singular".to_string())
+        })?;
+        for k in 0..DIM {
+            theta[k] -= step[k];
+        }
+        if step.iter().map(|s| s.abs()).fold(0.0, f64::max) < 1e-10 {
+            break;
+        }
+    }
+    Ok(theta)
+}
+
+/// Gaussian elimination with partial pivoting; None for a singular matrix.
+fn solve(mut a: [[f64; DIM]; DIM], mut b: [f64; DIM]) -> Option<[f64; DIM]> {
+    for col in 0..DIM {
+        let pivot = (col..DIM).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-14 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in col + 1..DIM {
+            let f = a[row][col] / a[col][col];
+            for k in col..DIM {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; DIM];
+    for row in (0..DIM).rev() {
+        let tail: f64 = (row + 1..DIM).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - tail) / a[row][row];
+    }
+    Some(x)
+}
+
+/// The feature names, for a calibration file.
+pub fn feature_names() -> Vec<String> {
+    FEATURE_NAMES.iter().map(|s| s.to_string()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn the_fit_recovers_a_known_logistic_model_and_ranks_well() {
+        // Labels drawn from sigmoid(3·x0 − 2·x5 + 0.5) over uniform features; x3 is constant.
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut rows = Vec::new();
+        let mut labels = Vec::new();
+        for _ in 0..20_000 {
+            let mut r = [0.0; FEATURE_COUNT];
+            for (k, v) in r.iter_mut().enumerate() {
+                *v = if k == 3 {
+                    0.7
+                } else {
+                    rng.random_range(-1.0..1.0)
+                };
+            }
+            let p = sigmoid(3.0 * r[0] - 2.0 * r[5] + 0.5);
+            labels.push(rng.random_bool(p));
+            rows.push(r);
+        }
+        let fit = fit(&rows, &labels).expect("fits");
+        // Back on the raw scale: weight / scale.
+        let raw = |k: usize| fit.weights[k] / fit.scale[k];
+        assert!((raw(0) - 3.0).abs() < 0.25, "w0 {}", raw(0));
+        assert!((raw(5) + 2.0).abs() < 0.25, "w5 {}", raw(5));
+        assert!(raw(1).abs() < 0.2, "w1 {}", raw(1));
+        assert!(
+            fit.weights[3].abs() < 1e-9,
+            "a constant feature gets no weight"
+        );
+        assert!(fit.ece.unwrap() < 0.03, "calibrated: {:?}", fit.ece);
+        assert!(fit.auroc.unwrap() > 0.8, "{:?}", fit.auroc);
+    }
+
+    #[test]
+    fn one_kind_of_frame_only_is_refused() {
+        let rows = vec![[0.0; FEATURE_COUNT]; 3];
+        let e = fit(&rows, &[true, true, true]).unwrap_err().to_string();
+        assert!(e.contains("both on and off target"), "{e}");
+    }
+}
