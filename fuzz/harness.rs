@@ -97,6 +97,8 @@ fn start_session(input: StartInput) -> Option<SessionState> {
         points: input.points,
         seed: input.seed.unwrap_or(0),
         options,
+        class: input.class,
+        reacquire: input.reacquire,
     };
     match backend().start_session(&start) {
         Ok(state) => Some(state),
@@ -194,6 +196,8 @@ fn fixed_session() -> SessionState {
         points: PointCloud { points },
         seed: 7,
         options: None,
+        class: None,
+        reacquire: None,
     };
     backend()
         .start_session(&start)

@@ -141,7 +141,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         )?
     };
 
-    let info = run_info(&args, data_fingerprint, plan.as_ref(), config);
+    let info = run_info(&args, data_fingerprint, config, &records);
     let mut summary = eval::summarise(&records, &info);
     if let Some(plan) = plan.as_ref().filter(|p| reacquires(p)) {
         tracing::info!("the same tracker without re-acquisition, for comparison");
@@ -201,7 +201,8 @@ fn select_tracklets(
 }
 
 /// The lost plan of the run: the calibrations of the model directory that fit its classes and
-/// settings; None with `--no-lost` (and for fleet runs, whose servers judge their own steps).
+/// settings; None with `--no-lost`, and for fleet runs (their servers judge the steps, by the
+/// calibrations of their own model directories).
 fn lost_plan(
     args: &Args,
     config: &Config,
@@ -231,9 +232,15 @@ fn reacquires(plan: &LostPlan) -> bool {
 fn run_info(
     args: &Args,
     data_fingerprint: String,
-    plan: Option<&LostPlan>,
     config: &Config,
+    records: &[eval::FrameRecord],
 ) -> RunInfo {
+    let mut calibrated: Vec<String> = records
+        .iter()
+        .filter(|r| r.confidence.is_some())
+        .map(|r| r.class.to_string())
+        .collect();
+    calibrated.dedup();
     RunInfo {
         class: args.class,
         command: command_line(),
@@ -249,10 +256,10 @@ fn run_info(
             seed: args.seed,
             apply_rect: args.input.apply_rect,
             best_proposal: args.best_proposal,
-            lost: plan.map(|p| eval::LostRunConfig {
-                reacquire: cli_name(&p.mode),
+            lost: (!args.lost.no_lost).then(|| eval::LostRunConfig {
+                reacquire: cli_name(&args.lost.mode(config)),
                 on_target_iou: config.lost.on_target_iou,
-                calibrated: p.calibrations.keys().map(|c| c.to_string()).collect(),
+                calibrated,
             }),
         },
     }
@@ -315,6 +322,7 @@ fn fleet_records(
         run,
         tracker,
         concurrency: args.concurrency,
+        reacquire: args.lost.reacquire,
         session_prefix: format!("eval-{:08x}-", rand::random::<u32>()),
     };
     runtime.block_on(async {

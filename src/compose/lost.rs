@@ -3,15 +3,15 @@
 //! used only while its tracker settings, its graphs and its meaning of "on target" are the
 //! running tracker's.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use crate::config::cli_name;
 use crate::error::Result;
 use crate::kitti::ObjectClass;
 use crate::learned::{ModelBundle, models};
-use crate::tracker::{Calibration, LostConfig, LostPlan, ReacquireMode, TrackerOptions};
+use crate::tracker::{Calibration, LostConfig, LostPlan, LostSetup, ReacquireMode, TrackerOptions};
 
 /// The calibration file of `class` under `options` in the model directory `dir`: where
 /// `bevtrack calibrate` writes it and trackers look for it.
@@ -131,4 +131,86 @@ pub fn lost_plan(
         mode,
         calibrations,
     })
+}
+
+/// Distinct tracker settings whose plans a server keeps; sessions of other settings still get
+/// theirs, read again at each start (settings come from clients, so the cache is bounded).
+pub const MAX_CACHED_PLANS: usize = 64;
+
+/// The lost setups of a server's sessions: the plan of each set of tracker settings a session
+/// asks for, read from the model directory on first use.
+pub struct SessionLost {
+    dir: PathBuf,
+    models: Option<Arc<ModelBundle>>,
+    config: LostConfig,
+    mode: ReacquireMode,
+    plans: Mutex<HashMap<TrackerOptions, Arc<LostPlan>>>,
+}
+
+impl SessionLost {
+    pub fn new(
+        dir: PathBuf,
+        models: Option<Arc<ModelBundle>>,
+        config: LostConfig,
+        mode: ReacquireMode,
+    ) -> Self {
+        SessionLost {
+            dir,
+            models,
+            config,
+            mode,
+            plans: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The server's re-acquisition mode.
+    pub fn mode(&self) -> ReacquireMode {
+        self.mode
+    }
+
+    /// The setup of a session of `class` under `options`, re-acquiring by `mode` (the
+    /// server's when None). A calibration file that cannot be read is logged and left out: a
+    /// session is not refused for it.
+    pub fn setup(
+        &self,
+        class: Option<ObjectClass>,
+        options: &TrackerOptions,
+        mode: Option<ReacquireMode>,
+    ) -> LostSetup {
+        let plan = self.plan(options);
+        LostSetup {
+            mode: mode.unwrap_or(self.mode),
+            ..plan.setup(class)
+        }
+    }
+
+    fn plan(&self, options: &TrackerOptions) -> Arc<LostPlan> {
+        let cached = |plans: &HashMap<TrackerOptions, Arc<LostPlan>>| plans.get(options).cloned();
+        if let Some(plan) = self.plans.lock().ok().as_deref().and_then(cached) {
+            return plan;
+        }
+        let plan = lost_plan(
+            &self.dir,
+            &ObjectClass::SOT,
+            options,
+            self.models.as_deref(),
+            &self.config,
+            self.mode,
+        )
+        .unwrap_or_else(|e| {
+            tracing::warn!(error = %e, "calibrations not used");
+            LostPlan {
+                config: self.config.clone(),
+                mode: self.mode,
+                calibrations: BTreeMap::new(),
+            }
+        });
+        let plan = Arc::new(plan);
+        if let Ok(mut plans) = self.plans.lock()
+            && plans.len() < MAX_CACHED_PLANS
+        {
+            plans.insert(*options, plan.clone());
+        }
+        plan
+    }
 }

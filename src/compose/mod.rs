@@ -18,7 +18,7 @@ use crate::tracker::{
     classical_generator, classical_scorer, models_missing, validate_settings,
 };
 
-pub use lost::{calibrate_command, calibration_path, graph_hashes, lost_plan};
+pub use lost::{SessionLost, calibrate_command, calibration_path, graph_hashes, lost_plan};
 
 /// The model set `options` need, opened and verified from `dir`; None when they need none.
 /// `intra_threads` is each ONNX Runtime session's intra-op thread count.

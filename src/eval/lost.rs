@@ -111,8 +111,6 @@ pub struct LostEpisodes {
     pub reacquired_on_target: Option<f64>,
     /// Frames from going LOST to REACQUIRED, over the episodes that came back.
     pub frames_to_reacquire: Option<Spread>,
-    /// Frames searched wider than usual.
-    pub widened_frames: usize,
 }
 
 /// A few order statistics of a distribution of frame counts.
@@ -185,7 +183,6 @@ pub fn lost_episodes(records: &[&FrameRecord], on_target_iou: f64) -> LostEpisod
         reacquired: durations.len(),
         reacquired_on_target: share(found.iter().filter(|r| on(r)).count(), found.len()),
         frames_to_reacquire: Spread::of(&durations),
-        widened_frames: records.iter().filter(|r| r.widened).count(),
     }
 }
 

@@ -51,9 +51,6 @@ pub struct FrameRecord {
     /// The track's state after this frame (TRACKING, LOST, REACQUIRED).
     #[serde(default)]
     pub state: TrackState,
-    /// Whether this frame's search was widened (re-acquisition while LOST).
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub widened: bool,
     /// The confidence's features (`tracker::FEATURE_NAMES` order); only with `--features`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub features: Option<Vec<f64>>,

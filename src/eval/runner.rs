@@ -313,9 +313,9 @@ fn tracked_record(
     let mut rec = record(tracklet, gt, points, &out.pred, latency_ms, best);
     rec.score = Some(f64::from(out.score));
     rec.candidates = num_candidates;
-    rec.confidence = out.confidence;
+    // As f32, what a server sends: local and fleet records stay equal.
+    rec.confidence = out.confidence.map(|c| f64::from(c as f32));
     rec.state = out.state;
-    rec.widened = out.widened;
     rec
 }
 
@@ -396,7 +396,6 @@ fn record(
         error: None,
         confidence: None,
         state: TrackState::Tracking,
-        widened: false,
         features: None,
     }
 }

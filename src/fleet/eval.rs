@@ -23,10 +23,10 @@ use crate::eval::runner::{TrackletRecords, checked};
 use crate::eval::{FrameRecord, PointSource, RunOptions, tracklet_seed};
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::Tracklet;
-use crate::server::grpc::box_to_proto;
+use crate::server::grpc::{box_to_proto, state_from_proto};
 use crate::server::input::encode_packed;
 use crate::server::proto::{self, track_request};
-use crate::tracker::{StepOutput, TrackerOptions};
+use crate::tracker::{ReacquireMode, StepOutput, TrackerOptions};
 
 /// How a fleet evaluation runs.
 #[derive(Debug, Clone)]
@@ -37,6 +37,8 @@ pub struct FleetOptions {
     pub tracker: TrackerOptions,
     /// Sessions streaming at once, over all servers.
     pub concurrency: usize,
+    /// Each session's re-acquisition mode; None takes the servers'.
+    pub reacquire: Option<ReacquireMode>,
     /// Prefix of the session ids (the rest is `{scene}-{track_id}`), so two runs against one
     /// server do not collide.
     pub session_prefix: String,
@@ -169,6 +171,7 @@ async fn track_one<S: PointSource + Send + 'static>(
         candidates: Some(candidates),
         aggregation: Some(cli_name(&options.tracker.aggregation)),
         scorer: Some(cli_name(&options.tracker.scorer)),
+        reacquire: options.reacquire.map(|m| cli_name(&m)),
     };
     let (tx, rx) = mpsc::channel(2);
     let started = Instant::now();
@@ -336,8 +339,8 @@ fn step_output(
         score: reply.score,
         candidates: candidates.iter().map(|c| c.1).collect(),
         scores: candidates.iter().map(|c| c.2).collect(),
-        confidence: None,
-        state: crate::tracker::TrackState::Tracking,
+        confidence: reply.confidence.map(f64::from),
+        state: state_from_proto(reply.state),
         features: None,
         widened: false,
     })

@@ -5,11 +5,16 @@
 
 use std::any::Any;
 use std::panic::AssertUnwindSafe;
+use std::sync::Arc;
 
 use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
-use crate::tracker::{SingleObjectTracker, TrackerConfig, TrackerOptions};
+use crate::compose::SessionLost;
+use crate::kitti::ObjectClass;
+use crate::tracker::{
+    ReacquireMode, SingleObjectTracker, StepOutput, TrackState, TrackerConfig, TrackerOptions,
+};
 
 /// A session's tracker state, owned by the session and lent to one worker at a time. Its
 /// concrete type belongs to the backend that created it.
@@ -23,6 +28,10 @@ pub struct SessionStart {
     pub seed: u64,
     /// The session's own tracker settings; None takes the backend's.
     pub options: Option<TrackerOptions>,
+    /// The session's class: which calibration judges its steps.
+    pub class: Option<ObjectClass>,
+    /// The session's own re-acquisition mode; None takes the server's.
+    pub reacquire: Option<ReacquireMode>,
 }
 
 /// The result of stepping one frame.
@@ -32,6 +41,21 @@ pub struct StepResult {
     pub score: f32,
     /// Every candidate and its score, in proposal order.
     pub candidates: Vec<(Box3, f32)>,
+    /// The calibrated confidence (None without a calibration) and the track's state.
+    pub confidence: Option<f64>,
+    pub state: TrackState,
+}
+
+impl From<StepOutput> for StepResult {
+    fn from(out: StepOutput) -> StepResult {
+        StepResult {
+            pred: out.pred,
+            score: out.score,
+            confidence: out.confidence,
+            state: out.state,
+            candidates: out.candidates.into_iter().zip(out.scores).collect(),
+        }
+    }
 }
 
 /// One frame of a batch, with exclusive access to its session's state.
@@ -124,14 +148,34 @@ pub fn step_each<W: BackendWorker + ?Sized>(
 pub struct BaselineBackend {
     config: TrackerConfig,
     options: TrackerOptions,
+    lost: Option<Arc<SessionLost>>,
 }
 
 impl BaselineBackend {
     pub fn new(config: TrackerConfig, options: TrackerOptions) -> Result<Self, ServiceError> {
         // Build one tracker now so a bad configuration fails at startup, not at the first session.
         SingleObjectTracker::new(&config, &options)?;
-        Ok(BaselineBackend { config, options })
+        Ok(BaselineBackend {
+            config,
+            options,
+            lost: None,
+        })
     }
+
+    /// Judges the sessions' steps by the calibrations `lost` finds (None: the paper's tracker).
+    pub fn with_lost(mut self, lost: Option<Arc<SessionLost>>) -> Self {
+        self.lost = lost;
+        self
+    }
+}
+
+/// The lost setup of a session started with `start` under `options`.
+pub fn session_lost(
+    lost: Option<&SessionLost>,
+    start: &SessionStart,
+    options: &TrackerOptions,
+) -> Option<crate::tracker::LostSetup> {
+    lost.map(|l| l.setup(start.class, options, start.reacquire))
 }
 
 impl TrackerBackend for BaselineBackend {
@@ -149,6 +193,7 @@ impl TrackerBackend for BaselineBackend {
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
         let mut tracker = SingleObjectTracker::new(&self.config, options)?;
+        tracker.set_lost_setup(session_lost(self.lost.as_deref(), start, options));
         tracker.start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(tracker))
     }
@@ -171,11 +216,6 @@ impl BackendWorker for BaselineWorker {
                     item.session_id
                 ))
             })?;
-        let out = tracker.step(item.frame, item.oracle)?;
-        Ok(StepResult {
-            pred: out.pred,
-            score: out.score,
-            candidates: out.candidates.into_iter().zip(out.scores).collect(),
-        })
+        Ok(tracker.step(item.frame, item.oracle)?.into())
     }
 }

@@ -353,6 +353,8 @@ fn run_batch(index: usize, worker: &mut dyn BackendWorker, batch: &mut Batch, me
     for (job, result) in batch.drain(..).zip(results) {
         let queue = started.saturating_duration_since(job.enqueued);
         metrics.queue_seconds.observe_duration(queue);
-        job.complete(result, queue, inference, n);
+        if let Some((from, to)) = job.complete(result, queue, inference, n) {
+            metrics.transitions.record(from, to);
+        }
     }
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use crate::tracker::{Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackerOptions};
 
 /// The paper's RPN setting: the top 16 proposals go to the 3D Siamese scorer.
 pub const DEFAULT_CANDIDATES: usize = 16;
@@ -51,6 +51,13 @@ pub struct ServiceSettings {
     /// Candidate scorer: the learned 3D Siamese PointNet, or the Chamfer distance.
     #[arg(long, value_enum, default_value = "siamese", env = "BEVTRACK_SCORER")]
     pub scorer: ScorerKind,
+    /// While a session's track is LOST: off, tiles or scan (docs/lost.md); default: `[lost]
+    /// reacquire` of the configuration. A session may choose its own (`Start.reacquire`).
+    #[arg(long, value_enum, value_name = "MODE", env = "BEVTRACK_REACQUIRE")]
+    pub reacquire: Option<ReacquireMode>,
+    /// Judge no step: no confidence, every track TRACKING (the paper's tracker).
+    #[arg(long, env = "BEVTRACK_NO_LOST")]
+    pub no_lost: bool,
     /// Exported model directory (manifest.json + graphs), needed by `--search rpn` and
     /// `--scorer siamese` (default: `models/` of the source tree).
     #[arg(long, value_name = "DIR", env = "BEVTRACK_MODELS")]
@@ -143,6 +150,8 @@ impl std::fmt::Debug for ServiceSettings {
             .field("candidates", &self.candidates)
             .field("aggregation", &self.aggregation)
             .field("scorer", &self.scorer)
+            .field("reacquire", &self.reacquire)
+            .field("no_lost", &self.no_lost)
             .field("models", &self.models)
             .field("workers", &self.workers)
             .field("intra_op_threads", &self.intra_op_threads)
@@ -179,6 +188,8 @@ impl Default for ServiceSettings {
             candidates: DEFAULT_CANDIDATES,
             aggregation: Aggregation::All,
             scorer: ScorerKind::Siamese,
+            reacquire: None,
+            no_lost: false,
             models: None,
             workers: None,
             intra_op_threads: crate::infer::SHARED_POOL,

@@ -80,6 +80,7 @@ mod tests {
     use super::*;
     use crate::geometry::{Box3, PointCloud};
     use crate::server::session::{Session, Timing, TrackReply};
+    use crate::tracker::TrackState;
 
     fn session(id: &str, owner: Tenant) -> Arc<Session> {
         let reply = TrackReply {
@@ -92,6 +93,8 @@ mod tests {
             num_candidates: 0,
             timing: Timing::default(),
             batch_size: 0,
+            confidence: None,
+            state: TrackState::Tracking,
         };
         Arc::new(Session::new(
             id.into(),
@@ -138,6 +141,8 @@ mod tests {
                 num_candidates: 0,
                 timing: Timing::default(),
                 batch_size: 0,
+                confidence: None,
+                state: TrackState::Tracking,
             },
         }
     }

@@ -11,6 +11,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
+use crate::tracker::TrackState;
 
 use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
@@ -97,6 +98,7 @@ pub fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInp
         candidates: s.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("start.aggregation", s.aggregation.as_deref())?,
         scorer: parse_choice("start.scorer", s.scorer.as_deref())?,
+        reacquire: parse_choice("start.reacquire", s.reacquire.as_deref())?,
     })
 }
 
@@ -182,6 +184,25 @@ pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
         batch_size: r.batch_size,
         error: None,
         num_candidates: r.num_candidates,
+        confidence: r.confidence,
+        state: state_to_proto(r.state) as i32,
+    }
+}
+
+pub fn state_to_proto(s: TrackState) -> proto::TrackState {
+    match s {
+        TrackState::Tracking => proto::TrackState::Tracking,
+        TrackState::Lost => proto::TrackState::Lost,
+        TrackState::Reacquired => proto::TrackState::Reacquired,
+    }
+}
+
+/// A reply's state; an unset one (a server before states existed) is TRACKING.
+pub fn state_from_proto(s: i32) -> TrackState {
+    match proto::TrackState::try_from(s) {
+        Ok(proto::TrackState::Lost) => TrackState::Lost,
+        Ok(proto::TrackState::Reacquired) => TrackState::Reacquired,
+        _ => TrackState::Tracking,
     }
 }
 
@@ -209,6 +230,8 @@ pub fn session_info(s: &Session) -> proto::SessionInfo {
         idle_seconds: summary.last_active.elapsed().as_secs_f64(),
         seed: s.seed,
         top_k: s.top_k,
+        last_confidence: summary.last_confidence,
+        state: state_to_proto(summary.state) as i32,
     }
 }
 

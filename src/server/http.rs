@@ -21,6 +21,7 @@ use super::input::InputLimits;
 use super::json_body::{JsonBox, parse_create_body, parse_frame_body};
 use super::service::Service;
 use super::session::{Session, TrackReply};
+use crate::tracker::TrackState;
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct JsonSession {
@@ -36,6 +37,11 @@ pub struct JsonSession {
     pub frame_rate_hz: f64,
     pub seed: u64,
     pub top_k: u32,
+    /// The last frame's confidence (null on seq 0 and without a calibration) and state.
+    #[serde(default)]
+    pub last_confidence: Option<f32>,
+    #[serde(default)]
+    pub state: TrackState,
 }
 
 impl From<&Session> for JsonSession {
@@ -52,6 +58,8 @@ impl From<&Session> for JsonSession {
             frame_rate_hz: summary.frame_rate_hz(),
             seed: s.seed,
             top_k: s.top_k,
+            last_confidence: summary.last_confidence,
+            state: summary.state,
         }
     }
 }
@@ -81,6 +89,13 @@ pub struct JsonTrackResponse {
     pub candidates: Vec<JsonCandidate>,
     pub timing: JsonTiming,
     pub batch_size: u32,
+    /// The calibrated probability that `box` is on the target; null on seq 0 and without a
+    /// calibration for the session's class and settings.
+    #[serde(default)]
+    pub confidence: Option<f32>,
+    /// TRACKING, LOST or REACQUIRED.
+    #[serde(default)]
+    pub state: TrackState,
 }
 
 fn micros(d: std::time::Duration) -> u64 {
@@ -109,6 +124,8 @@ impl From<&TrackReply> for JsonTrackResponse {
                 total_us: micros(r.timing.total),
             },
             batch_size: r.batch_size,
+            confidence: r.confidence,
+            state: r.state,
         }
     }
 }

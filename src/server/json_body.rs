@@ -71,6 +71,7 @@ struct CreateSessionBody<'a> {
     candidates: Option<u32>,
     aggregation: Option<String>,
     scorer: Option<String>,
+    reacquire: Option<String>,
 }
 
 /// `POST /v1/sessions/{id}/frames`.
@@ -105,6 +106,7 @@ pub fn parse_create_body(body: &[u8], limits: InputLimits) -> Result<StartInput,
         candidates: b.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("aggregation", b.aggregation.as_deref())?,
         scorer: parse_choice("scorer", b.scorer.as_deref())?,
+        reacquire: parse_choice("reacquire", b.reacquire.as_deref())?,
         session_id: b.session_id,
     })
 }

@@ -11,6 +11,8 @@ use std::sync::PoisonError;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::time::Duration;
 
+use crate::tracker::TrackState;
+
 #[derive(Debug, Default)]
 pub struct Counter(AtomicU64);
 
@@ -259,7 +261,53 @@ pub struct Metrics {
     /// Times the batcher kept an idle worker back because every waiting frame's tenant held
     /// its share of the workers.
     pub share_deferrals: Counter,
+    /// Track state changes of sessions (TRACKING, LOST, REACQUIRED), by from and to.
+    pub transitions: StateTransitions,
     build_info: Vec<(&'static str, String)>,
+}
+
+/// A counter per (from, to) pair of different track states.
+#[derive(Debug, Default)]
+pub struct StateTransitions([[Counter; 3]; 3]);
+
+const STATES: [TrackState; 3] = [
+    TrackState::Tracking,
+    TrackState::Lost,
+    TrackState::Reacquired,
+];
+
+impl StateTransitions {
+    fn index(s: TrackState) -> usize {
+        STATES.iter().position(|t| *t == s).unwrap_or(0)
+    }
+
+    /// Counts a session's step from `from` to `to` (nothing when they are equal).
+    pub fn record(&self, from: TrackState, to: TrackState) {
+        if from != to {
+            self.0[Self::index(from)][Self::index(to)].inc();
+        }
+    }
+
+    pub fn get(&self, from: TrackState, to: TrackState) -> u64 {
+        self.0[Self::index(from)][Self::index(to)].get()
+    }
+
+    fn render(&self, out: &mut String) {
+        let name = "bevtrack_track_state_transitions_total";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Sessions whose track changed state (docs/lost.md).\n# TYPE {name} counter"
+        );
+        for from in STATES {
+            for to in STATES.into_iter().filter(|t| *t != from) {
+                let _ = writeln!(
+                    out,
+                    "{name}{{from=\"{from}\",to=\"{to}\"}} {}",
+                    self.get(from, to)
+                );
+            }
+        }
+    }
 }
 
 impl Metrics {
@@ -287,6 +335,7 @@ impl Metrics {
             quota_rejected_frames: Counter::default(),
             tenant_workers: TenantWorkers::default(),
             share_deferrals: Counter::default(),
+            transitions: StateTransitions::default(),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -412,6 +461,7 @@ impl Metrics {
             self.sessions_evicted_drain.get(),
             self.sessions_evicted_failed.get()
         );
+        self.transitions.render(&mut out);
         counter(
             &mut out,
             "bevtrack_sessions_rejected_total",

@@ -85,11 +85,22 @@ pub async fn run(
     let tracker = config.app.tracker.clone();
     let dir = config.settings.models_dir();
     let intra = config.settings.intra_op_threads;
-    let backend: Arc<dyn TrackerBackend> =
-        match crate::compose::open_models(&options, &dir, &config.app, intra)? {
-            Some(bundle) => Arc::new(PooledBackend::new(tracker, options, Arc::new(bundle))?),
-            None => Arc::new(BaselineBackend::new(tracker, options)?),
-        };
+    let models = crate::compose::open_models(&options, &dir, &config.app, intra)?.map(Arc::new);
+    let lost = (!config.settings.no_lost).then(|| {
+        Arc::new(crate::compose::SessionLost::new(
+            dir.clone(),
+            models.clone(),
+            config.app.lost.clone(),
+            config
+                .settings
+                .reacquire
+                .unwrap_or(config.app.lost.reacquire),
+        ))
+    });
+    let backend: Arc<dyn TrackerBackend> = match models {
+        Some(bundle) => Arc::new(PooledBackend::new(tracker, options, bundle)?.with_lost(lost)),
+        None => Arc::new(BaselineBackend::new(tracker, options)?.with_lost(lost)),
+    };
     run_with_backend(
         config.settings,
         backend,

@@ -8,10 +8,10 @@ use std::sync::Arc;
 
 use super::backend::{
     BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionStart, SessionState, StepResult,
-    TrackerBackend,
+    TrackerBackend, session_lost,
 };
 use super::error::ServiceError;
-use crate::compose;
+use crate::compose::{self, SessionLost};
 use crate::error::{Error, Result};
 use crate::geometry::Box3;
 use crate::learned::{ModelBundle, RpnProposals, SiameseScorer, models};
@@ -62,6 +62,7 @@ pub struct PooledBackend {
     config: TrackerConfig,
     options: TrackerOptions,
     models: Arc<ModelBundle>,
+    lost: Option<Arc<SessionLost>>,
 }
 
 impl PooledBackend {
@@ -75,9 +76,16 @@ impl PooledBackend {
             config,
             options,
             models,
+            lost: None,
         };
         backend.session_tracker(&options)?;
         Ok(backend)
+    }
+
+    /// Judges the sessions' steps by the calibrations `lost` finds (None: the paper's tracker).
+    pub fn with_lost(mut self, lost: Option<Arc<SessionLost>>) -> Self {
+        self.lost = lost;
+        self
     }
 
     fn session_tracker(&self, options: &TrackerOptions) -> Result<PooledSession> {
@@ -159,6 +167,9 @@ impl TrackerBackend for PooledBackend {
         let mut session = self.session_tracker(options)?;
         session
             .tracker
+            .set_lost_setup(session_lost(self.lost.as_deref(), start, options));
+        session
+            .tracker
             .start(&start.init_box, &start.points, start.seed);
         Ok(Box::new(session))
     }
@@ -218,11 +229,9 @@ impl BackendWorker for PoolWorker {
                 .lend_scorer
                 .then_some(&mut networks.scorer as &mut dyn CandidateScorer),
         };
-        let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
-        Ok(StepResult {
-            pred: out.pred,
-            score: out.score,
-            candidates: out.candidates.into_iter().zip(out.scores).collect(),
-        })
+        Ok(session
+            .tracker
+            .step_with(item.frame, item.oracle, parts)?
+            .into())
     }
 }

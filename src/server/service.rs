@@ -11,7 +11,9 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use crate::tracker::{
+    Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackState, TrackerOptions,
+};
 
 use super::auth::{Auth, Tenant};
 use super::backend::{ModelInfo, SessionStart, TrackerBackend};
@@ -42,6 +44,8 @@ pub struct StartInput {
     pub candidates: Option<usize>,
     pub aggregation: Option<Aggregation>,
     pub scorer: Option<ScorerKind>,
+    /// The session's own re-acquisition mode; None takes the server's.
+    pub reacquire: Option<ReacquireMode>,
 }
 
 impl StartInput {
@@ -232,6 +236,7 @@ impl Service {
                 candidates: None,
                 aggregation: None,
                 scorer: None,
+                reacquire: None,
             };
             sessions.push(self.build_session(Tenant::internal(), input).await?);
         }
@@ -386,6 +391,8 @@ impl Service {
             points: input.points,
             seed,
             options,
+            class: input.class,
+            reacquire: input.reacquire,
         };
         let backend = self.backend.clone();
         let state = tokio::task::spawn_blocking(move || backend.start_session(&start))
@@ -401,6 +408,8 @@ impl Service {
             num_candidates: 0,
             timing: Timing::default(),
             batch_size: 0,
+            confidence: None,
+            state: TrackState::Tracking,
         };
         Ok(Arc::new(Session::new(
             id,

@@ -15,6 +15,7 @@ use tokio::sync::{OwnedMutexGuard, oneshot};
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
+use crate::tracker::TrackState;
 
 use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
@@ -44,6 +45,11 @@ pub struct TrackReply {
     pub num_candidates: u32,
     pub timing: Timing,
     pub batch_size: u32,
+    /// The calibrated probability that `pred` is on the target; None on seq 0 and without a
+    /// calibration for the session's class and settings.
+    pub confidence: Option<f32>,
+    /// The track's state after this frame.
+    pub state: TrackState,
 }
 
 /// The part of a session only the frame holding the lock touches.
@@ -60,6 +66,8 @@ pub struct Summary {
     pub last_seq: u64,
     pub last_box: Box3,
     pub last_score: f32,
+    pub last_confidence: Option<f32>,
+    pub state: TrackState,
     pub frames: u64,
     pub last_active: Instant,
     /// When the first frame after the start was answered (the frame rate's origin).
@@ -130,6 +138,8 @@ impl Session {
             last_seq: 0,
             last_box: start_reply.pred,
             last_score: start_reply.score,
+            last_confidence: start_reply.confidence,
+            state: start_reply.state,
             frames: 0,
             last_active: Instant::now(),
             first_frame_at: None,
@@ -238,17 +248,19 @@ pub fn top_candidates(all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32, u32)> 
 impl Job {
     /// Applies a worker's result to the session and answers the waiting request. The state
     /// is updated even if the client has gone: the lock guard is released only here.
+    /// Returns the track's state change, if the frame changed it.
     pub fn complete(
         mut self,
         result: Result<StepResult, ServiceError>,
         queue: Duration,
         inference: Duration,
         batch_size: usize,
-    ) {
+    ) -> Option<(TrackState, TrackState)> {
         if matches!(result, Err(ServiceError::SessionFailed(_))) {
             // Marked before the slot is released, so no later frame steps the state.
             self.session.mark_failed();
         }
+        let before = self.slot.last_reply.state;
         let answer = result.map(|step| {
             let reply = TrackReply {
                 session_id: self.session.id.clone(),
@@ -264,6 +276,8 @@ impl Job {
                     total: self.received.elapsed(),
                 },
                 batch_size: batch_size as u32,
+                confidence: step.confidence.map(|c| c as f32),
+                state: step.state,
             };
             self.slot.last_seq = self.seq;
             self.slot.last_reply = reply.clone();
@@ -277,6 +291,8 @@ impl Job {
             s.last_seq = self.seq;
             s.last_box = reply.pred;
             s.last_score = reply.score;
+            s.last_confidence = reply.confidence;
+            s.state = reply.state;
             s.frames += 1;
             let now = Instant::now();
             s.last_active = now;
@@ -284,7 +300,13 @@ impl Job {
             s.last_view = view;
             reply
         });
+        let change = answer
+            .as_ref()
+            .ok()
+            .map(|r| (before, r.state))
+            .filter(|(a, b)| a != b);
         let _ = self.reply.send(answer);
+        change
     }
 
     /// Answers without stepping (stale frame, shutdown); the state is unchanged.
@@ -469,6 +491,8 @@ mod tests {
             num_candidates: 0,
             timing: Timing::default(),
             batch_size: 0,
+            confidence: None,
+            state: TrackState::Tracking,
         }
     }
 

@@ -97,7 +97,7 @@ pub enum Aggregation {
 }
 
 /// The per-run choices of a tracker (the numbers live in [`TrackerConfig`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct TrackerOptions {
     pub search: SearchKind,
     /// Candidates per frame (C); the exhaustive grid returns about C (see [`ExhaustiveGrid`]).

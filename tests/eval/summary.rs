@@ -39,7 +39,6 @@ fn record(class: ObjectClass, scene: u32, track_id: i64, frame: u32, dx: f64) ->
         error: None,
         confidence: None,
         state: Default::default(),
-        widened: false,
         features: None,
     }
 }

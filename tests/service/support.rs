@@ -369,6 +369,8 @@ impl BackendWorker for SlowWorker {
             pred: *b,
             score: item.frame.points.len() as f32,
             candidates: vec![(*b, 1.0), (b.offset(1.0, 0.0, 0.0, 0.0), 0.5)],
+            confidence: None,
+            state: bevtrack::tracker::TrackState::Tracking,
         })
     }
 }

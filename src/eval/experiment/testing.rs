@@ -69,7 +69,6 @@ pub fn record(candidates: usize, latency_ms: f64) -> FrameRecord {
         error: None,
         confidence: None,
         state: Default::default(),
-        widened: false,
         features: None,
     }
 }
