@@ -10,7 +10,7 @@ use anyhow::Context;
 use super::common::{DataArgs, ModelArgs, TrackerArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
-use crate::eval::calibrate::{feature_names, fit, samples};
+use crate::eval::calibrate::{calibrate, feature_names, samples};
 use crate::eval::{self, RunOptions};
 use crate::kitti::{ClassFilter, ObjectClass};
 use crate::tracker::confidence::{CALIBRATION_FORMAT, FitInfo};
@@ -99,8 +99,8 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             || compose::build_tracker(&config.tracker, &options, models.as_ref()),
             &run_options,
         )?;
-        let (rows, labels) = samples(&records, config.lost.on_target_iou);
-        let fitted = fit(&rows, &labels).with_context(|| format!("calibrating {class}"))?;
+        let fitted = calibrate(&samples(&records, config.lost.on_target_iou))
+            .with_context(|| format!("calibrating {class}"))?;
         let calibration = Calibration {
             format: CALIBRATION_FORMAT,
             class: class.to_string(),
@@ -120,6 +120,8 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
                 on_target_frames: fitted.on_target,
                 auroc: fitted.auroc,
                 ece: fitted.ece,
+                l2: fitted.l2,
+                cv_auroc: fitted.cv_auroc,
             },
         };
         let path = args
@@ -135,11 +137,14 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
 fn print_fit(class: ObjectClass, c: &Calibration, path: &std::path::Path) {
     let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
     println!(
-        "{class:<10} frames {:>6}  on target {:>5.1} %  AUROC {}  ECE {} (on the fitted split)  → {}",
+        "{class:<10} frames {:>6}  on target {:>5.1} %  AUROC {}  ECE {} (on the fitted \
+         split; leave-one-scene-out AUROC {} at L2 {})  → {}",
         c.fitted.frames,
         100.0 * c.fitted.on_target_frames as f64 / c.fitted.frames.max(1) as f64,
         fmt(c.fitted.auroc),
         fmt(c.fitted.ece),
+        fmt(c.fitted.cv_auroc),
+        c.fitted.l2,
         path.display()
     );
 }

@@ -1,6 +1,9 @@
 //! Fitting a [`Calibration`]: the confidence features of every tracked frame of a run against
 //! whether its box was on target, by an L2-regularised logistic regression over standardised
-//! features (Newton's method; ten coefficients, so a dense solve is all it needs).
+//! features (Newton's method; a few coefficients, so a dense solve is all it needs). The
+//! penalty is chosen by leave-one-scene-out cross-validation (the features shift from scene to
+//! scene, and a strongly shrunk model ranks held-out scenes better), then the shrunk score is
+//! recalibrated by Platt scaling on all frames, since shrinking flattens the probabilities.
 
 use super::lost::{auroc, ece};
 use super::record::FrameRecord;
@@ -8,9 +11,9 @@ use crate::error::{Error, Result};
 use crate::tracker::FEATURE_NAMES;
 use crate::tracker::confidence::FEATURE_COUNT;
 
-/// The L2 penalty on the standardised weights (per frame): enough to keep a feature that
-/// separates the labels perfectly from running off to infinity, too little to bias the fit.
-pub const L2_PENALTY: f64 = 1e-3;
+/// The L2 penalties tried (per frame, on the standardised weights); the smallest keeps a
+/// feature that separates the labels perfectly from running off to infinity.
+pub const L2_GRID: [f64; 6] = [1e-3, 1e-2, 0.1, 0.3, 1.0, 3.0];
 
 /// Newton steps at most; the log-likelihood is concave, so it converges in a handful.
 const MAX_STEPS: usize = 50;
@@ -26,25 +29,128 @@ pub struct Fit {
     pub on_target: usize,
     pub auroc: Option<f64>,
     pub ece: Option<f64>,
+    /// The penalty chosen and its leave-one-scene-out AUROC (None with a single scene).
+    pub l2: f64,
+    pub cv_auroc: Option<f64>,
 }
 
-/// The features and labels of the tracked frames of `records` (those that carry features).
-pub fn samples(
-    records: &[FrameRecord],
-    on_target_iou: f64,
-) -> (Vec<[f64; FEATURE_COUNT]>, Vec<bool>) {
-    records
+/// The tracked frames of a run that carry features: each one's features, whether it was on
+/// target, and its scene (the cross-validation's groups).
+#[derive(Debug, Clone, Default)]
+pub struct Samples {
+    pub rows: Vec<[f64; FEATURE_COUNT]>,
+    pub labels: Vec<bool>,
+    pub scenes: Vec<u32>,
+}
+
+/// The [`Samples`] of `records`.
+pub fn samples(records: &[FrameRecord], on_target_iou: f64) -> Samples {
+    let mut s = Samples::default();
+    for r in records {
+        let Some(row) = r
+            .features
+            .as_ref()
+            .and_then(|f| <[f64; FEATURE_COUNT]>::try_from(f.as_slice()).ok())
+        else {
+            continue;
+        };
+        s.rows.push(row);
+        s.labels.push(r.iou3d >= on_target_iou);
+        s.scenes.push(r.scene);
+    }
+    s
+}
+
+/// The calibration of `samples`: the penalty of [`L2_GRID`] with the best leave-one-scene-out
+/// AUROC (the largest on ties; the largest outright with a single scene), refitted on every
+/// frame, then Platt-scaled. Needs frames both on and off target.
+pub fn calibrate(samples: &Samples) -> Result<Fit> {
+    let mut scenes = samples.scenes.clone();
+    scenes.sort_unstable();
+    scenes.dedup();
+    let mut best: (f64, Option<f64>) = (L2_GRID[L2_GRID.len() - 1], None);
+    if scenes.len() > 1 {
+        for &l2 in &L2_GRID {
+            let cv = cross_validated_auroc(samples, &scenes, l2);
+            if cv.is_some_and(|a| best.1.is_none_or(|b| a >= b)) {
+                best = (l2, cv);
+            }
+        }
+    }
+    let mut fit = fit(&samples.rows, &samples.labels, best.0)?;
+    platt_scale(&mut fit, &samples.rows, &samples.labels)?;
+    fit.cv_auroc = best.1;
+    Ok(fit)
+}
+
+/// The mean over scenes of the AUROC on a scene of the model fitted on the others (a scene
+/// whose frames are all of one kind is skipped).
+fn cross_validated_auroc(samples: &Samples, scenes: &[u32], l2: f64) -> Option<f64> {
+    let mut total = (0.0, 0usize);
+    for &held in scenes {
+        let split = |held_out: bool| -> (Vec<[f64; FEATURE_COUNT]>, Vec<bool>) {
+            samples
+                .rows
+                .iter()
+                .zip(&samples.labels)
+                .zip(&samples.scenes)
+                .filter(|(_, s)| (**s == held) == held_out)
+                .map(|((r, l), _)| (*r, *l))
+                .unzip()
+        };
+        let (train, train_labels) = split(false);
+        let (test, test_labels) = split(true);
+        let Ok(model) = fit(&train, &train_labels, l2) else {
+            continue;
+        };
+        let p: Vec<f64> = test.iter().map(|r| model.probability(r)).collect();
+        if let Some(a) = auroc(&p, &test_labels) {
+            total = (total.0 + a, total.1 + 1);
+        }
+    }
+    (total.1 > 0).then(|| total.0 / total.1 as f64)
+}
+
+/// Rescales the fitted logit `z` to `a·z + b`, with (a, b) the unpenalised logistic fit of the
+/// labels on `z`, and recomputes the figures.
+fn platt_scale(fit: &mut Fit, rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<()> {
+    let z: Vec<[f64; FEATURE_COUNT]> = rows
         .iter()
-        .filter_map(|r| {
-            let f = r.features.as_ref()?;
-            let row: [f64; FEATURE_COUNT] = f.as_slice().try_into().ok()?;
-            Some((row, r.iou3d >= on_target_iou))
+        .map(|r| {
+            let mut x = [0.0; FEATURE_COUNT];
+            x[0] = fit.logit(r);
+            x
         })
-        .unzip()
+        .collect();
+    let theta = newton(&z, labels, 0.0)?;
+    let (a, b) = (theta[0], theta[FEATURE_COUNT]);
+    for w in &mut fit.weights {
+        *w *= a;
+    }
+    fit.bias = a * fit.bias + b;
+    let p: Vec<f64> = rows.iter().map(|r| fit.probability(r)).collect();
+    fit.auroc = auroc(&p, labels);
+    fit.ece = ece(&p, labels);
+    Ok(())
 }
 
-/// Fits the logistic model of `labels` on `rows`. Needs frames of both kinds.
-pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<Fit> {
+impl Fit {
+    /// The model's logit of one row of raw features.
+    pub fn logit(&self, row: &[f64; FEATURE_COUNT]) -> f64 {
+        self.bias
+            + (0..FEATURE_COUNT)
+                .map(|k| self.weights[k] * (row[k] - self.mean[k]) / self.scale[k])
+                .sum::<f64>()
+    }
+
+    pub fn probability(&self, row: &[f64; FEATURE_COUNT]) -> f64 {
+        sigmoid(self.logit(row))
+    }
+}
+
+/// Fits the logistic model of `labels` on `rows` under the L2 penalty `l2`. Needs frames of
+/// both kinds.
+pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool], l2: f64) -> Result<Fit> {
     let on_target = labels.iter().filter(|&&l| l).count();
     if rows.len() != labels.len() || on_target == 0 || on_target == labels.len() {
         return Err(Error::InvalidArgument(format!(
@@ -75,7 +181,7 @@ pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<Fit> {
         .iter()
         .map(|r| std::array::from_fn(|k| (r[k] - mean[k]) / scale[k]))
         .collect();
-    let theta = newton(&z, labels)?;
+    let theta = newton(&z, labels, l2)?;
     let (weights, bias) = (theta[..FEATURE_COUNT].to_vec(), theta[FEATURE_COUNT]);
     let p: Vec<f64> = z.iter().map(|x| sigmoid(linear(&theta, x))).collect();
     Ok(Fit {
@@ -87,6 +193,8 @@ pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<Fit> {
         on_target,
         auroc: auroc(&p, labels),
         ece: ece(&p, labels),
+        l2,
+        cv_auroc: None,
     })
 }
 
@@ -102,7 +210,7 @@ fn linear(theta: &[f64; DIM], x: &[f64; FEATURE_COUNT]) -> f64 {
 }
 
 /// Maximises the penalised log-likelihood: θ ← θ − H⁻¹ g until the step is tiny.
-fn newton(z: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<[f64; DIM]> {
+fn newton(z: &[[f64; FEATURE_COUNT]], labels: &[bool], l2: f64) -> Result<[f64; DIM]> {
     let n = z.len() as f64;
     let mut theta = [0.0; DIM];
     for _ in 0..MAX_STEPS {
@@ -121,8 +229,9 @@ fn newton(z: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<[f64; DIM]> {
             }
         }
         for k in 0..FEATURE_COUNT {
-            grad[k] += L2_PENALTY * theta[k];
-            hess[k][k] += L2_PENALTY;
+            grad[k] += l2 * theta[k];
+            // A column of zeros (Platt's unused ones) still needs a pivot.
+            hess[k][k] += l2.max(1e-9);
         }
         let step = solve(hess, grad).ok_or_else(|| {
             Error::InvalidArgument("the calibration's fit is singular".to_string())
@@ -192,7 +301,7 @@ mod tests {
             labels.push(rng.random_bool(p));
             rows.push(r);
         }
-        let fit = fit(&rows, &labels).expect("fits");
+        let fit = fit(&rows, &labels, 1e-3).expect("fits");
         // Back on the raw scale: weight / scale.
         let raw = |k: usize| fit.weights[k] / fit.scale[k];
         assert!((raw(0) - 3.0).abs() < 0.25, "w0 {}", raw(0));
@@ -207,9 +316,42 @@ mod tests {
     }
 
     #[test]
+    fn shrunk_fits_are_rescaled_to_calibrated_probabilities() {
+        // Two scenes of the same model: the penalty is chosen by holding each out, and Platt
+        // scaling brings a shrunk fit back to calibrated probabilities.
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut s = Samples::default();
+        for i in 0..8_000 {
+            let mut r = [0.0; FEATURE_COUNT];
+            for v in r.iter_mut() {
+                *v = rng.random_range(-1.0..1.0);
+            }
+            s.labels.push(rng.random_bool(sigmoid(4.0 * r[1] + 1.0)));
+            s.rows.push(r);
+            s.scenes.push(17 + (i % 2));
+        }
+        let shrunk = fit(&s.rows, &s.labels, 3.0).expect("fits");
+        let calibrated = calibrate(&s).expect("calibrates");
+        assert!(L2_GRID.contains(&calibrated.l2));
+        assert!(
+            calibrated.cv_auroc.is_some_and(|a| a > 0.8),
+            "{:?}",
+            calibrated.cv_auroc
+        );
+        assert!(
+            shrunk.ece.unwrap() > 0.05,
+            "shrinking flattens: {:?}",
+            shrunk.ece
+        );
+        assert!(calibrated.ece.unwrap() < 0.03, "{:?}", calibrated.ece);
+    }
+
+    #[test]
     fn one_kind_of_frame_only_is_refused() {
         let rows = vec![[0.0; FEATURE_COUNT]; 3];
-        let e = fit(&rows, &[true, true, true]).unwrap_err().to_string();
+        let e = fit(&rows, &[true, true, true], 1e-3)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("both on and off target"), "{e}");
     }
 }

@@ -11,10 +11,10 @@ use serde::{Deserialize, Serialize};
 
 use super::TrackerOptions;
 use crate::error::{Error, Result};
-use crate::geometry::Box3;
+use crate::geometry::{Box3, PointCloud};
 
 /// The features, in the order of a [`Features`] vector and of a calibration's coefficients.
-pub const FEATURE_NAMES: [&str; 9] = [
+pub const FEATURE_NAMES: [&str; 14] = [
     "score",
     "score_mean",
     "score_drop",
@@ -24,6 +24,11 @@ pub const FEATURE_NAMES: [&str; 9] = [
     "points_ratio",
     "motion_change_m",
     "log_frames",
+    "score_ema",
+    "proposal_ema",
+    "points_drop",
+    "z_spread_m",
+    "above_share",
 ];
 
 /// Number of features.
@@ -43,8 +48,8 @@ pub struct Evidence<'a> {
     /// The box the tracker moved from and the one it moved to.
     pub previous: &'a Box3,
     pub pred: &'a Box3,
-    /// Frame points in the chosen box's crop.
-    pub points: usize,
+    /// The frame's points in the chosen box's crop, in its canonical frame.
+    pub crop: &'a PointCloud,
 }
 
 /// The running part of the features: the score history, the last motion, the first frame's
@@ -52,10 +57,46 @@ pub struct Evidence<'a> {
 #[derive(Debug, Clone, Default)]
 pub struct FeatureState {
     score_mean: Option<f64>,
+    proposal_mean: Option<f64>,
+    points_mean: Option<f64>,
     last_motion: Option<[f64; 2]>,
     first_points: usize,
     frames: u64,
 }
+
+/// The running mean `m` moved towards `x` by `weight` (started at `x`).
+fn ema(m: &mut Option<f64>, x: f64, weight: f64) -> f64 {
+    let before = m.unwrap_or(x);
+    *m = Some(before + weight * (x - before));
+    before
+}
+
+/// How the crop's points stand up: their height spread (m), and the share of them more than
+/// `ABOVE_GROUND_M` above the box's floor (a box on bare ground holds ground points only).
+fn vertical(crop: &PointCloud, box_height: f64) -> (f64, f64) {
+    if crop.len() < 2 {
+        return (0.0, 0.0);
+    }
+    let n = crop.len() as f64;
+    let mean = crop.points.iter().map(|p| f64::from(p[2])).sum::<f64>() / n;
+    let var = crop
+        .points
+        .iter()
+        .map(|p| (f64::from(p[2]) - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    let floor = -0.5 * box_height + ABOVE_GROUND_M;
+    let above = crop
+        .points
+        .iter()
+        .filter(|p| f64::from(p[2]) > floor)
+        .count();
+    (var.sqrt(), above as f64 / n)
+}
+
+/// Height above the box's floor from which a point counts as standing up (m): above the
+/// ground's spread and the labels' few centimetres of slack.
+const ABOVE_GROUND_M: f64 = 0.3;
 
 impl FeatureState {
     /// A new tracklet whose first (ground-truth) crop holds `first_points` points.
@@ -72,7 +113,7 @@ impl FeatureState {
         let score = f64::from(ev.scores[ev.best]);
         let n = ev.scores.len().max(1) as f64;
         let score_mean = ev.scores.iter().map(|&s| f64::from(s)).sum::<f64>() / n;
-        let history = self.score_mean.unwrap_or(score);
+        let history = ema(&mut self.score_mean, score, ema_weight);
         let proposal = ev
             .proposal_scores
             .and_then(|p| p.get(ev.best))
@@ -87,24 +128,32 @@ impl FeatureState {
             .sum::<f64>()
             / n)
             .sqrt();
-        let points = ev.points as f64;
+        let points = ev.crop.len() as f64;
+        let log_points = (1.0 + points).ln();
         let motion = [ev.pred.x - ev.previous.x, ev.pred.y - ev.previous.y];
         let change = self.last_motion.map_or(0.0, |m| {
             ((motion[0] - m[0]).powi(2) + (motion[1] - m[1]).powi(2)).sqrt()
         });
         self.frames += 1;
-        self.score_mean = Some(history + ema_weight * (score - history));
         self.last_motion = Some(motion);
+        ema(&mut self.proposal_mean, proposal, ema_weight);
+        let points_before = ema(&mut self.points_mean, log_points, ema_weight);
+        let (z_spread, above) = vertical(ev.crop, ev.pred.h);
         Features([
             score,
             score_mean,
             history - score,
             proposal,
             spread,
-            (1.0 + points).ln(),
+            log_points,
             ((1.0 + points) / (1.0 + self.first_points as f64)).ln(),
             change,
             (1.0 + self.frames as f64).ln(),
+            self.score_mean.unwrap_or(score),
+            self.proposal_mean.unwrap_or(proposal),
+            points_before - log_points,
+            z_spread,
+            above,
         ])
     }
 }
@@ -149,6 +198,11 @@ pub struct FitInfo {
     /// On the frames it was fitted on.
     pub auroc: Option<f64>,
     pub ece: Option<f64>,
+    /// The L2 penalty chosen, and its leave-one-scene-out AUROC.
+    #[serde(default)]
+    pub l2: f64,
+    #[serde(default)]
+    pub cv_auroc: Option<f64>,
 }
 
 impl Calibration {
@@ -243,7 +297,7 @@ mod tests {
         scores: &'a [f32],
         candidates: &'a [Box3],
         previous: &'a Box3,
-        points: usize,
+        crop: &'a PointCloud,
     ) -> Evidence<'a> {
         Evidence {
             scores,
@@ -252,8 +306,17 @@ mod tests {
             best: 0,
             previous,
             pred: &candidates[0],
-            points,
+            crop,
         }
+    }
+
+    /// `n` points, the first `up` of them 1 m above the floor of a 1.5 m box.
+    fn crop(n: usize, up: usize) -> PointCloud {
+        PointCloud::new(
+            (0..n)
+                .map(|i| [0.0, 0.0, if i < up { 0.25 } else { -0.7 }, 0.0])
+                .collect(),
+        )
     }
 
     #[test]
@@ -261,17 +324,30 @@ mod tests {
         let b = |x: f64| Box3::new([x, 0.0, 0.0], [4.0, 1.8, 1.5], 0.0);
         let mut state = FeatureState::start(99);
         let cands = [b(1.0), b(4.0)];
-        let f = state.next(&evidence(&[0.8, 0.2], &cands, &b(0.0), 99), 0.5);
+        let f = state.next(&evidence(&[0.8, 0.2], &cands, &b(0.0), &crop(99, 33)), 0.5);
         assert_eq!(f.0[0], f64::from(0.8f32));
         assert!((f.0[1] - 0.5).abs() < 1e-6, "mean score {}", f.0[1]);
         assert_eq!(f.0[2], 0.0, "no history yet");
         assert!((f.0[4] - (4.5f64).sqrt()).abs() < 1e-9, "RMS of 0 and 3 m");
         assert!(f.0[6].abs() < 1e-12, "as many points as the first frame");
         assert_eq!(f.0[7], 0.0, "no earlier motion");
+        assert!(
+            (f.0[13] - 1.0 / 3.0).abs() < 1e-12,
+            "a third stands up: {}",
+            f.0[13]
+        );
+        assert!(f.0[12] > 0.4, "z spread {}", f.0[12]);
         // The score falls to 0.2 and the box jumps 5 m after moving 1 m.
         let cands = [b(6.0)];
-        let f = state.next(&evidence(&[0.2], &cands, &b(1.0), 9), 0.5);
+        let f = state.next(&evidence(&[0.2], &cands, &b(1.0), &crop(9, 0)), 0.5);
         assert!((f.0[2] - 0.6).abs() < 1e-6, "drop from 0.8: {}", f.0[2]);
+        assert!(
+            (f.0[9] - 0.5).abs() < 1e-6,
+            "running mean of 0.8 and 0.2: {}",
+            f.0[9]
+        );
+        assert!((f.0[11] - ((100.0f64).ln() - (10.0f64).ln())).abs() < 1e-9);
+        assert_eq!((f.0[12], f.0[13]), (0.0, 0.0), "flat ground");
         assert!((f.0[7] - 4.0).abs() < 1e-9, "motion changed by 4 m");
         assert!((f.0[6] - (0.1f64).ln()).abs() < 1e-9);
     }
@@ -303,6 +379,8 @@ mod tests {
                 on_target_frames: 1,
                 auroc: None,
                 ece: None,
+                l2: 0.0,
+                cv_auroc: None,
             },
         };
         let mut f = Features::default();

@@ -314,7 +314,7 @@ impl SingleObjectTracker {
                 best,
                 previous: &self.last_box,
                 pred: &pred,
-                points: crop.len(),
+                crop: &crop,
             })
         });
         // While LOST the model is frozen: the crops of a drifting box would poison it.

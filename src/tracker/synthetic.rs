@@ -5,6 +5,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
+use super::TrackerOptions;
+use super::confidence::{CALIBRATION_FORMAT, Calibration, FEATURE_COUNT, FEATURE_NAMES, FitInfo};
 use crate::geometry::{Box3, PointCloud};
 
 /// `n` points on the faces of `bbox` that face `sensor` (outward normal towards it), spread by
@@ -165,4 +167,56 @@ pub fn moving_object_sequence(spec: &SceneSpec, seed: u64) -> Sequence {
         })
         .collect();
     Sequence { boxes, frames }
+}
+
+/// [`moving_object_sequence`] with the object hidden (its points removed) on the frames of
+/// `hidden`: a car behind an occluder, for the lost-target tests.
+pub fn occluded_sequence(spec: &SceneSpec, hidden: std::ops::Range<usize>, seed: u64) -> Sequence {
+    let mut seq = moving_object_sequence(spec, seed);
+    let frames = seq.frames.len();
+    for k in hidden.filter(|&k| k < frames) {
+        let object = seq.boxes[k];
+        seq.frames[k] = PointCloud::new(
+            seq.frames[k]
+                .points
+                .iter()
+                .filter(|p| !object.contains(PointCloud::xyz(p), 1.1))
+                .copied()
+                .collect(),
+        );
+    }
+    seq
+}
+
+/// A hand-made calibration for tests: it trusts a box by the points its crop holds, an even
+/// chance at ln(1 + n) = 4.5 (89 points), where a synthetic car gives hundreds and bare ground
+/// a dozen.
+pub fn points_calibration(class: &str, tracker: TrackerOptions) -> Calibration {
+    let mut weights = vec![0.0; FEATURE_COUNT];
+    if let Some(k) = FEATURE_NAMES.iter().position(|n| *n == "log_points") {
+        weights[k] = 4.0;
+    }
+    Calibration {
+        format: CALIBRATION_FORMAT,
+        class: class.to_string(),
+        tracker,
+        graphs: Default::default(),
+        on_target_iou: 0.3,
+        features: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
+        mean: vec![0.0; FEATURE_COUNT],
+        scale: vec![1.0; FEATURE_COUNT],
+        weights,
+        bias: -18.0,
+        fitted: FitInfo {
+            command: "by hand (tracker::synthetic::points_calibration)".to_string(),
+            split: "none".to_string(),
+            data_fingerprint: "none".to_string(),
+            frames: 0,
+            on_target_frames: 0,
+            auroc: None,
+            ece: None,
+            l2: 0.0,
+            cv_auroc: None,
+        },
+    }
 }

@@ -16,5 +16,6 @@ mod http;
 mod learned;
 mod lifecycle;
 mod live_page;
+mod lost;
 mod security;
 mod share;

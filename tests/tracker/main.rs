@@ -2,6 +2,7 @@
 //! ignored step-cost measurement.
 
 mod end_to_end;
+mod lost;
 mod own_scans;
 mod parts;
 mod real;
