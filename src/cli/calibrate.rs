@@ -112,6 +112,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
             scale: fitted.scale,
             weights: fitted.weights,
             bias: fitted.bias,
+            map: fitted.map,
             fitted: FitInfo {
                 command: command_line(),
                 split: args.input.split.clone(),

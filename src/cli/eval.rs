@@ -143,15 +143,13 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
 
     let info = run_info(&args, data_fingerprint, config, &records);
     let mut summary = eval::summarise(&records, &info);
-    if let Some(plan) = plan.as_ref().filter(|p| reacquires(p)) {
+    if plan.as_ref().is_some_and(reacquires) {
+        // The paper's tracker on the same frames: no confidence, no frozen model, no widening.
         tracing::info!("the same tracker without re-acquisition, for comparison");
-        let without = LostPlan {
-            mode: ReacquireMode::Off,
-            ..plan.clone()
-        };
         let plain = run(&RunOptions {
-            lost: Some(std::sync::Arc::new(without)),
+            lost: None,
             top_candidates: 0,
+            features: false,
             ..run_options
         })?;
         eval::summary::add_without_reacquisition(&mut summary, &plain, &info);

@@ -2,14 +2,16 @@
 //! whether its box was on target, by an L2-regularised logistic regression over standardised
 //! features (Newton's method; a few coefficients, so a dense solve is all it needs). The
 //! penalty is chosen by leave-one-scene-out cross-validation (the features shift from scene to
-//! scene, and a strongly shrunk model ranks held-out scenes better), then the shrunk score is
-//! recalibrated by Platt scaling on all frames, since shrinking flattens the probabilities.
+//! scene, and a strongly shrunk model ranks held-out scenes better), then the shrunk logit is
+//! mapped to probabilities by an isotonic fit on all frames (pool-adjacent-violators), since
+//! shrinking flattens the logistic probabilities and the logit's relation to being on target
+//! need not be logistic.
 
 use super::lost::{auroc, ece};
 use super::record::FrameRecord;
 use crate::error::{Error, Result};
 use crate::tracker::FEATURE_NAMES;
-use crate::tracker::confidence::FEATURE_COUNT;
+use crate::tracker::confidence::{FEATURE_COUNT, probability};
 
 /// The L2 penalties tried (per frame, on the standardised weights); the smallest keeps a
 /// feature that separates the labels perfectly from running off to infinity.
@@ -25,6 +27,8 @@ pub struct Fit {
     pub scale: Vec<f64>,
     pub weights: Vec<f64>,
     pub bias: f64,
+    /// (logit, probability) knots; empty: the logistic function.
+    pub map: Vec<[f64; 2]>,
     pub frames: usize,
     pub on_target: usize,
     pub auroc: Option<f64>,
@@ -63,7 +67,7 @@ pub fn samples(records: &[FrameRecord], on_target_iou: f64) -> Samples {
 
 /// The calibration of `samples`: the penalty of [`L2_GRID`] with the best leave-one-scene-out
 /// AUROC (the largest on ties; the largest outright with a single scene), refitted on every
-/// frame, then Platt-scaled. Needs frames both on and off target.
+/// frame, its logit mapped by an isotonic fit. Needs frames both on and off target.
 pub fn calibrate(samples: &Samples) -> Result<Fit> {
     let mut scenes = samples.scenes.clone();
     scenes.sort_unstable();
@@ -78,7 +82,7 @@ pub fn calibrate(samples: &Samples) -> Result<Fit> {
         }
     }
     let mut fit = fit(&samples.rows, &samples.labels, best.0)?;
-    platt_scale(&mut fit, &samples.rows, &samples.labels)?;
+    isotonic_map(&mut fit, &samples.rows, &samples.labels);
     fit.cv_auroc = best.1;
     Ok(fit)
 }
@@ -111,27 +115,40 @@ fn cross_validated_auroc(samples: &Samples, scenes: &[u32], l2: f64) -> Option<f
     (total.1 > 0).then(|| total.0 / total.1 as f64)
 }
 
-/// Rescales the fitted logit `z` to `a·z + b`, with (a, b) the unpenalised logistic fit of the
-/// labels on `z`, and recomputes the figures.
-fn platt_scale(fit: &mut Fit, rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) -> Result<()> {
-    let z: Vec<[f64; FEATURE_COUNT]> = rows
+/// Replaces the logistic function by the isotonic fit of the labels on the logit (pool
+/// adjacent violators), as knots at each pooled block's mean logit, and recomputes the figures.
+fn isotonic_map(fit: &mut Fit, rows: &[[f64; FEATURE_COUNT]], labels: &[bool]) {
+    let mut pairs: Vec<(f64, f64)> = rows
         .iter()
-        .map(|r| {
-            let mut x = [0.0; FEATURE_COUNT];
-            x[0] = fit.logit(r);
-            x
-        })
+        .zip(labels)
+        .map(|(r, &l)| (fit.logit(r), f64::from(u8::from(l))))
         .collect();
-    let theta = newton(&z, labels, 0.0)?;
-    let (a, b) = (theta[0], theta[FEATURE_COUNT]);
-    for w in &mut fit.weights {
-        *w *= a;
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Blocks of (sum of logits, sum of labels, frames), merged while their means decrease.
+    let mut blocks: Vec<(f64, f64, f64)> = Vec::new();
+    for (z, y) in pairs {
+        blocks.push((z, y, 1.0));
+        while let [.., a, b] = blocks[..] {
+            if a.1 / a.2 < b.1 / b.2 {
+                break;
+            }
+            blocks.pop();
+            blocks.pop();
+            blocks.push((a.0 + b.0, a.1 + b.1, a.2 + b.2));
+        }
     }
-    fit.bias = a * fit.bias + b;
+    fit.map = blocks.iter().map(|b| [b.0 / b.2, b.1 / b.2]).collect();
+    // Equal mean logits (ties across blocks) would make the map ambiguous: keep the last.
+    fit.map.dedup_by(|later, earlier| {
+        let same = later[0] <= earlier[0];
+        if same {
+            *earlier = *later;
+        }
+        same
+    });
     let p: Vec<f64> = rows.iter().map(|r| fit.probability(r)).collect();
     fit.auroc = auroc(&p, labels);
     fit.ece = ece(&p, labels);
-    Ok(())
 }
 
 impl Fit {
@@ -144,7 +161,7 @@ impl Fit {
     }
 
     pub fn probability(&self, row: &[f64; FEATURE_COUNT]) -> f64 {
-        sigmoid(self.logit(row))
+        probability(&self.map, self.logit(row))
     }
 }
 
@@ -189,6 +206,7 @@ pub fn fit(rows: &[[f64; FEATURE_COUNT]], labels: &[bool], l2: f64) -> Result<Fi
         scale,
         weights,
         bias,
+        map: Vec::new(),
         frames: rows.len(),
         on_target,
         auroc: auroc(&p, labels),
@@ -230,7 +248,7 @@ fn newton(z: &[[f64; FEATURE_COUNT]], labels: &[bool], l2: f64) -> Result<[f64; 
         }
         for k in 0..FEATURE_COUNT {
             grad[k] += l2 * theta[k];
-            // A column of zeros (Platt's unused ones) still needs a pivot.
+            // A feature that is constant over the frames still needs a pivot.
             hess[k][k] += l2.max(1e-9);
         }
         let step = solve(hess, grad).ok_or_else(|| {
@@ -316,9 +334,9 @@ mod tests {
     }
 
     #[test]
-    fn shrunk_fits_are_rescaled_to_calibrated_probabilities() {
-        // Two scenes of the same model: the penalty is chosen by holding each out, and Platt
-        // scaling brings a shrunk fit back to calibrated probabilities.
+    fn shrunk_fits_are_mapped_to_calibrated_probabilities() {
+        // Two scenes of the same model: the penalty is chosen by holding each out, and the
+        // isotonic map brings a shrunk fit back to calibrated probabilities.
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let mut s = Samples::default();
         for i in 0..8_000 {
@@ -344,6 +362,13 @@ mod tests {
             shrunk.ece
         );
         assert!(calibrated.ece.unwrap() < 0.03, "{:?}", calibrated.ece);
+        assert!(
+            calibrated
+                .map
+                .windows(2)
+                .all(|w| w[0][0] < w[1][0] && w[0][1] <= w[1][1]),
+            "increasing knots"
+        );
     }
 
     #[test]

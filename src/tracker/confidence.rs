@@ -161,6 +161,9 @@ impl FeatureState {
 /// Calibration files are a few hundred bytes; a bigger file is not one.
 pub const MAX_CALIBRATION_BYTES: u64 = 1 << 20;
 
+/// Knots of a calibration's map at most (an isotonic fit of a few thousand frames has tens).
+pub const MAX_MAP_KNOTS: usize = 4096;
+
 /// The current calibration file format.
 pub const CALIBRATION_FORMAT: u32 = 1;
 
@@ -183,6 +186,11 @@ pub struct Calibration {
     pub scale: Vec<f64>,
     pub weights: Vec<f64>,
     pub bias: f64,
+    /// The logit → probability map, as (logit, probability) knots of increasing logit,
+    /// interpolated linearly and held flat beyond the ends (an isotonic fit); empty: the
+    /// logistic function.
+    #[serde(default)]
+    pub map: Vec<[f64; 2]>,
     /// Where and how it was fitted, and how well it did there.
     pub fitted: FitInfo,
 }
@@ -217,7 +225,7 @@ impl Calibration {
                 .zip(&self.weights)
                 .map(|(((x, m), s), w)| w * (x - m) / s)
                 .sum::<f64>();
-        1.0 / (1.0 + (-z).exp())
+        probability(&self.map, z)
     }
 
     /// Reads and checks a calibration file (`path` names it in every error).
@@ -281,8 +289,45 @@ impl Calibration {
         if !self.bias.is_finite() {
             return Err(format!("`bias` must be finite, got {}", self.bias));
         }
+        if self.map.len() > MAX_MAP_KNOTS {
+            return Err(format!(
+                "`map` has {} knots, at most {MAX_MAP_KNOTS}",
+                self.map.len()
+            ));
+        }
+        let ordered = self
+            .map
+            .windows(2)
+            .all(|w| w[0][0] < w[1][0] && w[0][1] <= w[1][1]);
+        let in_range = self
+            .map
+            .iter()
+            .all(|[z, p]| z.is_finite() && (0.0..=1.0).contains(p));
+        if !(ordered && in_range) {
+            return Err(
+                "`map` must be [logit, probability] knots of increasing logit and \
+                 non-decreasing probability in [0, 1]"
+                    .to_string(),
+            );
+        }
         Ok(())
     }
+}
+
+/// `map`'s probability at logit `z` (the logistic function when `map` is empty).
+pub fn probability(map: &[[f64; 2]], z: f64) -> f64 {
+    let (Some(first), Some(last)) = (map.first(), map.last()) else {
+        return 1.0 / (1.0 + (-z).exp());
+    };
+    if z <= first[0] {
+        return first[1];
+    }
+    if z >= last[0] {
+        return last[1];
+    }
+    let i = map.partition_point(|k| k[0] <= z);
+    let ([z0, p0], [z1, p1]) = (map[i - 1], map[i]);
+    p0 + (p1 - p0) * (z - z0) / (z1 - z0)
 }
 
 fn bad_file(path: &Path, why: String) -> Error {
@@ -371,6 +416,7 @@ mod tests {
             scale: vec![0.25; FEATURE_COUNT],
             weights: [vec![2.0], vec![0.0; FEATURE_COUNT - 1]].concat(),
             bias: 0.0,
+            map: Vec::new(),
             fitted: FitInfo {
                 command: "t".into(),
                 split: "val".into(),
@@ -388,9 +434,23 @@ mod tests {
         assert!((c.confidence(&f) - 0.5).abs() < 1e-12);
         f.0[0] = 0.75;
         assert!((c.confidence(&f) - 1.0 / (1.0 + (-2.0f64).exp())).abs() < 1e-12);
+        // An isotonic map replaces the logistic function: flat beyond its ends, linear between.
+        c.map = vec![[-1.0, 0.1], [1.0, 0.5], [3.0, 0.9]];
+        f.0[0] = 0.5;
+        assert!(
+            (c.confidence(&f) - 0.3).abs() < 1e-12,
+            "logit 0 → halfway from 0.1 to 0.5"
+        );
+        f.0[0] = 5.0;
+        assert_eq!(c.confidence(&f), 0.9);
         let path = dir.path().join("c/Car/x.json");
         c.write(&path).expect("write");
         assert_eq!(Calibration::read(&path).expect("read back"), c);
+        c.map = vec![[1.0, 0.5], [0.0, 0.6]];
+        c.write(&path).expect("write");
+        let e = Calibration::read(&path).unwrap_err().to_string();
+        assert!(e.contains("`map`"), "{e}");
+        c.map.clear();
         c.scale[3] = 0.0;
         c.write(&path).expect("write");
         let e = Calibration::read(&path).unwrap_err().to_string();

@@ -207,6 +207,7 @@ pub fn points_calibration(class: &str, tracker: TrackerOptions) -> Calibration {
         scale: vec![1.0; FEATURE_COUNT],
         weights,
         bias: -18.0,
+        map: Vec::new(),
         fitted: FitInfo {
             command: "by hand (tracker::synthetic::points_calibration)".to_string(),
             split: "none".to_string(),
