@@ -98,6 +98,7 @@ fn start_session(input: StartInput) -> Option<SessionState> {
         seed: input.seed.unwrap_or(0),
         options,
         class: input.class,
+        reacquire: input.reacquire,
     };
     match backend().start_session(&start) {
         Ok(state) => Some(state),
@@ -196,6 +197,7 @@ fn fixed_session() -> SessionState {
         seed: 7,
         options: None,
         class: None,
+        reacquire: None,
     };
     backend()
         .start_session(&start)

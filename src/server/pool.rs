@@ -9,10 +9,10 @@ use std::sync::Arc;
 
 use super::backend::{
     BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionStart, SessionState, StepResult,
-    TrackerBackend,
+    TrackerBackend, session_lost,
 };
 use super::error::ServiceError;
-use crate::compose;
+use crate::compose::{self, SessionLost};
 use crate::error::{Error, Result};
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
@@ -66,6 +66,7 @@ pub struct PooledBackend {
     config: TrackerConfig,
     options: TrackerOptions,
     models: Arc<ModelSets>,
+    lost: Option<Arc<SessionLost>>,
 }
 
 impl PooledBackend {
@@ -86,9 +87,16 @@ impl PooledBackend {
             config,
             options,
             models,
+            lost: None,
         };
         backend.session_tracker(&options, None)?;
         Ok(backend)
+    }
+
+    /// Judges the sessions' steps by the calibrations `lost` finds (None: the paper's tracker).
+    pub fn with_lost(mut self, lost: Option<Arc<SessionLost>>) -> Self {
+        self.lost = lost;
+        self
     }
 
     fn session_tracker(
@@ -177,6 +185,9 @@ impl TrackerBackend for PooledBackend {
     ) -> std::result::Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
         let mut session = self.session_tracker(options, start.class)?;
+        session
+            .tracker
+            .set_lost_setup(session_lost(self.lost.as_deref(), start, options));
         session
             .tracker
             .start(&start.init_box, &start.points, start.seed);
@@ -276,11 +287,9 @@ impl BackendWorker for PoolWorker {
                 .lend_scorer
                 .then_some(&mut networks.scorer as &mut dyn CandidateScorer),
         };
-        let out = session.tracker.step_with(item.frame, item.oracle, parts)?;
-        Ok(StepResult {
-            pred: out.pred,
-            score: out.score,
-            candidates: out.candidates.into_iter().zip(out.scores).collect(),
-        })
+        Ok(session
+            .tracker
+            .step_with(item.frame, item.oracle, parts)?
+            .into())
     }
 }
