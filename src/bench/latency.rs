@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::{Dataset, Tracklet};
 use crate::learned::{ModelBundle, StageTimings};
-use crate::tracker::{TrackerConfig, TrackerOptions};
+use crate::tracker::{LostSetup, TrackerConfig, TrackerOptions};
 
 /// A tracklet's first box and the clouds of its frames, first frame included.
 pub type Work = Vec<(Box3, Vec<PointCloud>)>;
@@ -47,12 +47,14 @@ pub struct LatencyRun {
     pub tracklets: usize,
 }
 
-/// Tracks `work` with fresh trackers of `options` and times every step and stage.
+/// Tracks `work` with fresh trackers of `options` and times every step and stage; with `lost`,
+/// every step is judged as a served session's is.
 pub fn measure(
     config: &TrackerConfig,
     options: &TrackerOptions,
     bundle: &ModelBundle,
     work: &Work,
+    lost: Option<&LostSetup>,
 ) -> Result<LatencyRun> {
     let timings = Arc::new(Mutex::new(StageTimings::default()));
     let mut failed_frames = 0;
@@ -62,6 +64,7 @@ pub fn measure(
         let mut tracker =
             build_tracker_timed(config, options, Some(bundle), Some(timings.clone()))?;
         startup_secs += built.elapsed().as_secs_f64();
+        tracker.set_lost_setup(lost.cloned());
         let Some((first, rest)) = clouds.split_first() else {
             continue;
         };

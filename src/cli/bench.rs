@@ -179,6 +179,11 @@ pub struct LearnedArgs {
     /// The training package's directory for --compare-eager.
     #[arg(long, value_name = "DIR", default_value = "training")]
     pub training: PathBuf,
+    /// Time the steps unjudged. By default a single class's steps are judged by its
+    /// calibration in the model directory, where it has one (re-acquisition off: the TRACKING
+    /// path), as a served session's are.
+    #[arg(long)]
+    pub no_lost: bool,
 }
 
 fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
@@ -215,14 +220,18 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
         args.candidates,
         dir.display()
     );
-    let p50 = time_models(config, &dir, &options, &work)?;
+    let class = match args.class {
+        ClassFilter::Only(c) if !args.no_lost => Some(c),
+        _ => None,
+    };
+    let p50 = time_models(config, &dir, &options, &work, class)?;
     if let Some(base) = &args.baseline {
         let base_config = match &args.baseline_config {
             Some(path) => Config::load(Some(path))?,
             None => config.clone(),
         };
         println!("baseline models {}:", base.display());
-        let base_p50 = time_models(&base_config, base, &options, &work)?;
+        let base_p50 = time_models(&base_config, base, &options, &work, class)?;
         println!(
             "2 threads: p50 {p50:.2} ms against the baseline's {base_p50:.2} ms = {:.2} of it ({:.1}× faster; {:.1} frames/s)",
             p50 / base_p50,
@@ -236,13 +245,41 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How `bench learned` judges its steps: by the calibration of `class` in `dir`, when it has one,
+/// with re-acquisition off (a judged step searching as usual, the TRACKING path).
+fn judged_by(
+    config: &Config,
+    dir: &std::path::Path,
+    options: &TrackerOptions,
+    bundle: &crate::learned::ModelBundle,
+    class: Option<crate::kitti::ObjectClass>,
+) -> anyhow::Result<Option<crate::tracker::LostSetup>> {
+    let Some(class) = class else {
+        return Ok(None);
+    };
+    let plan = crate::compose::lost_plan(
+        dir,
+        &[class],
+        options,
+        Some(bundle),
+        &config.lost,
+        crate::tracker::ReacquireMode::Off,
+    )?;
+    Ok(plan
+        .calibrations
+        .contains_key(&class)
+        .then(|| plan.setup(Some(class))))
+}
+
 /// Times the learned tracker of the model set `dir` at 1 and 2 intra-op threads on `work`,
-/// printing a line each; returns the 2-thread step p50 (ms).
+/// printing a line each; returns the 2-thread step p50 (ms). With `class`, the steps are judged
+/// by its calibration in `dir` where there is one.
 fn time_models(
     config: &Config,
     dir: &std::path::Path,
     options: &TrackerOptions,
     work: &crate::bench::latency::Work,
+    class: Option<crate::kitti::ObjectClass>,
 ) -> anyhow::Result<f64> {
     use crate::bench::latency::measure;
     use crate::learned::{ModelBundle, Stage};
@@ -251,7 +288,17 @@ fn time_models(
     for intra in [1usize, 2] {
         let bundle = ModelBundle::open(dir, config, intra)
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
-        let run = measure(&config.tracker, options, &bundle, work)?;
+        let lost = judged_by(config, dir, options, &bundle, class)?;
+        if intra == 1 {
+            match (&lost, class) {
+                (Some(_), Some(c)) => println!(
+                    "  steps judged by the {c} calibration of {} (re-acquisition off)",
+                    dir.display()
+                ),
+                _ => println!("  steps not judged (no calibration, --no-lost or several classes)"),
+            }
+        }
+        let run = measure(&config.tracker, options, &bundle, work, lost.as_ref())?;
         let t = &run.timings;
         let stages = Stage::ALL
             .iter()

@@ -258,6 +258,7 @@ fn run_info(
                 reacquire: cli_name(&args.lost.mode(config)),
                 on_target_iou: config.lost.on_target_iou,
                 calibrated,
+                fingerprint: None,
             }),
         },
     }
@@ -281,6 +282,15 @@ fn print_scores(summary: &eval::Summary) {
                 "",
                 fmt(w.success),
                 fmt(w.precision)
+            );
+        }
+        if let Some(l) = &s.lost {
+            let ms = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
+            println!(
+                "{:<10} step latency p50: {} ms tracking, {} ms after a LOST frame",
+                "",
+                ms(l.latency_p50_tracking),
+                ms(l.latency_p50_after_lost)
             );
         }
         if let (Some(d), Some(l)) = (&s.lost_detection, &s.lost) {

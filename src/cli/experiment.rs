@@ -161,6 +161,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         cores: compose::available_cores(),
         max_frames: args.max_frames,
         latency_saved: latency_tracklets.is_none(),
+        lost: lost_configs(config, &dir)?,
     };
     let inputs = Inputs {
         config,
@@ -226,4 +227,42 @@ mod tests {
         assert!(args.no_latency && args.input.apply_rect);
         assert_eq!(base_config(&args).scorer, "siamese");
     }
+}
+
+/// How the lost-target table's runs of each class are judged: `[lost]` and the class's
+/// calibration file for RPN top-16 (its sha256 keys the saved runs; no file, no calibration).
+fn lost_configs(
+    config: &Config,
+    models_dir: &std::path::Path,
+) -> anyhow::Result<std::collections::BTreeMap<crate::kitti::ObjectClass, crate::eval::LostRunConfig>>
+{
+    let mut out = std::collections::BTreeMap::new();
+    let lost_json = serde_json::to_string(&config.lost)?;
+    for class in experiment::plan::LOST_CLASSES {
+        let Some(spec) = experiment::plan::lost_runs().first().copied() else {
+            continue;
+        };
+        let path = compose::calibration_path(models_dir, class, &spec.tracker_options());
+        let file = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(crate::Error::io(&path, e).into()),
+        };
+        let mut keyed = lost_json.clone().into_bytes();
+        keyed.extend_from_slice(&file);
+        out.insert(
+            class,
+            crate::eval::LostRunConfig {
+                reacquire: String::new(),
+                on_target_iou: config.lost.on_target_iou,
+                calibrated: if file.is_empty() {
+                    Vec::new()
+                } else {
+                    vec![class.to_string()]
+                },
+                fingerprint: Some(crate::learned::manifest::sha256_hex(&keyed)),
+            },
+        );
+    }
+    Ok(out)
 }

@@ -76,6 +76,7 @@ pub fn calibrate(samples: &Samples) -> Result<Fit> {
     if scenes.len() > 1 {
         for &l2 in &L2_GRID {
             let cv = cross_validated_auroc(samples, &scenes, l2);
+            tracing::info!(l2, cv_auroc = ?cv, "leave-one-scene-out AUROC");
             if cv.is_some_and(|a| best.1.is_none_or(|b| a >= b)) {
                 best = (l2, cv);
             }

@@ -111,6 +111,10 @@ pub struct LostEpisodes {
     pub reacquired_on_target: Option<f64>,
     /// Frames from going LOST to REACQUIRED, over the episodes that came back.
     pub frames_to_reacquire: Option<Spread>,
+    /// Median step latency (ms) of the tracked frames that followed a LOST frame (searched
+    /// wider when re-acquisition is on) and of the others.
+    pub latency_p50_after_lost: Option<f64>,
+    pub latency_p50_tracking: Option<f64>,
 }
 
 /// A few order statistics of a distribution of frame counts.
@@ -174,6 +178,7 @@ pub fn lost_episodes(records: &[&FrameRecord], on_target_iou: f64) -> LostEpisod
             _ => {}
         }
     }
+    let (after_lost, tracking) = latencies_by_state(records);
     LostEpisodes {
         lost_share: share(lost.len(), records.len()).unwrap_or(0.0),
         lost_frames: lost.len(),
@@ -183,7 +188,40 @@ pub fn lost_episodes(records: &[&FrameRecord], on_target_iou: f64) -> LostEpisod
         reacquired: durations.len(),
         reacquired_on_target: share(found.iter().filter(|r| on(r)).count(), found.len()),
         frames_to_reacquire: Spread::of(&durations),
+        latency_p50_after_lost: median(after_lost),
+        latency_p50_tracking: median(tracking),
     }
+}
+
+/// The step latencies of the tracked frames, split by whether the frame before was LOST.
+fn latencies_by_state(records: &[&FrameRecord]) -> (Vec<f64>, Vec<f64>) {
+    let (mut after_lost, mut tracking) = (Vec::new(), Vec::new());
+    for pair in records.windows(2) {
+        let (before, r) = (pair[0], pair[1]);
+        let same = (before.scene, before.track_id) == (r.scene, r.track_id);
+        if !same || r.candidates == 0 {
+            continue;
+        }
+        if before.state == TrackState::Lost {
+            after_lost.push(r.latency_ms);
+        } else {
+            tracking.push(r.latency_ms);
+        }
+    }
+    (after_lost, tracking)
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
 
 #[cfg(test)]

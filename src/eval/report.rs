@@ -122,10 +122,71 @@ pub fn summary_markdown(summary: &Summary) -> String {
             "\n{failed} frame(s) where the tracker failed kept the last good box (see `error` in frames.jsonl)."
         );
     }
+    lost_section(&mut md, summary);
     for (name, s) in &summary.classes.0 {
         breakdowns(&mut md, name, s);
     }
     md
+}
+
+/// How each calibrated class knew when its target was lost (docs/lost.md), and what
+/// re-acquisition gained over the paper's tracker.
+fn lost_section(md: &mut String, summary: &Summary) {
+    let Some(lost) = &summary.config.lost else {
+        return;
+    };
+    let judged: Vec<_> = summary
+        .classes
+        .0
+        .iter()
+        .filter_map(|(n, s)| Some((n, s, s.lost_detection.as_ref()?, s.lost.as_ref()?)))
+        .collect();
+    if judged.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "
+## Lost target
+
+Re-acquisition `{}`; on target: 3D IoU ≥ {}. Frames to reacquire: \
+         from going LOST to REACQUIRED.
+",
+        lost.reacquire, lost.on_target_iou
+    );
+    let mut table = Table::new([
+        "Class",
+        "AUROC",
+        "ECE",
+        "LOST frames",
+        "LOST and off target",
+        "Episodes",
+        "Reacquired",
+        "Frames to reacquire p50 / p90",
+        "Success / Precision without re-acquisition",
+    ])
+    .right_from(1);
+    let f3 = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
+    let pct = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{:.1} %", 100.0 * v));
+    for (name, s, d, l) in judged {
+        table.row([
+            name.clone(),
+            f3(d.auroc),
+            f3(d.ece),
+            pct(Some(l.lost_share)),
+            pct(l.lost_off_target),
+            l.episodes.to_string(),
+            l.reacquired.to_string(),
+            l.frames_to_reacquire
+                .as_ref()
+                .map_or_else(|| "–".to_string(), |f| format!("{} / {}", f.p50, f.p90)),
+            s.without_reacquisition.as_ref().map_or_else(
+                || "–".to_string(),
+                |w| format!("{} / {}", fmt_score(w.success), fmt_score(w.precision)),
+            ),
+        ]);
+    }
+    md.push_str(&table.render());
 }
 
 fn breakdowns(md: &mut String, name: &str, s: &ClassSummary) {

@@ -53,6 +53,10 @@ pub struct LostRunConfig {
     pub on_target_iou: f64,
     /// The classes that had a calibration (the others' confidence is null).
     pub calibrated: Vec<String>,
+    /// sha256 of `[lost]` and the calibration file (the experiment's saved runs are reused only
+    /// while they are the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fingerprint: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@ use crate::config::cli_name;
 use crate::eval::tracklet_seed;
 use crate::kitti::{ObjectClass, Tracklet};
 use crate::learned::models::{POINTNET, SEARCH, TEMPLATE};
-use crate::tracker::{Aggregation, ScorerKind, SearchKind, TrackerOptions};
+use crate::tracker::{Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackerOptions};
 
 /// Which trained models a run scores with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -31,6 +31,10 @@ pub struct RunSpec {
     /// How candidates are chosen; results saved before this field existed were all 3D Siamese.
     #[serde(default = "learned_scorer")]
     pub scorer: ScorerKind,
+    /// Judged by the class's calibration with this re-acquisition mode (the lost-target table,
+    /// not in the paper); None: the paper's tracker.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reacquire: Option<ReacquireMode>,
 }
 
 fn learned_scorer() -> ScorerKind {
@@ -46,6 +50,15 @@ impl RunSpec {
             oracle: false,
             models: ModelVariant::Default,
             scorer: ScorerKind::Siamese,
+            reacquire: None,
+        }
+    }
+
+    /// The same run judged by its class's calibration, re-acquiring by `mode`.
+    pub fn with_reacquire(self, mode: ReacquireMode) -> Self {
+        RunSpec {
+            reacquire: Some(mode),
+            ..self
         }
     }
 
@@ -95,6 +108,9 @@ impl RunSpec {
         }
         if self.scorer == ScorerKind::Chamfer {
             id.push_str("-chamfer");
+        }
+        if let Some(mode) = self.reacquire {
+            id.push_str(&format!("-lost-{}", cli_name(&mode)));
         }
         id
     }
@@ -207,9 +223,24 @@ pub fn ablation_runs() -> Vec<RunSpec> {
     ]
 }
 
+/// The classes of the lost-target table (the targets).
+pub const LOST_CLASSES: [ObjectClass; 2] = [ObjectClass::Car, ObjectClass::Pedestrian];
+
+/// The lost-target table's runs: RPN top-16 judged by the class's calibration with
+/// re-acquisition off, by tiles and by a coarse scan (the paper's RPN top-16 is its reference).
+pub fn lost_runs() -> Vec<RunSpec> {
+    [
+        ReacquireMode::Off,
+        ReacquireMode::Tiles,
+        ReacquireMode::Scan,
+    ]
+    .map(|m| RunSpec::new(SearchKind::Rpn, 16).with_reacquire(m))
+    .to_vec()
+}
+
 /// Every run of the experiment, each once, in the order they are computed: the Car headline
 /// first (main table, the Chamfer comparison, the completion ablation), then the other classes'
-/// main tables, then the Car sweep and aggregation tables.
+/// main tables, then the Car sweep and aggregation tables, then the lost-target table.
 pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, RunSpec)> {
     let mut plan: Vec<(ObjectClass, RunSpec)> = Vec::new();
     let mut push = |class: ObjectClass, spec: RunSpec| {
@@ -237,6 +268,11 @@ pub fn plan(classes: &[ObjectClass], with_ablation: bool) -> Vec<(ObjectClass, R
     if has_car {
         for spec in sweep_runs().into_iter().chain(aggregation_runs()) {
             push(car, spec);
+        }
+    }
+    for class in LOST_CLASSES.into_iter().filter(|c| classes.contains(c)) {
+        for spec in lost_runs() {
+            push(class, spec);
         }
     }
     plan
@@ -320,6 +356,26 @@ mod tests {
         ids.sort();
         ids.dedup();
         assert_eq!(ids.len(), n);
+    }
+
+    #[test]
+    fn the_lost_target_runs_come_after_the_papers_for_car_and_pedestrian() {
+        let p = plan(&MAIN_CLASSES, true);
+        let lost: Vec<usize> = (0..p.len())
+            .filter(|&i| p[i].1.reacquire.is_some())
+            .collect();
+        assert_eq!(lost.len(), 2 * lost_runs().len());
+        assert!(lost.iter().all(|&i| i >= p.len() - lost.len()), "last");
+        assert!(
+            lost.iter()
+                .all(|&i| LOST_CLASSES.contains(&p[i].0) && p[i].1.search == SearchKind::Rpn)
+        );
+        let off = lost_runs()[0];
+        assert_eq!(off.id(), "rpn-16-all-lost-off");
+        assert_eq!(
+            off.tracker_options(),
+            RunSpec::new(SearchKind::Rpn, 16).tracker_options()
+        );
     }
 
     #[test]

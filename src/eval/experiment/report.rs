@@ -4,8 +4,9 @@
 use std::path::Path;
 
 use super::plan::{
-    AGGREGATION_CANDIDATES, AGGREGATIONS, MAIN_CLASSES, ModelVariant, RunSpec, SWEEP_CANDIDATES,
-    ablation_runs, aggregation_run, chamfer_runs, main_table_runs, search_name, sweep_runs,
+    AGGREGATION_CANDIDATES, AGGREGATIONS, LOST_CLASSES, MAIN_CLASSES, ModelVariant, RunSpec,
+    SWEEP_CANDIDATES, ablation_runs, aggregation_run, chamfer_runs, lost_runs, main_table_runs,
+    search_name, sweep_runs,
 };
 use super::run::ExperimentContext;
 use super::store::{LatencyBreakdown, RunResult};
@@ -46,8 +47,78 @@ pub fn render(
         chamfer_table(results),
         ablation_table(results),
         latency_section(ctx, results, latency),
+        lost_table(ctx, results),
     ]
     .concat()
+}
+
+/// Not in the paper: RPN top-16 judged by each class's calibration (docs/lost.md), with
+/// re-acquisition off, by tiles and by a coarse scan, beside the paper's RPN top-16.
+fn lost_table(ctx: &ExperimentContext, results: &[RunResult]) -> String {
+    let mut md = String::from(
+        "\n## Knowing when the target is lost (not in the paper)\n\n\
+         RPN top-16 + 3D Siamese judged by its class's calibration (`bevtrack calibrate` on the \
+         val split; docs/lost.md): the confidence's AUROC and ECE against 3D IoU ≥ [lost] \
+         on_target_iou, the share of frames flagged LOST, the LOST episodes and the frames \
+         they took to be REACQUIRED, and the step's p50 latency on frames that follow a \
+         TRACKING and a LOST frame. The first row is the paper's tracker of the main table.\n",
+    );
+    let f3 = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
+    let ms = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.1}"));
+    for class in LOST_CLASSES.into_iter().filter(|c| has_class(ctx, *c)) {
+        let mut table = Table::new([
+            "Run",
+            "Success / Precision",
+            "AUROC",
+            "ECE",
+            "LOST frames",
+            "Episodes / reacquired",
+            "Frames to reacquire p50 / p90",
+            "p50 ms tracking / after LOST",
+        ])
+        .right_from(1);
+        let paper = RunSpec::new(SearchKind::Rpn, 16);
+        table.row([
+            "paper (not judged)".to_string(),
+            own_pair(find(results, class, &paper)),
+        ]);
+        for spec in lost_runs() {
+            let name = format!(
+                "re-acquisition {}",
+                spec.reacquire.map(|m| cli_name(&m)).unwrap_or_default()
+            );
+            let Some(r) = find(results, class, &spec) else {
+                table.row([name, "–".to_string()]);
+                continue;
+            };
+            let (d, l) = (r.scores.lost_detection.as_ref(), r.scores.lost.as_ref());
+            table.row([
+                name,
+                own_pair(Some(r)),
+                f3(d.and_then(|d| d.auroc)),
+                f3(d.and_then(|d| d.ece)),
+                l.map_or_else(|| "–".into(), |l| format!("{:.1} %", 100.0 * l.lost_share)),
+                l.map_or_else(
+                    || "–".into(),
+                    |l| format!("{} / {}", l.episodes, l.reacquired),
+                ),
+                l.and_then(|l| l.frames_to_reacquire.as_ref())
+                    .map_or_else(|| "–".into(), |f| format!("{} / {}", f.p50, f.p90)),
+                l.map_or_else(
+                    || "–".into(),
+                    |l| {
+                        format!(
+                            "{} / {}",
+                            ms(l.latency_p50_tracking),
+                            ms(l.latency_p50_after_lost)
+                        )
+                    },
+                ),
+            ]);
+        }
+        md.push_str(&format!("\n### {class}\n\n{}", table.render()));
+    }
+    md
 }
 
 fn fmt(v: Option<f64>) -> String {

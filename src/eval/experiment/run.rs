@@ -1,6 +1,7 @@
 //! The execution of a job: its fixed context, which planned runs are already saved, the stage
 //! timings, and each remaining run tracked, saved and reported as soon as it finishes.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -12,7 +13,7 @@ use crate::compose;
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::eval::runner::{RunOptions, run_tracklets};
-use crate::eval::summary::EvalConfig;
+use crate::eval::summary::{EvalConfig, LostRunConfig};
 use crate::kitti::{Dataset, ObjectClass, Tracklet};
 use crate::learned::{ModelBundle, Stage};
 use crate::tracker::SearchKind;
@@ -54,6 +55,8 @@ pub struct ExperimentContext {
     pub max_frames: Option<usize>,
     /// The stage timings come from `runs/latency.json` (an earlier job, `--no-latency` now).
     pub latency_saved: bool,
+    /// Per class of the lost-target table: how its runs are judged (the mode is each run's).
+    pub lost: BTreeMap<ObjectClass, LostRunConfig>,
 }
 
 /// What the runs track, opened once by the caller and shared by every run.
@@ -150,8 +153,22 @@ fn run_one(
         threads: ctx.threads,
         progress: true,
         top_candidates: 0,
-        // The paper's tables are the paper's method: no lost detection, no re-acquisition.
-        lost: None,
+        // The paper's tables are the paper's method: no lost detection, no re-acquisition;
+        // the lost-target table's runs are judged by their class's calibration.
+        lost: spec
+            .reacquire
+            .map(|mode| {
+                compose::lost_plan(
+                    inputs.models_dir,
+                    &[class],
+                    &options,
+                    Some(chosen),
+                    &inputs.config.lost,
+                    mode,
+                )
+            })
+            .transpose()?
+            .map(std::sync::Arc::new),
         features: false,
     };
     let records = run_tracklets(
@@ -191,7 +208,7 @@ fn latency_breakdown(
     let mut out = Vec::new();
     for intra in latency_threads(cores) {
         let bundle = ModelBundle::open(inputs.models_dir, inputs.config, intra)?;
-        let run = measure(&inputs.config.tracker, &options, &bundle, &work)?;
+        let run = measure(&inputs.config.tracker, &options, &bundle, &work, None)?;
         let t = &run.timings;
         let mut stages: Vec<(String, f64, f64, f64)> = Stage::ALL
             .iter()

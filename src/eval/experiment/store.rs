@@ -15,7 +15,7 @@ use super::run::ExperimentContext;
 use crate::config::{Config, cli_name};
 use crate::error::{Error, Result};
 use crate::eval::record::FrameRecord;
-use crate::eval::summary::{ClassSummary, EvalConfig, RunInfo, summarise};
+use crate::eval::summary::{ClassSummary, EvalConfig, LostRunConfig, RunInfo, summarise};
 use crate::kitti::{ClassFilter, ObjectClass};
 use crate::learned::ModelBundle;
 use crate::learned::manifest::sha256_hex;
@@ -143,7 +143,12 @@ impl ExperimentContext {
             aggregation: cli_name(&spec.aggregation),
             oracle: spec.oracle,
             best_proposal: true,
-            lost: None,
+            lost: spec.reacquire.and_then(|mode| {
+                Some(LostRunConfig {
+                    reacquire: cli_name(&mode),
+                    ..self.lost.get(&class)?.clone()
+                })
+            }),
             scorer: cli_name(&spec.scorer),
             ..self.base.clone()
         }

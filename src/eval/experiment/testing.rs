@@ -35,6 +35,7 @@ pub fn context(out: &Path) -> ExperimentContext {
         cores: 2,
         max_frames: None,
         latency_saved: false,
+        lost: Default::default(),
     }
 }
 
