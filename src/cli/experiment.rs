@@ -2,6 +2,7 @@
 //! [`crate::eval::experiment`]). This layer opens the data and the models and states what each
 //! class evaluates; the library runs whatever is not saved yet.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -9,10 +10,10 @@ use anyhow::Context;
 use super::common::{DataArgs, ModelArgs, command_line, parse_class};
 use crate::compose;
 use crate::config::Config;
-use crate::eval::EvalConfig;
 use crate::eval::experiment::{
     self, ClassSubset, ExperimentContext, GraphShas, Inputs, MAIN_CLASSES,
 };
+use crate::eval::{EvalConfig, LostRunConfig};
 use crate::kitti::{ClassFilter, Dataset, ObjectClass, Tracklet};
 use crate::learned::ModelBundle;
 
@@ -177,6 +178,43 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How the lost-target table's runs of each class are judged: `[lost]` and the class's
+/// calibration file for RPN top-16 (its sha256 keys the saved runs; no file, no calibration).
+fn lost_configs(
+    config: &Config,
+    models_dir: &std::path::Path,
+) -> anyhow::Result<BTreeMap<ObjectClass, LostRunConfig>> {
+    let mut out = BTreeMap::new();
+    let lost_json = serde_json::to_string(&config.lost)?;
+    for class in experiment::plan::LOST_CLASSES {
+        let Some(spec) = experiment::plan::lost_runs().first().copied() else {
+            continue;
+        };
+        let path = compose::calibration_path(models_dir, class, &spec.tracker_options());
+        let file = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(crate::Error::io(&path, e).into()),
+        };
+        let mut keyed = lost_json.clone().into_bytes();
+        keyed.extend_from_slice(&file);
+        out.insert(
+            class,
+            LostRunConfig {
+                reacquire: String::new(),
+                on_target_iou: config.lost.on_target_iou,
+                calibrated: if file.is_empty() {
+                    Vec::new()
+                } else {
+                    vec![class.to_string()]
+                },
+                fingerprint: Some(crate::learned::manifest::sha256_hex(&keyed)),
+            },
+        );
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use clap::Parser;
@@ -227,42 +265,4 @@ mod tests {
         assert!(args.no_latency && args.input.apply_rect);
         assert_eq!(base_config(&args).scorer, "siamese");
     }
-}
-
-/// How the lost-target table's runs of each class are judged: `[lost]` and the class's
-/// calibration file for RPN top-16 (its sha256 keys the saved runs; no file, no calibration).
-fn lost_configs(
-    config: &Config,
-    models_dir: &std::path::Path,
-) -> anyhow::Result<std::collections::BTreeMap<crate::kitti::ObjectClass, crate::eval::LostRunConfig>>
-{
-    let mut out = std::collections::BTreeMap::new();
-    let lost_json = serde_json::to_string(&config.lost)?;
-    for class in experiment::plan::LOST_CLASSES {
-        let Some(spec) = experiment::plan::lost_runs().first().copied() else {
-            continue;
-        };
-        let path = compose::calibration_path(models_dir, class, &spec.tracker_options());
-        let file = match std::fs::read(&path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-            Err(e) => return Err(crate::Error::io(&path, e).into()),
-        };
-        let mut keyed = lost_json.clone().into_bytes();
-        keyed.extend_from_slice(&file);
-        out.insert(
-            class,
-            crate::eval::LostRunConfig {
-                reacquire: String::new(),
-                on_target_iou: config.lost.on_target_iou,
-                calibrated: if file.is_empty() {
-                    Vec::new()
-                } else {
-                    vec![class.to_string()]
-                },
-                fingerprint: Some(crate::learned::manifest::sha256_hex(&keyed)),
-            },
-        );
-    }
-    Ok(out)
 }

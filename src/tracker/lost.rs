@@ -89,7 +89,7 @@ impl LostConfig {
                 return Err(bad(key, "must be at least 1".to_string()));
             }
         }
-        if self.tiles_per_axis % 2 == 0 || self.tiles_per_axis > MAX_TILES_PER_AXIS {
+        if self.tiles_per_axis.is_multiple_of(2) || self.tiles_per_axis > MAX_TILES_PER_AXIS {
             return Err(bad(
                 "tiles_per_axis",
                 format!(

@@ -154,7 +154,7 @@ impl Widened<'_> {
             .map(|b| (region.crop_canonical(&b, self.crop_scale).len(), b))
             .filter(|(n, _)| *n >= c.scan_min_points)
             .collect();
-        full.sort_by(|a, b| b.0.cmp(&a.0));
+        full.sort_by_key(|f| std::cmp::Reverse(f.0));
         full.truncate(c.scan_max_candidates);
         full.into_iter().map(|(_, b)| b).collect()
     }
