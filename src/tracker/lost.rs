@@ -32,6 +32,10 @@ pub struct LostConfig {
     pub tile_spacing_m: f64,
     /// Candidates of all tiles kept for the scorer, best by the generator's score.
     pub reacquire_candidates: usize,
+    /// A widened candidate replaces the usual search's choice only if its score, less
+    /// `reacquire_distance_weight` per metre from the predicted box, beats it by this much.
+    pub switch_margin: f64,
+    pub reacquire_distance_weight: f64,
     /// Coarse scan: spacing of the candidate grid (m) over the tiles' area.
     pub scan_spacing_m: f64,
     /// Coarse scan: a grid box needs at least this many points in its crop to be scored.
@@ -67,6 +71,14 @@ impl LostConfig {
                     self.lost_below, self.found_above
                 ),
             ));
+        }
+        for (key, v) in [
+            ("switch_margin", self.switch_margin),
+            ("reacquire_distance_weight", self.reacquire_distance_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, format!("must be finite and >= 0, got {v}")));
+            }
         }
         for (key, v) in [
             ("tile_spacing_m", self.tile_spacing_m),

@@ -37,7 +37,7 @@ pub use kalman::KalmanSampler;
 pub use lost::{LostConfig, LostMonitor, TrackState};
 pub use model::ModelAggregator;
 pub use particle::{ParticleFilter, systematic_resample};
-pub use reacquire::{ReacquireMode, tile_references};
+pub use reacquire::{ReacquireMode, tile_references, widened_choice};
 pub use sampling::{Offset, apply_offset, offset_of, score_weights};
 pub use shape::{
     SearchRegion, candidate_shape, candidate_shape_with, crop_canonical, prefilter, resample_points,

@@ -63,41 +63,46 @@ impl Widened<'_> {
             .map_or(self.config.tile_spacing_m, |r| 2.0 * r)
     }
 
-    /// The usual proposals around `last` and the widened ones; the generator's scores kept
-    /// when it has them (scan boxes then score 0).
-    pub fn propose(&self, generator: &mut dyn ProposalGenerator) -> Result<Proposals> {
+    /// The usual proposals around `last` first, then the widened ones; returns them and how
+    /// many are the usual ones. The generator's scores are kept when it has them (scan boxes
+    /// then score 0).
+    pub fn propose(&self, generator: &mut dyn ProposalGenerator) -> Result<(Proposals, usize)> {
         let spacing = self.spacing(generator);
-        let tiles = tile_references(
-            self.last,
-            self.predicted,
-            self.config.tiles_per_axis,
-            spacing,
-        );
-        match self.mode {
+        let usual = self.run(generator, self.last)?;
+        let n_usual = usual.boxes().len();
+        let wide = match self.mode {
             ReacquireMode::Scan => {
-                let usual = self.run(generator, self.last)?;
                 let half = 0.5 * self.config.tiles_per_axis as f64 * spacing;
-                let scan = self.scan(half);
-                let scored = usual.scores().is_some();
-                let (mut boxes, scores) = usual.into_parts();
-                let mut scores = scores.unwrap_or_default();
-                scores.resize(boxes.len(), 0.0);
-                scores.extend(std::iter::repeat_n(0.0, scan.len()));
-                boxes.extend(scan);
-                Ok(if scored {
-                    Proposals::scored(boxes.into_iter().zip(scores))
-                } else {
-                    Proposals::unscored(boxes)
-                })
+                let boxes = self.scan(half);
+                let zeros = vec![0.0; boxes.len()];
+                Proposals::scored(boxes.into_iter().zip(zeros))
             }
             _ => {
+                let tiles = tile_references(
+                    self.last,
+                    self.predicted,
+                    self.config.tiles_per_axis,
+                    spacing,
+                );
                 let mut all = Vec::new();
-                for tile in &tiles {
+                for tile in &tiles[1..] {
                     all.push(self.run(generator, tile)?);
                 }
-                Ok(self.keep_best(all))
+                self.keep_best(all)
             }
-        }
+        };
+        let scored = usual.scores().is_some();
+        let (mut boxes, scores) = usual.into_parts();
+        let mut scores = scores.unwrap_or_else(|| vec![0.0; boxes.len()]);
+        let (wide_boxes, wide_scores) = wide.into_parts();
+        scores.extend(wide_scores.unwrap_or_else(|| vec![0.0; wide_boxes.len()]));
+        boxes.extend(wide_boxes);
+        let proposals = if scored {
+            Proposals::scored(boxes.into_iter().zip(scores))
+        } else {
+            Proposals::unscored(boxes)
+        };
+        Ok((proposals, n_usual))
     }
 
     fn run(&self, generator: &mut dyn ProposalGenerator, reference: &Box3) -> Result<Proposals> {
@@ -109,8 +114,8 @@ impl Widened<'_> {
         })
     }
 
-    /// Every tile's candidates, cut to `reacquire_candidates`: the best by the generator's
-    /// score, or evenly spaced ones when it gives none.
+    /// The widened tiles' candidates, cut to `reacquire_candidates`: the best by the
+    /// generator's score, or evenly spaced ones when it gives none.
     fn keep_best(&self, tiles: Vec<Proposals>) -> Proposals {
         let keep = self.config.reacquire_candidates;
         let scored = tiles.iter().all(|p| p.scores().is_some());
@@ -121,7 +126,7 @@ impl Widened<'_> {
             pairs.extend(boxes.into_iter().zip(scores));
         }
         if scored {
-            // Stable: equal scores keep tile order, the usual search first.
+            // Stable: equal scores keep tile order.
             pairs.sort_by(|a, b| b.1.total_cmp(&a.1));
             pairs.truncate(keep);
             Proposals::scored(pairs)
@@ -160,9 +165,56 @@ impl Widened<'_> {
     }
 }
 
+/// The candidate a LOST step moves to, given the usual search's `usual` first candidates and the
+/// widened ones after them: the usual choice `usual_best`, unless a widened candidate's score,
+/// less `reacquire_distance_weight` per metre from the predicted box, beats the usual choice's
+/// by `switch_margin` (a car elsewhere looks like the target to the scorer; the usual box is
+/// often right even while LOST).
+pub fn widened_choice(
+    scores: &[f32],
+    candidates: &[Box3],
+    usual: usize,
+    usual_best: usize,
+    predicted: &Box3,
+    config: &LostConfig,
+) -> usize {
+    let adjusted = |i: usize| {
+        let d = ((candidates[i].x - predicted.x).powi(2) + (candidates[i].y - predicted.y).powi(2))
+            .sqrt();
+        f64::from(scores[i]) - config.reacquire_distance_weight * d
+    };
+    let wide = (usual..scores.len()).max_by(|&a, &b| adjusted(a).total_cmp(&adjusted(b)));
+    match wide {
+        Some(w) if adjusted(w) > f64::from(scores[usual_best]) + config.switch_margin => w,
+        _ => usual_best,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_widened_candidate_must_beat_the_usual_one_by_the_margin() {
+        let mut config = crate::config::Config::load(None).expect("config").lost;
+        config.switch_margin = 0.1;
+        config.reacquire_distance_weight = 0.01;
+        let at = |x: f64| Box3::new([x, 0.0, 0.0], [4.0, 2.0, 1.5], 0.0);
+        let candidates = [at(0.0), at(1.0), at(5.0), at(20.0)];
+        let predicted = at(5.0);
+        // Usual: 0 and 1 (best 0, 0.5). Widened: 5 m (0.55 at the prediction) and 20 m (0.9,
+        // less 0.15 for 15 m).
+        let pick =
+            |scores: [f32; 4]| widened_choice(&scores, &candidates, 2, 0, &predicted, &config);
+        assert_eq!(pick([0.5, 0.4, 0.55, 0.3]), 0, "within the margin: stay");
+        assert_eq!(pick([0.5, 0.4, 0.65, 0.3]), 2, "beats it by more than 0.1");
+        assert_eq!(
+            pick([0.5, 0.4, 0.3, 0.9]),
+            3,
+            "0.75 after the distance: still better"
+        );
+        assert_eq!(pick([0.5, 0.4, 0.3, 0.7]), 0, "0.55 after the distance");
+    }
 
     #[test]
     fn tiles_cover_a_grid_around_the_prediction_after_the_last_box() {

@@ -4,7 +4,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::confidence::Evidence;
-use super::reacquire::Widened;
+use super::reacquire::{Widened, widened_choice};
 use super::watch::{LostSetup, LostWatch};
 use super::{
     CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
@@ -67,22 +67,24 @@ struct Search<'a> {
 
 impl Search<'_> {
     /// The frame's candidates: the usual search around the reference, or the widened search
-    /// of a LOST track when `watch` says so.
+    /// of a LOST track when `watch` says so — then also how many of them are the usual
+    /// search's (at the front) and the predicted box.
     fn propose(
         &self,
         proposals: &mut dyn ProposalGenerator,
         watch: Option<&LostWatch>,
-    ) -> Result<Proposals> {
+    ) -> Result<(Proposals, Option<(usize, Box3)>)> {
         let Some((mode, watch)) = watch.and_then(|w| w.widened().map(|m| (m, w))) else {
-            return proposals.propose(&ProposalContext {
+            let usual = proposals.propose(&ProposalContext {
                 reference: self.reference,
                 frame: self.frame,
                 model: self.model,
                 count: self.count,
-            });
+            })?;
+            return Ok((usual, None));
         };
         let predicted = watch.predicted().unwrap_or(*self.reference);
-        Widened {
+        let (proposals, usual) = Widened {
             mode,
             config: &watch.setup().config,
             last: self.reference,
@@ -92,7 +94,8 @@ impl Search<'_> {
             count: self.count,
             crop_scale: self.crop_scale,
         }
-        .propose(proposals)
+        .propose(proposals)?;
+        Ok((proposals, Some((usual, predicted))))
     }
 }
 
@@ -263,7 +266,6 @@ impl SingleObjectTracker {
                 "reference box is not finite: {reference:?}"
             )));
         }
-        let widened = self.watch.as_ref().and_then(LostWatch::widened).is_some();
         let search = Search {
             frame,
             reference: &reference,
@@ -271,8 +273,8 @@ impl SingleObjectTracker {
             count: self.options.candidates,
             crop_scale: self.config.crop_scale,
         };
-        let (candidates, proposal_scores) =
-            search.propose(proposals, self.watch.as_ref())?.into_parts();
+        let (proposed, widened) = search.propose(proposals, self.watch.as_ref())?;
+        let (candidates, proposal_scores) = proposed.into_parts();
         check_candidates(proposals.name(), &candidates)?;
 
         // Work on a copy of the RNG, kept only if the frame succeeds.
@@ -288,11 +290,23 @@ impl SingleObjectTracker {
         let scores = scorer.score(&model_shape, &shapes)?;
         check_scores(scorer.name(), &scores, candidates.len())?;
 
-        let best = select(
-            &scores,
-            proposal_scores.as_deref(),
+        let usual = widened.map_or(scores.len(), |(n, _)| n.min(scores.len()).max(1));
+        let mut best = select(
+            &scores[..usual],
+            proposal_scores.as_deref().map(|p| &p[..usual]),
             self.config.proposal_score_weight,
         );
+        if let (Some((_, predicted)), Some(w)) = (widened, &self.watch) {
+            best = widened_choice(
+                &scores,
+                &candidates,
+                usual,
+                best,
+                &predicted,
+                &w.setup().config,
+            );
+        }
+        let widened = widened.is_some();
         let pred = Box3 {
             l: reference.l,
             w: reference.w,
