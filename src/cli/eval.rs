@@ -29,7 +29,7 @@ pub struct Args {
     pub lost: LostArgs,
     /// Record each step's confidence features in frames.jsonl (`features`, in the order of
     /// docs/lost.md; local evaluation only).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_lost")]
     pub features: bool,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]

@@ -44,6 +44,8 @@ pub struct LostConfig {
     pub scan_max_candidates: usize,
     /// The predicted box moves on by the last velocity for at most this many lost frames.
     pub coast_frames: u32,
+    /// The model stays frozen for at most this many LOST frames of an episode.
+    pub max_frozen_frames: u32,
 }
 
 impl LostConfig {

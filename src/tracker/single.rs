@@ -332,7 +332,7 @@ impl SingleObjectTracker {
             })
         });
         // While LOST the model is frozen: the crops of a drifting box would poison it.
-        if verdict.is_none_or(|v| v.state != TrackState::Lost) {
+        if !self.watch.as_ref().is_some_and(LostWatch::frozen) {
             self.model.update(crop, &mut rng);
         }
         // A sampler refits on the usual search only; tiles around a guess would mislead it.

@@ -65,6 +65,8 @@ pub struct LostWatch {
     features: FeatureState,
     monitor: LostMonitor,
     anchor: Option<Anchor>,
+    /// Consecutive LOST steps so far.
+    lost_steps: u32,
 }
 
 impl LostWatch {
@@ -74,6 +76,7 @@ impl LostWatch {
             features: FeatureState::default(),
             monitor: LostMonitor::default(),
             anchor: None,
+            lost_steps: 0,
         }
     }
 
@@ -85,6 +88,7 @@ impl LostWatch {
     pub fn start(&mut self, first: &Box3, points: usize) {
         self.features = FeatureState::start(points);
         self.monitor = LostMonitor::default();
+        self.lost_steps = 0;
         self.anchor = Some(Anchor {
             bbox: *first,
             velocity: [0.0; 2],
@@ -94,6 +98,13 @@ impl LostWatch {
 
     pub fn state(&self) -> TrackState {
         self.monitor.state()
+    }
+
+    /// Whether the last step left the model frozen: the track is LOST, for at most
+    /// `max_frozen_frames` steps (past them a stale model only keeps the confidence down, so
+    /// the model follows the box again).
+    pub fn frozen(&self) -> bool {
+        self.state() == TrackState::Lost && self.lost_steps <= self.setup.config.max_frozen_frames
     }
 
     /// Whether the next step should search wider: the track is LOST and re-acquisition is on.
@@ -127,6 +138,11 @@ impl LostWatch {
         let state = match confidence {
             Some(c) => self.monitor.update(c, config),
             None => TrackState::Tracking,
+        };
+        self.lost_steps = if state == TrackState::Lost {
+            self.lost_steps.saturating_add(1)
+        } else {
+            0
         };
         let trusted =
             state != TrackState::Lost && confidence.is_none_or(|c| c >= config.lost_below);

@@ -47,6 +47,9 @@ def test_grpc_boxes_equal_the_rest_answers_for_the_same_frames(server, frames):
         assert [c.box for c in r.candidates] == [Box(**c["box"]) for c in a["candidates"]]
         assert len(r.candidates) == 3 and r.num_candidates == 24
         assert r.timing.total_us >= r.timing.inference_us > 0
+        # The state and confidence come through both transports alike (this server's model
+        # directory has no calibration for these settings: TRACKING, no confidence).
+        assert (r.state, r.confidence) == (a["state"], a["confidence"]) == ("TRACKING", None)
     # The car drives +0.6 m a frame: a tracker that follows it ends well past the start.
     assert results[-1].box.x > INIT_BOX[0] + 2.0
 

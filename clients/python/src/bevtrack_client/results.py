@@ -26,6 +26,13 @@ class Timing:
     total_us: int
 
 
+def _state(value: int) -> str:
+    """`TRACKING`, `LOST` or `REACQUIRED`; unset (a server before states existed) is TRACKING."""
+    if value == pb.TRACK_STATE_UNSPECIFIED or value not in pb.TrackState.values():
+        return "TRACKING"
+    return pb.TrackState.Name(value).removeprefix("TRACK_STATE_")
+
+
 @dataclass(frozen=True)
 class TrackResult:
     """The answer to one frame (seq 0: the session's start, the initial box with score 1)."""
@@ -39,6 +46,11 @@ class TrackResult:
     timing: Timing
     batch_size: int
     num_candidates: int
+    #: The calibrated probability that `box` is still on the target; None on seq 0 and when
+    #: the server has no calibration for the session's class and settings.
+    confidence: float | None = None
+    #: The track's state after this frame: TRACKING, LOST or REACQUIRED.
+    state: str = "TRACKING"
 
     @classmethod
     def from_proto(cls, r: pb.TrackResponse) -> TrackResult:
@@ -54,6 +66,8 @@ class TrackResult:
             timing=Timing(r.timing.queue_us, r.timing.inference_us, r.timing.total_us),
             batch_size=r.batch_size,
             num_candidates=r.num_candidates,
+            confidence=r.confidence if r.HasField("confidence") else None,
+            state=_state(r.state),
         )
 
 
@@ -70,6 +84,9 @@ class SessionInfo:
     idle_seconds: float
     seed: int
     top_k: int
+    #: The last frame's confidence (None as in TrackResult) and the track's state.
+    last_confidence: float | None = None
+    state: str = "TRACKING"
 
     @classmethod
     def from_proto(cls, s: pb.SessionInfo) -> SessionInfo:
@@ -83,4 +100,6 @@ class SessionInfo:
             idle_seconds=s.idle_seconds,
             seed=s.seed,
             top_k=s.top_k,
+            last_confidence=s.last_confidence if s.HasField("last_confidence") else None,
+            state=_state(s.state),
         )
