@@ -45,6 +45,9 @@ pub struct Evidence<'a> {
     /// The generator's own score of each candidate, when it has one.
     pub proposal_scores: Option<&'a [f32]>,
     pub best: usize,
+    /// How many candidates a usual step has (the tracker's candidate count): a widened step's
+    /// features look at that many around the chosen box.
+    pub usual: usize,
     /// The box the tracker moved from and the one it moved to.
     pub previous: &'a Box3,
     pub pred: &'a Box3,
@@ -62,6 +65,28 @@ pub struct FeatureState {
     last_motion: Option<[f64; 2]>,
     first_points: usize,
     frames: u64,
+}
+
+/// The mean score and the RMS distance from the chosen box of the `ev.usual` candidates
+/// nearest to it: every candidate of a usual step, and of a widened one the chosen box's
+/// neighbourhood, so that a widened step's features stay those the calibration saw.
+fn neighbourhood(ev: &Evidence<'_>) -> (f64, f64) {
+    let d2 = |c: &Box3| (c.x - ev.pred.x).powi(2) + (c.y - ev.pred.y).powi(2);
+    let mut near: Vec<(f64, f32)> = ev
+        .candidates
+        .iter()
+        .zip(ev.scores)
+        .map(|(c, &s)| (d2(c), s))
+        .collect();
+    let k = ev.usual.clamp(1, near.len().max(1));
+    if near.len() > k {
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        near.truncate(k);
+    }
+    let n = near.len().max(1) as f64;
+    let mean = near.iter().map(|&(_, s)| f64::from(s)).sum::<f64>() / n;
+    let spread = (near.iter().map(|&(d, _)| d).sum::<f64>() / n).sqrt();
+    (mean, spread)
 }
 
 /// The running mean `m` moved towards `x` by `weight` (started at `x`).
@@ -111,23 +136,12 @@ impl FeatureState {
     /// `score_ema_weight`).
     pub fn next(&mut self, ev: &Evidence<'_>, ema_weight: f64) -> Features {
         let score = f64::from(ev.scores[ev.best]);
-        let n = ev.scores.len().max(1) as f64;
-        let score_mean = ev.scores.iter().map(|&s| f64::from(s)).sum::<f64>() / n;
+        let (score_mean, spread) = neighbourhood(ev);
         let history = ema(&mut self.score_mean, score, ema_weight);
         let proposal = ev
             .proposal_scores
             .and_then(|p| p.get(ev.best))
             .map_or(0.0, |&p| f64::from(p));
-        let spread = (ev
-            .candidates
-            .iter()
-            .map(|c| {
-                let (dx, dy) = (c.x - ev.pred.x, c.y - ev.pred.y);
-                dx * dx + dy * dy
-            })
-            .sum::<f64>()
-            / n)
-            .sqrt();
         let points = ev.crop.len() as f64;
         let log_points = (1.0 + points).ln();
         let motion = [ev.pred.x - ev.previous.x, ev.pred.y - ev.previous.y];
@@ -349,6 +363,7 @@ mod tests {
             candidates,
             proposal_scores: None,
             best: 0,
+            usual: candidates.len(),
             previous,
             pred: &candidates[0],
             crop,

@@ -326,6 +326,7 @@ impl SingleObjectTracker {
                 candidates: &candidates,
                 proposal_scores: proposal_scores.as_deref(),
                 best,
+                usual: self.options.candidates,
                 previous: &self.last_box,
                 pred: &pred,
                 crop: &crop,
