@@ -179,6 +179,11 @@ pub struct LearnedArgs {
     /// The training package's directory for --compare-eager.
     #[arg(long, value_name = "DIR", default_value = "training")]
     pub training: PathBuf,
+    /// Time the steps unjudged. By default a single class's steps are judged by its
+    /// calibration in the model directory, where it has one (re-acquisition off: the TRACKING
+    /// path), as a served session's are.
+    #[arg(long)]
+    pub no_lost: bool,
 }
 
 fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
@@ -215,19 +220,21 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
         args.candidates,
         dir.display()
     );
-    // The model set timed: the class's own (with --class All, the default set).
     let class = match args.class {
         ClassFilter::Only(c) => Some(c),
         ClassFilter::All => None,
     };
-    let p50 = time_models(config, &dir, class, &options, &work)?;
+    // The model set timed: the class's own (with --class All, the default set); its steps are
+    // judged by that class's calibration unless --no-lost.
+    let judged = if args.no_lost { None } else { class };
+    let p50 = time_models(config, &dir, class, judged, &options, &work)?;
     if let Some(base) = &args.baseline {
         let base_config = match &args.baseline_config {
             Some(path) => Config::load(Some(path))?,
             None => config.clone(),
         };
         println!("baseline models {}:", base.display());
-        let base_p50 = time_models(&base_config, base, class, &options, &work)?;
+        let base_p50 = time_models(&base_config, base, class, judged, &options, &work)?;
         println!(
             "2 threads: p50 {p50:.2} ms against the baseline's {base_p50:.2} ms = {:.2} of it ({:.1}× faster; {:.1} frames/s)",
             p50 / base_p50,
@@ -241,12 +248,40 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How `bench learned` judges its steps: by the calibration of `class` in `dir`, when it has one,
+/// with re-acquisition off (a judged step searching as usual, the TRACKING path).
+fn judged_by(
+    config: &Config,
+    dir: &std::path::Path,
+    options: &TrackerOptions,
+    sets: &crate::learned::ModelSets,
+    class: Option<ObjectClass>,
+) -> anyhow::Result<Option<crate::tracker::LostSetup>> {
+    let Some(class) = class else {
+        return Ok(None);
+    };
+    let plan = crate::compose::lost_plan(
+        dir,
+        &[class],
+        options,
+        Some(sets),
+        &config.lost,
+        crate::tracker::ReacquireMode::Off,
+    )?;
+    Ok(plan
+        .calibrations
+        .contains_key(&class)
+        .then(|| plan.setup(Some(class))))
+}
+
 /// Times the learned tracker of `dir`'s model set for `class` at 1 and 2 intra-op threads on
-/// `work`, printing a line each; returns the 2-thread step p50 (ms).
+/// `work`, printing a line each; returns the 2-thread step p50 (ms). With `judged`, the steps are
+/// judged by that class's calibration in `dir` where there is one.
 fn time_models(
     config: &Config,
     dir: &std::path::Path,
     class: Option<ObjectClass>,
+    judged: Option<ObjectClass>,
     options: &TrackerOptions,
     work: &crate::bench::latency::Work,
 ) -> anyhow::Result<f64> {
@@ -257,7 +292,23 @@ fn time_models(
     for intra in [1usize, 2] {
         let sets = ModelSets::open(dir, config, intra)
             .with_context(|| format!("cannot use the model directory {}", dir.display()))?;
-        let run = measure(&config.tracker, options, sets.for_class(class), work)?;
+        let lost = judged_by(config, dir, options, &sets, judged)?;
+        if intra == 1 {
+            match (&lost, judged) {
+                (Some(_), Some(c)) => println!(
+                    "  steps judged by the {c} calibration of {} (re-acquisition off)",
+                    dir.display()
+                ),
+                _ => println!("  steps not judged (no calibration, --no-lost or several classes)"),
+            }
+        }
+        let run = measure(
+            &config.tracker,
+            options,
+            sets.for_class(class),
+            work,
+            lost.as_ref(),
+        )?;
         let t = &run.timings;
         let stages = Stage::ALL
             .iter()

@@ -29,7 +29,7 @@ pub struct Args {
     pub lost: LostArgs,
     /// Record each step's confidence features in frames.jsonl (`features`, in the order of
     /// docs/lost.md; local evaluation only).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_lost")]
     pub features: bool,
     /// Output folder (created; existing files in it are replaced).
     #[arg(long, value_name = "OUTDIR")]
@@ -262,6 +262,7 @@ fn run_info(
                 reacquire: cli_name(&args.lost.mode(config)),
                 on_target_iou: config.lost.on_target_iou,
                 calibrated,
+                fingerprint: None,
             }),
         },
     }
@@ -285,6 +286,15 @@ fn print_scores(summary: &eval::Summary) {
                 "",
                 fmt(w.success),
                 fmt(w.precision)
+            );
+        }
+        if let Some(l) = &s.lost {
+            let ms = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
+            println!(
+                "{:<10} step latency p50: {} ms tracking, {} ms after a LOST frame",
+                "",
+                ms(l.latency_p50_tracking),
+                ms(l.latency_p50_after_lost)
             );
         }
         if let (Some(d), Some(l)) = (&s.lost_detection, &s.lost) {

@@ -76,6 +76,7 @@ pub fn calibrate(samples: &Samples) -> Result<Fit> {
     if scenes.len() > 1 {
         for &l2 in &L2_GRID {
             let cv = cross_validated_auroc(samples, &scenes, l2);
+            tracing::info!(l2, cv_auroc = ?cv, "leave-one-scene-out AUROC");
             if cv.is_some_and(|a| best.1.is_none_or(|b| a >= b)) {
                 best = (l2, cv);
             }
@@ -273,10 +274,10 @@ fn solve(mut a: [[f64; DIM]; DIM], mut b: [f64; DIM]) -> Option<[f64; DIM]> {
         }
         a.swap(col, pivot);
         b.swap(col, pivot);
+        let pivot_row = a[col];
         for row in col + 1..DIM {
-            let f = a[row][col] / a[col][col];
-            let pivot_row = a[col];
-            for (x, p) in a[row].iter_mut().zip(pivot_row).skip(col) {
+            let f = a[row][col] / pivot_row[col];
+            for (x, p) in a[row][col..].iter_mut().zip(&pivot_row[col..]) {
                 *x -= f * p;
             }
             b[row] -= f * b[col];
