@@ -49,8 +49,13 @@ struct Track {
 fn track(seq: &Sequence, mode: ReacquireMode, calibrated: bool) -> Track {
     let config = Config::load(None).expect("embedded config");
     let mut tracker = SingleObjectTracker::new(&config.tracker, &options()).expect("tracker");
+    // The model stays frozen for the whole hidden stretch (the default never freezes it).
+    let lost = bevtrack::tracker::LostConfig {
+        max_frozen_frames: 1000,
+        ..config.lost.clone()
+    };
     tracker.set_lost_setup(Some(LostSetup {
-        config: config.lost.clone(),
+        config: lost,
         mode,
         calibration: calibrated.then(|| Arc::new(points_calibration("Car", options()))),
     }));
