@@ -258,14 +258,43 @@ fn grpc_deadline(metadata: &tonic::metadata::MetadataMap, received: Instant) -> 
     received.checked_add(d.saturating_sub(DEADLINE_MARGIN))
 }
 
-/// The tenant [`Authenticate`] put on the request.
+/// What [`Authenticate`] made of the request's key.
+#[derive(Clone)]
+enum Caller {
+    Known(Tenant),
+    Refused,
+}
+
+const REFUSED_KEY: &str = "missing or wrong API key: send `authorization: Bearer <key>`";
+
+/// The tenant [`Authenticate`] put on the request, or the refusal of its key.
 fn caller<T>(request: &Request<T>) -> Result<Tenant, ServiceError> {
-    request.extensions().get::<Tenant>().cloned().ok_or_else(|| {
-        ServiceError::Internal(
+    match request.extensions().get::<Caller>() {
+        Some(Caller::Known(tenant)) => Ok(tenant.clone()),
+        Some(Caller::Refused) => Err(ServiceError::Unauthenticated(REFUSED_KEY.to_string())),
+        None => Err(ServiceError::Internal(
             "the request has no tenant: the Tracker service runs without its authentication interceptor"
                 .to_string(),
-        )
-    })
+        )),
+    }
+}
+
+/// How long a refused `Track` stream waits for the client's first message.
+const REFUSED_STREAM_WAIT: Duration = Duration::from_secs(5);
+
+/// A `Track` stream whose key was refused: the refusal comes after the client's first message.
+/// Refused at once, the stream is reset while the client is still writing its start, and a
+/// client's gRPC library may then report its own failed write (INTERNAL) instead of the status.
+fn refused_stream(
+    mut inbound: Streaming<proto::TrackRequest>,
+    error: ServiceError,
+) -> ResponseStream {
+    let (tx, rx) = mpsc::channel(1);
+    tokio::spawn(async move {
+        let _ = tokio::time::timeout(REFUSED_STREAM_WAIT, inbound.message()).await;
+        let _ = tx.send(Err(Status::from(error))).await;
+    });
+    Box::pin(ReceiverStream::new(rx))
 }
 
 type ResponseStream =
@@ -279,7 +308,13 @@ impl proto::tracker_server::Tracker for TrackerService {
         &self,
         request: Request<Streaming<proto::TrackRequest>>,
     ) -> Result<Response<Self::TrackStream>, Status> {
-        let tenant = caller(&request)?;
+        let tenant = match caller(&request) {
+            Ok(tenant) => tenant,
+            Err(e @ ServiceError::Unauthenticated(_)) => {
+                return Ok(Response::new(refused_stream(request.into_inner(), e)));
+            }
+            Err(e) => return Err(e.into()),
+        };
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(4);
         tokio::spawn(run_stream(self.svc.clone(), tenant, inbound, tx));
@@ -505,7 +540,7 @@ async fn run_stream(
 }
 
 /// Resolves the caller's tenant from `authorization: Bearer <key>` and puts it on the request
-/// for the handlers; refuses a missing or unknown key when keys are configured.
+/// for the handlers, which refuse a missing or unknown key when keys are configured.
 #[derive(Clone)]
 pub struct Authenticate {
     auth: Arc<Auth>,
@@ -523,13 +558,11 @@ impl tonic::service::Interceptor for Authenticate {
             .metadata()
             .get("authorization")
             .and_then(|v| v.to_str().ok());
-        let Some(tenant) = self.auth.identify(header) else {
-            return Err(ServiceError::Unauthenticated(
-                "missing or wrong API key: send `authorization: Bearer <key>`".to_string(),
-            )
-            .into());
+        let caller = match self.auth.identify(header) {
+            Some(tenant) => Caller::Known(tenant),
+            None => Caller::Refused,
         };
-        request.extensions_mut().insert(tenant);
+        request.extensions_mut().insert(caller);
         Ok(request)
     }
 }
@@ -572,9 +605,17 @@ mod tests {
             .insert("authorization", "Bearer s3cret".parse().unwrap());
         let request = check.call(request).unwrap();
         assert_eq!(caller(&request).unwrap().name(), "default");
-        let refused = check.call(Request::new(())).unwrap_err();
-        assert_eq!(refused.code(), tonic::Code::Unauthenticated);
-        assert!(caller(&Request::new(())).is_err());
+        // A wrong key passes the interceptor marked refused: the handler answers it (a stream
+        // after the client's first message).
+        let refused = check.call(Request::new(())).unwrap();
+        let Err(ServiceError::Unauthenticated(why)) = caller(&refused) else {
+            panic!("a request without a key is refused");
+        };
+        assert!(why.contains("API key"), "{why}");
+        assert!(matches!(
+            caller(&Request::new(())),
+            Err(ServiceError::Internal(_))
+        ));
     }
 
     #[test]

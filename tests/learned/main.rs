@@ -8,4 +8,5 @@ mod learned_support;
 mod bev_parity;
 mod golden;
 mod infer_ort;
+mod real;
 mod tracker;

@@ -507,6 +507,22 @@ async fn api_key_guards_the_data_plane_only() {
         .insert("authorization", "Bearer s3cret".parse().unwrap());
     assert!(client.list_sessions(right).await.is_ok());
 
+    // A Track stream with a wrong key is refused after its start has gone out, so the client
+    // reads the refusal instead of failing its own write (the Python client's INTERNAL).
+    for _ in 0..20 {
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        let mut stream = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+        stream
+            .metadata_mut()
+            .insert("authorization", "Bearer nope".parse().unwrap());
+        let start = start_message("refused", &tiny_box(), &tiny_cloud(), 1);
+        tx.send(start_request(start)).await.unwrap();
+        let mut responses = client.track(stream).await.unwrap().into_inner();
+        let refused = responses.message().await.unwrap_err();
+        assert_eq!(refused.code(), Code::Unauthenticated, "{refused:?}");
+        assert!(refused.message().contains("API key"), "{refused:?}");
+    }
+
     // gRPC health stays open.
     assert_eq!(
         server.health_status("").await,
