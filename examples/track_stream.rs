@@ -80,7 +80,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         let gt = &seq.boxes[r.seq as usize];
         let t = r.timing.unwrap_or_default();
         println!(
-            "{} seq {:>3}: box ({:7.2}, {:6.2}, yaw {:5.2}) score {:6.3}  gt error {:.2} m  {} candidates  {:.1} ms",
+            "{} seq {:>3}: box ({:7.2}, {:6.2}, yaw {:5.2}) score {:6.3}  gt error {:.2} m  {} candidates  {:.1} ms  {}{}",
             r.session_id,
             r.seq,
             b.x,
@@ -89,7 +89,11 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             r.score,
             ((b.x - gt.x).powi(2) + (b.y - gt.y).powi(2)).sqrt(),
             r.num_candidates,
-            t.total_us as f64 / 1000.0
+            t.total_us as f64 / 1000.0,
+            r.state().as_str_name().trim_start_matches("TRACK_STATE_"),
+            // Unset on seq 0 and where the server has no calibration for these settings.
+            r.confidence
+                .map_or_else(String::new, |c| format!(" (confidence {c:.2})"))
         );
     }
     Ok(())
