@@ -230,30 +230,17 @@ mod tests {
 
     #[test]
     fn a_config_without_hysteresis_or_with_bad_values_is_refused_by_key() {
-        let mut c = config();
-        c.found_above = 0.2;
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("found_above")
-        );
-        let mut c = config();
-        c.tiles_per_axis = 4;
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("tiles_per_axis")
-        );
-        let mut c = config();
-        c.lost_frames = 0;
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("lost_frames")
-        );
+        let bad: [(&str, fn(&mut LostConfig)); 3] = [
+            ("found_above", |c| c.found_above = 0.2),
+            ("tiles_per_axis", |c| c.tiles_per_axis = 4),
+            ("lost_frames", |c| c.lost_frames = 0),
+        ];
+        for (key, spoil) in bad {
+            let mut c = config();
+            spoil(&mut c);
+            let err = c.validate().unwrap_err().to_string();
+            assert!(err.contains(key), "{key}: {err}");
+        }
         assert!(config().validate().is_ok());
     }
 }
