@@ -230,7 +230,8 @@ mod tests {
 
     #[test]
     fn a_config_without_hysteresis_or_with_bad_values_is_refused_by_key() {
-        let bad: [(&str, fn(&mut LostConfig)); 3] = [
+        type Spoil = fn(&mut LostConfig);
+        let bad: [(&str, Spoil); 3] = [
             ("found_above", |c| c.found_above = 0.2),
             ("tiles_per_axis", |c| c.tiles_per_axis = 4),
             ("lost_frames", |c| c.lost_frames = 0),
