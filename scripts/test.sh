@@ -2,7 +2,8 @@
 # Every check CI runs: formatting, lints, and the whole test suite — Rust unit, property and
 # integration tests (real ONNX Runtime, real gRPC/HTTP servers on port 0, the simulate → eval
 # main job, real-KITTI tests that skip when the KITTI files are absent, the live page in headless
-# Chromium, installed here when missing), the Python training package's tests (numpy-only here:
+# Chromium, sessions failing over between two servers through a real redis-server and nginx —
+# these three installed here when missing), the Python training package's tests (numpy-only here:
 # the torch tests skip unless torch is installed in .venv) and the Python client's
 # (clients/python, installed into .venv with its stubs generated from proto/, tested against real
 # `bevtrack serve` processes).
@@ -15,13 +16,16 @@ echo "== ONNX Runtime library (PyPI wheel)"
 bash scripts/fetch-ort.sh
 echo "== Python environment (.venv: numpy, tqdm, pytest, ruff)"
 bash scripts/python-env.sh
-echo "== Chromium (the live page's headless-browser test)"
-if ! command -v "${BEVTRACK_CHROMIUM:-chromium}" >/dev/null 2>&1; then
-    if [ "$(id -u)" = 0 ]; then
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
-    else
-        sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
-    fi
+echo "== Chromium, redis-server, nginx (the live page's browser test; the failover tests' store and load balancer)"
+missing=()
+command -v "${BEVTRACK_CHROMIUM:-chromium}" >/dev/null 2>&1 || missing+=(chromium)
+command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
+command -v nginx >/dev/null 2>&1 || [ -x /usr/sbin/nginx ] || missing+=(nginx)
+if [ "${#missing[@]}" -gt 0 ]; then
+    sudo_=()
+    [ "$(id -u)" = 0 ] || sudo_=(sudo)
+    "${sudo_[@]}" apt-get update -qq
+    "${sudo_[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
 fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check

@@ -36,6 +36,9 @@ pub enum Error {
     },
     #[error("inference: {0}")]
     Inference(String),
+    /// A stored tracker snapshot that cannot be read back (corrupt, or of another version).
+    #[error("snapshot: {0}")]
+    Snapshot(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -3,7 +3,6 @@
 //! (`pool.rs`) plug in alike: each worker owns its own [`BackendWorker`] (an ORT session's `run`
 //! takes `&mut self`), and a batch never holds two frames of one session.
 
-use std::any::Any;
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 
@@ -13,12 +12,64 @@ use super::error::ServiceError;
 use crate::compose::SessionLost;
 use crate::kitti::ObjectClass;
 use crate::tracker::{
-    ReacquireMode, SingleObjectTracker, StepOutput, TrackState, TrackerConfig, TrackerOptions,
+    CandidateScorer, LostSetup, ProposalGenerator, ReacquireMode, StepOutput, TrackState,
+    TrackerConfig, TrackerOptions, TrackerState, classical_generator, classical_scorer,
+    models_missing, validate_settings,
 };
 
-/// A session's tracker state, owned by the session and lent to one worker at a time. Its
-/// concrete type belongs to the backend that created it.
-pub type SessionState = Box<dyn Any + Send>;
+/// A session's track, owned by the session and lent to one worker at a time: data only. The
+/// worker brings the parts that step it (its ONNX Runtime sessions, or classical parts built
+/// for the step), so the same value continues on any worker, or on another server.
+#[derive(Debug, Clone)]
+pub struct SessionState {
+    pub tracker: TrackerState,
+    /// The session's model set, as the backend's `ModelSets::index_for` picked it by class
+    /// (0 without models).
+    pub set: usize,
+    /// What judges the steps (the server's calibration for the session's class and settings);
+    /// None: the paper's tracker. Rebuilt from the server's own files, never stored.
+    pub lost: Option<LostSetup>,
+}
+
+/// A session's track from another server's snapshot, to be continued here.
+#[derive(Debug, Clone)]
+pub struct SessionResume {
+    pub tracker: TrackerState,
+    pub class: Option<ObjectClass>,
+    pub reacquire: Option<ReacquireMode>,
+}
+
+/// Steps `state` with the learned parts a worker lends (None where it has none) and classical
+/// parts built for this step where the session's settings want those.
+pub fn step_session(
+    config: &TrackerConfig,
+    state: &mut SessionState,
+    frame: &PointCloud,
+    oracle: Option<&Box3>,
+    rpn: Option<&mut dyn ProposalGenerator>,
+    siamese: Option<&mut dyn CandidateScorer>,
+) -> Result<StepResult, ServiceError> {
+    let options = state.tracker.options;
+    let mut own_generator = classical_generator(config, options.search);
+    let mut own_scorer = classical_scorer(config, options.scorer);
+    let proposals = match own_generator.as_deref_mut() {
+        Some(g) => g,
+        None => rpn.ok_or_else(|| models_missing("search rpn"))?,
+    };
+    let scorer = match own_scorer.as_deref_mut() {
+        Some(s) => s,
+        None => siamese.ok_or_else(|| models_missing("scorer siamese"))?,
+    };
+    let out = state.tracker.step(
+        config,
+        state.lost.as_ref(),
+        frame,
+        oracle,
+        proposals,
+        scorer,
+    )?;
+    Ok(out.into())
+}
 
 /// The first frame of a session.
 #[derive(Debug, Clone)]
@@ -97,6 +148,15 @@ pub trait TrackerBackend: Send + Sync + 'static {
     fn model_info(&self) -> ModelInfo;
     /// Builds a session's state from its first frame. CPU work: called on a blocking thread.
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError>;
+    /// Continues a session another server started (its snapshot, already decoded): refused
+    /// when this backend cannot step its settings.
+    fn resume_session(&self, resume: SessionResume) -> Result<SessionState, ServiceError>;
+    /// What a session's steps depend on besides its state (the tracker settings and the model
+    /// set of `class`): a snapshot taken under another fingerprint is not continued here,
+    /// since its boxes would differ from the uninterrupted run's.
+    fn fingerprint(&self, class: Option<ObjectClass>) -> String;
+    /// The tracker settings the sessions run under (a snapshot is checked against them).
+    fn tracker_config(&self) -> &TrackerConfig;
     /// A worker for pool slot `index`; called once per worker thread at startup.
     fn new_worker(&self, index: usize) -> Result<Box<dyn BackendWorker>, ServiceError>;
 }
@@ -145,9 +205,9 @@ pub fn step_each<W: BackendWorker + ?Sized>(
         .collect()
 }
 
-/// The classical baseline (search space + Chamfer scorer): one [`SingleObjectTracker`] per
-/// session, stepped frame by frame (on a CPU a batch costs the sum of its frames anyway). The
-/// learned tracker is served by [`super::pool::PooledBackend`].
+/// The classical baseline (search space + Chamfer scorer): each session's track stepped frame
+/// by frame with parts built for the step (on a CPU a batch costs the sum of its frames
+/// anyway). The learned tracker is served by [`super::pool::PooledBackend`].
 pub struct BaselineBackend {
     config: TrackerConfig,
     options: TrackerOptions,
@@ -156,8 +216,9 @@ pub struct BaselineBackend {
 
 impl BaselineBackend {
     pub fn new(config: TrackerConfig, options: TrackerOptions) -> Result<Self, ServiceError> {
-        // Build one tracker now so a bad configuration fails at startup, not at the first session.
-        SingleObjectTracker::new(&config, &options)?;
+        // Check the defaults now so a bad configuration fails at startup, not at the first
+        // session.
+        classical_options(&config, &options)?;
         Ok(BaselineBackend {
             config,
             options,
@@ -172,13 +233,54 @@ impl BaselineBackend {
     }
 }
 
-/// The lost setup of a session started with `start` under `options`.
+/// Refuses settings the classical parts cannot run (learned kinds, bad counts).
+fn classical_options(config: &TrackerConfig, options: &TrackerOptions) -> Result<(), ServiceError> {
+    validate_settings(config, options)?;
+    if options.search.is_learned() {
+        return Err(models_missing("search rpn").into());
+    }
+    if options.scorer.is_learned() {
+        return Err(models_missing("scorer siamese").into());
+    }
+    Ok(())
+}
+
+/// The lost setup of a session of `class` under `options` (None: the paper's tracker).
 pub fn session_lost(
     lost: Option<&SessionLost>,
-    start: &SessionStart,
+    class: Option<ObjectClass>,
     options: &TrackerOptions,
-) -> Option<crate::tracker::LostSetup> {
-    lost.map(|l| l.setup(start.class, options, start.reacquire))
+    reacquire: Option<ReacquireMode>,
+) -> Option<LostSetup> {
+    lost.map(|l| l.setup(class, options, reacquire))
+}
+
+/// A session's new track from its first frame, judged by `lost` when it is Some.
+pub fn start_state(
+    config: &TrackerConfig,
+    options: &TrackerOptions,
+    lost: Option<LostSetup>,
+    set: usize,
+    start: &SessionStart,
+) -> SessionState {
+    let tracker = TrackerState::start(
+        config,
+        options,
+        lost.is_some(),
+        &start.init_box,
+        &start.points,
+        start.seed,
+    );
+    SessionState { tracker, set, lost }
+}
+
+/// The fingerprint of a tracker configuration and the graphs of one model set ("baseline"
+/// without one): a sha256 of the settings as JSON, so any changed value changes it.
+pub fn fingerprint(config: &TrackerConfig, graphs: &str) -> String {
+    use sha2::Digest;
+    let settings = serde_json::to_string(config).unwrap_or_default();
+    let digest = sha2::Sha256::digest(format!("{settings}\n{graphs}").as_bytes());
+    digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 impl TrackerBackend for BaselineBackend {
@@ -195,30 +297,63 @@ impl TrackerBackend for BaselineBackend {
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut tracker = SingleObjectTracker::new(&self.config, options)?;
-        tracker.set_lost_setup(session_lost(self.lost.as_deref(), start, options));
-        tracker.start(&start.init_box, &start.points, start.seed);
-        Ok(Box::new(tracker))
+        classical_options(&self.config, options)?;
+        let lost = session_lost(self.lost.as_deref(), start.class, options, start.reacquire);
+        Ok(start_state(&self.config, options, lost, 0, start))
+    }
+
+    fn resume_session(&self, resume: SessionResume) -> Result<SessionState, ServiceError> {
+        let options = resume.tracker.options;
+        classical_options(&self.config, &options)?;
+        Ok(SessionState {
+            lost: session_lost(self.lost.as_deref(), resume.class, &options, resume.reacquire),
+            tracker: resume.tracker,
+            set: 0,
+        })
+    }
+
+    fn fingerprint(&self, _class: Option<ObjectClass>) -> String {
+        fingerprint(&self.config, "baseline")
+    }
+
+    fn tracker_config(&self) -> &TrackerConfig {
+        &self.config
     }
 
     fn new_worker(&self, _index: usize) -> Result<Box<dyn BackendWorker>, ServiceError> {
-        Ok(Box::new(BaselineWorker))
+        Ok(Box::new(BaselineWorker {
+            config: self.config.clone(),
+        }))
     }
 }
 
-struct BaselineWorker;
+struct BaselineWorker {
+    config: TrackerConfig,
+}
 
 impl BackendWorker for BaselineWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
-        let tracker = item
-            .state
-            .downcast_mut::<SingleObjectTracker>()
-            .ok_or_else(|| {
-                ServiceError::Internal(format!(
-                    "session {} holds state of another backend",
-                    item.session_id
-                ))
-            })?;
-        Ok(tracker.step(item.frame, item.oracle)?.into())
+        step_session(&self.config, item.state, item.frame, item.oracle, None, None)
+    }
+}
+
+/// A session state for the unit tests of the serving machinery, which never step it.
+#[cfg(test)]
+pub(crate) fn test_state() -> SessionState {
+    let config = crate::config::Config::load(None)
+        .expect("embedded config")
+        .tracker;
+    let options = TrackerOptions {
+        search: crate::tracker::SearchKind::Kalman,
+        candidates: 8,
+        aggregation: crate::tracker::Aggregation::All,
+        scorer: crate::tracker::ScorerKind::Chamfer,
+    };
+    let b = Box3::new([0.0; 3], [1.0; 3], 0.0);
+    let tracker = TrackerState::start(&config, &options, false, &b, &PointCloud::default(), 1);
+    SessionState {
+        tracker,
+        set: 0,
+        lost: None,
     }
 }

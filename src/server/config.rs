@@ -143,6 +143,15 @@ pub struct ServiceSettings {
     /// The most a shutdown may take, from the signal to exit.
     #[arg(long, default_value_t = DEFAULT_SHUTDOWN_GRACE_MS, env = "BEVTRACK_SHUTDOWN_GRACE_MS")]
     pub shutdown_grace_ms: u64,
+    /// Keep each session's snapshot in this Redis or Valkey (`redis://HOST:PORT[/DB]`) after
+    /// every frame, so that another server sharing it can take the session over when this one
+    /// is gone (docs/serving.md#sessions-that-survive-their-server). Unset: memory only.
+    #[arg(long, value_name = "URL", env = "BEVTRACK_STATE_STORE", hide_env_values = true)]
+    pub state_store: Option<String>,
+    /// Start memory-only when the state store cannot be reached at start (default: refuse to
+    /// start).
+    #[arg(long, env = "BEVTRACK_STATE_STORE_OPTIONAL")]
+    pub state_store_optional: bool,
 }
 
 impl std::fmt::Debug for ServiceSettings {
@@ -179,6 +188,11 @@ impl std::fmt::Debug for ServiceSettings {
             .field("tls_key", &self.tls_key)
             .field("drain_delay_ms", &self.drain_delay_ms)
             .field("shutdown_grace_ms", &self.shutdown_grace_ms)
+            .field(
+                "state_store",
+                &self.state_store.as_ref().map(|_| "<redacted>"),
+            )
+            .field("state_store_optional", &self.state_store_optional)
             .finish()
     }
 }
@@ -214,6 +228,8 @@ impl Default for ServiceSettings {
             tls_key: None,
             drain_delay_ms: 0,
             shutdown_grace_ms: DEFAULT_SHUTDOWN_GRACE_MS,
+            state_store: None,
+            state_store_optional: false,
         }
     }
 }

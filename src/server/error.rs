@@ -46,6 +46,14 @@ pub enum ServiceError {
     /// records the failure and goes on.
     #[error("{0}")]
     StepFailed(String),
+    /// Another server took the session over (its snapshot in the state store has a newer
+    /// generation): FAILED_PRECONDITION / 409, and the stream ends, so the client resumes it
+    /// where it went.
+    #[error("{0}")]
+    Moved(String),
+    /// A stored snapshot that cannot be read (DATA_LOSS / 500): only its session is lost.
+    #[error("{0}")]
+    DataLoss(String),
 }
 
 /// The retry hint sent with RESOURCE_EXHAUSTED / 429.
@@ -64,7 +72,10 @@ impl ServiceError {
             ServiceError::InvalidArgument(_) => tonic::Code::InvalidArgument,
             ServiceError::NotFound(_) => tonic::Code::NotFound,
             ServiceError::AlreadyExists(_) => tonic::Code::AlreadyExists,
-            ServiceError::FailedPrecondition(_) => tonic::Code::FailedPrecondition,
+            ServiceError::FailedPrecondition(_) | ServiceError::Moved(_) => {
+                tonic::Code::FailedPrecondition
+            }
+            ServiceError::DataLoss(_) => tonic::Code::DataLoss,
             ServiceError::Overloaded { .. } => tonic::Code::ResourceExhausted,
             ServiceError::Unavailable(_) => tonic::Code::Unavailable,
             ServiceError::DeadlineExceeded(_) => tonic::Code::DeadlineExceeded,
@@ -80,9 +91,9 @@ impl ServiceError {
         match self {
             ServiceError::InvalidArgument(_) => StatusCode::BAD_REQUEST,
             ServiceError::NotFound(_) => StatusCode::NOT_FOUND,
-            ServiceError::AlreadyExists(_) | ServiceError::FailedPrecondition(_) => {
-                StatusCode::CONFLICT
-            }
+            ServiceError::AlreadyExists(_)
+            | ServiceError::FailedPrecondition(_)
+            | ServiceError::Moved(_) => StatusCode::CONFLICT,
             ServiceError::Overloaded { .. } => StatusCode::TOO_MANY_REQUESTS,
             ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ServiceError::DeadlineExceeded(_) => StatusCode::GATEWAY_TIMEOUT,
@@ -90,7 +101,8 @@ impl ServiceError {
             ServiceError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ServiceError::Internal(_)
             | ServiceError::StepFailed(_)
-            | ServiceError::SessionFailed(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            | ServiceError::SessionFailed(_)
+            | ServiceError::DataLoss(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
 
@@ -137,6 +149,7 @@ impl From<crate::Error> for ServiceError {
     fn from(e: crate::Error) -> ServiceError {
         match e {
             crate::Error::InvalidArgument(m) => ServiceError::InvalidArgument(m),
+            crate::Error::Snapshot(m) => ServiceError::DataLoss(m),
             e @ crate::Error::Tracker(_) => ServiceError::StepFailed(e.to_string()),
             other => ServiceError::Internal(other.to_string()),
         }

@@ -96,13 +96,19 @@ mod tests {
             confidence: None,
             state: TrackState::Tracking,
         };
-        Arc::new(Session::new(
-            id.into(),
+        let meta = crate::server::session::SessionMeta {
+            id: id.into(),
             owner,
-            None,
-            1,
+            class: None,
+            seed: 1,
+            top_k: 0,
+            reacquire: None,
+            generation: 0,
+        };
+        Arc::new(Session::new(
+            meta,
+            crate::server::backend::test_state(),
             0,
-            Box::new(()),
             reply,
         ))
     }
@@ -123,13 +129,14 @@ mod tests {
             received: now,
             enqueued: now,
             deadline: now,
+            keep_slot: false,
             reply: tokio::sync::oneshot::channel().0,
         }
     }
 
     fn session_slot() -> crate::server::session::SessionSlot {
         crate::server::session::SessionSlot {
-            state: Box::new(()),
+            state: crate::server::backend::test_state(),
             last_seq: 0,
             last_reply: TrackReply {
                 session_id: "x".into(),

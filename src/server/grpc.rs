@@ -342,10 +342,14 @@ impl proto::tracker_server::Tracker for TrackerService {
         let svc = &self.svc;
         let deadline = svc.frame_deadline(received, client_deadline);
         let req = request.into_inner();
-        let admitted = unary_frame(req).and_then(|(id, frame, top_k)| {
-            let session = svc.session_for(&tenant, &id)?;
-            admit_and_decode(svc, session, frame, top_k, received)
-        });
+        let admitted = match unary_frame(req) {
+            // A frame for a session another server started is taken over from the store.
+            Ok((id, frame, top_k)) => match svc.session_or_take_over(&tenant, &id).await {
+                Ok(session) => admit_and_decode(svc, session, frame, top_k, received),
+                Err(e) => Err(e),
+            },
+            Err(e) => Err(e),
+        };
         let (ticket, input) = admitted.inspect_err(|e| svc.metrics.frame_rejected(e))?;
         let track = svc.track(ticket, input, deadline);
         let reply = match client_deadline {
@@ -429,7 +433,7 @@ async fn open_stream_session(
         if svc.is_draining() {
             return Err(draining_status());
         }
-        let session = svc.session_for(tenant, &start.session_id)?;
+        let session = svc.resume_session(tenant, &start.session_id).await?;
         session.touch();
         let reply = session.last_reply().await;
         return Ok(Some((session, reply)));

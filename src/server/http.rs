@@ -206,7 +206,8 @@ async fn track_frame(
     let received = Instant::now();
     let deadline = svc.frame_deadline(received, None);
     let admitted = async {
-        let session = svc.session_for(&tenant, &id)?;
+        // A frame for a session another server started is taken over from the store.
+        let session = svc.session_or_take_over(&tenant, &id).await?;
         let ticket = svc.admit_frame(session, received)?;
         let permit = svc.admit_decode(deadline).await?;
         let input = decode_body(&svc, &headers, body, parse_frame_body).await?;
@@ -259,7 +260,12 @@ async fn live() -> &'static str {
 
 async fn ready(State(svc): State<Arc<Service>>) -> Response {
     if svc.is_ready() {
-        (StatusCode::OK, "ready\n").into_response()
+        // Still ready: frames flow without the store, only their sessions are not saved.
+        let body = match svc.store_up() {
+            Some(false) => "ready; state store unreachable: sessions are not saved\n",
+            _ => "ready\n",
+        };
+        (StatusCode::OK, body).into_response()
     } else if svc.is_draining() {
         (StatusCode::SERVICE_UNAVAILABLE, "draining\n").into_response()
     } else {

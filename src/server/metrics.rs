@@ -207,13 +207,15 @@ impl Outcome {
         match e {
             E::InvalidArgument(_) | E::PayloadTooLarge(_) => Outcome::Invalid,
             E::NotFound(_) => Outcome::NotFound,
-            E::FailedPrecondition(_) | E::AlreadyExists(_) => Outcome::OutOfOrder,
+            E::FailedPrecondition(_) | E::AlreadyExists(_) | E::Moved(_) => Outcome::OutOfOrder,
             E::Overloaded { .. } => Outcome::Overloaded,
             E::DeadlineExceeded(_) => Outcome::Deadline,
             E::Unavailable(_) => Outcome::Unavailable,
-            E::Unauthenticated(_) | E::Internal(_) | E::StepFailed(_) | E::SessionFailed(_) => {
-                Outcome::Error
-            }
+            E::Unauthenticated(_)
+            | E::Internal(_)
+            | E::StepFailed(_)
+            | E::SessionFailed(_)
+            | E::DataLoss(_) => Outcome::Error,
         }
     }
 }
@@ -263,7 +265,88 @@ pub struct Metrics {
     pub share_deferrals: Counter,
     /// Track state changes of sessions (TRACKING, LOST, REACQUIRED), by from and to.
     pub transitions: StateTransitions,
+    /// The state store's figures (rendered once a store is configured).
+    pub store: StoreMetrics,
     build_info: Vec<(&'static str, String)>,
+}
+
+/// Snapshot sizes (bytes): 1 KiB to 16 MiB, ×4 apart.
+const SNAPSHOT_BYTES_BUCKETS: [f64; 8] = [
+    1024.0, 4096.0, 16384.0, 65536.0, 262144.0, 1048576.0, 4194304.0, 16777216.0,
+];
+
+/// What the state store did (`serve --state-store`, docs/serving.md#sessions-that-survive-their-server).
+#[derive(Debug)]
+pub struct StoreMetrics {
+    pub enabled: std::sync::atomic::AtomicBool,
+    /// 1 while the last write or read reached the store.
+    pub up: Gauge,
+    pub writes_ok: Counter,
+    /// Writes refused because another server had taken the session over.
+    pub writes_moved: Counter,
+    /// Writes that did not reach the store (the frame was answered all the same).
+    pub writes_failed: Counter,
+    pub write_seconds: Histogram,
+    pub snapshot_bytes: Histogram,
+    /// Sessions this server took over from the store, and how long each takeover took.
+    pub taken_over: Counter,
+    pub takeover_seconds: Histogram,
+}
+
+impl Default for StoreMetrics {
+    fn default() -> Self {
+        StoreMetrics {
+            enabled: Default::default(),
+            up: Gauge::default(),
+            writes_ok: Counter::default(),
+            writes_moved: Counter::default(),
+            writes_failed: Counter::default(),
+            write_seconds: Histogram::new(&LATENCY_BUCKETS),
+            snapshot_bytes: Histogram::new(&SNAPSHOT_BYTES_BUCKETS),
+            taken_over: Counter::default(),
+            takeover_seconds: Histogram::new(&LATENCY_BUCKETS),
+        }
+    }
+}
+
+impl StoreMetrics {
+    fn render(&self, out: &mut String) {
+        if !self.enabled.load(Ordering::Relaxed) {
+            return;
+        }
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_state_store_up Whether the state store answered the last request.\n# TYPE bevtrack_state_store_up gauge\nbevtrack_state_store_up {}",
+            self.up.get()
+        );
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_snapshot_writes_total Session snapshots written after a frame, by result.\n# TYPE bevtrack_snapshot_writes_total counter\nbevtrack_snapshot_writes_total{{result=\"ok\"}} {}\nbevtrack_snapshot_writes_total{{result=\"moved\"}} {}\nbevtrack_snapshot_writes_total{{result=\"failed\"}} {}",
+            self.writes_ok.get(),
+            self.writes_moved.get(),
+            self.writes_failed.get()
+        );
+        self.write_seconds.render(
+            out,
+            "bevtrack_snapshot_write_seconds",
+            "Writing one session snapshot to the state store.",
+        );
+        self.snapshot_bytes.render(
+            out,
+            "bevtrack_snapshot_bytes",
+            "Size of the session snapshots written.",
+        );
+        let _ = writeln!(
+            out,
+            "# HELP bevtrack_sessions_taken_over_total Sessions continued here from another server's snapshot.\n# TYPE bevtrack_sessions_taken_over_total counter\nbevtrack_sessions_taken_over_total {}",
+            self.taken_over.get()
+        );
+        self.takeover_seconds.render(
+            out,
+            "bevtrack_takeover_seconds",
+            "Taking one session over from the state store.",
+        );
+    }
 }
 
 /// A counter per (from, to) pair of different track states.
@@ -336,6 +419,7 @@ impl Metrics {
             tenant_workers: TenantWorkers::default(),
             share_deferrals: Counter::default(),
             transitions: StateTransitions::default(),
+            store: StoreMetrics::default(),
             build_info: vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("backend", backend.to_string()),
@@ -475,6 +559,7 @@ impl Metrics {
             self.quota_rejected_frames.get()
         );
         self.tenant_workers.render(&mut out);
+        self.store.render(&mut out);
         counter(
             &mut out,
             "bevtrack_share_deferrals_total",

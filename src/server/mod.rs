@@ -35,6 +35,8 @@ pub mod quota;
 pub mod service;
 pub mod session;
 pub mod share;
+pub mod snapshot;
+pub mod store;
 pub mod synthetic;
 pub mod thumbnail;
 pub mod tls;
@@ -109,6 +111,22 @@ pub async fn run(
         shutdown,
     )
     .await
+}
+
+/// The state store `--state-store` names, connected; None without one, or when it cannot be
+/// reached and `--state-store-optional` says to serve memory-only.
+async fn connect_store(settings: &ServiceSettings) -> crate::Result<Option<Arc<store::StateStore>>> {
+    let Some(url) = &settings.state_store else {
+        return Ok(None);
+    };
+    match store::StateStore::connect(url, settings.session_idle_timeout()).await {
+        Ok(store) => Ok(Some(Arc::new(store))),
+        Err(e) if settings.state_store_optional => {
+            tracing::warn!(error = %e, "state store unreachable; serving memory-only (--state-store-optional): sessions do not survive this server");
+            Ok(None)
+        }
+        Err(e) => Err(e),
+    }
 }
 
 /// Resolves once the watch holds true (never if its sender is gone): the stop and drain
@@ -190,12 +208,11 @@ pub async fn run_with_backend(
     let http_addr = http_listener
         .local_addr()
         .map_err(|e| crate::Error::Server(e.to_string()))?;
+    let store = connect_store(&settings).await?;
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    let svc = Arc::new(service::Service::new(
-        settings.clone(),
-        backend,
-        health_reporter,
-    )?);
+    let svc = Arc::new(
+        service::Service::new(settings.clone(), backend, health_reporter)?.with_store(store),
+    );
     svc.set_health(ServingStatus::NotServing).await;
     let tenants = svc.auth.ring().tenants();
     tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), tenants, settings = ?settings, model = ?svc.model, "serving");

@@ -3,64 +3,22 @@
 //! (one per class, opened when it first steps a session of that class) and lends them to
 //! whichever tracking session it steps, so N workers serve any number of clients with N
 //! sessions per model, as Triton's instance groups do. A session holds only its tracker state
-//! (model point cloud, last box, RNG, and a classical sampler's own state when it uses one).
+//! (`TrackerState`: model point cloud, last box, RNG, a classical sampler's own state).
 
 use std::sync::Arc;
 
 use super::backend::{
-    BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionStart, SessionState, StepResult,
-    TrackerBackend, session_lost,
+    BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionResume, SessionStart, SessionState,
+    StepResult, TrackerBackend, fingerprint, session_lost, start_state, step_session,
 };
 use super::error::ServiceError;
 use crate::compose::{self, SessionLost};
-use crate::error::{Error, Result};
-use crate::geometry::Box3;
+use crate::error::Result;
 use crate::kitti::ObjectClass;
 use crate::learned::{ModelBundle, ModelSets, RpnProposals, SiameseScorer, models};
 use crate::tracker::{
-    CandidateScorer, Parts, ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind,
-    SingleObjectTracker, TrackerConfig, TrackerOptions,
+    CandidateScorer, ProposalGenerator, TrackerConfig, TrackerOptions, validate_settings,
 };
-
-/// Stands in a session's tracker for a part its worker lends at every step; it never runs, and
-/// says so if it ever does.
-struct LentByWorker;
-
-impl ProposalGenerator for LentByWorker {
-    fn name(&self) -> &str {
-        "lent-rpn"
-    }
-    fn reset(&mut self, _first: &Box3) {}
-    fn propose(&mut self, _ctx: &ProposalContext<'_>) -> Result<Proposals> {
-        Err(Error::Tracker(
-            "the RPN of a pooled session runs only on a worker".to_string(),
-        ))
-    }
-}
-
-impl CandidateScorer for LentByWorker {
-    fn name(&self) -> &str {
-        "lent-siamese"
-    }
-    fn score(
-        &mut self,
-        _model: &crate::geometry::PointCloud,
-        _candidates: &[crate::geometry::PointCloud],
-    ) -> Result<Vec<f32>> {
-        Err(Error::Tracker(
-            "the PointNet of a pooled session runs only on a worker".to_string(),
-        ))
-    }
-}
-
-/// A session of the pool: its tracker, which parts the worker lends it, and from which model
-/// set (the session's class's, [`ModelSets::index_for`]).
-struct PooledSession {
-    tracker: SingleObjectTracker,
-    lend_rpn: bool,
-    lend_scorer: bool,
-    set: usize,
-}
 
 pub struct PooledBackend {
     config: TrackerConfig,
@@ -89,7 +47,7 @@ impl PooledBackend {
             models,
             lost: None,
         };
-        backend.session_tracker(&options, None)?;
+        validate_settings(&backend.config, &options)?;
         Ok(backend)
     }
 
@@ -99,48 +57,6 @@ impl PooledBackend {
         self
     }
 
-    fn session_tracker(
-        &self,
-        options: &TrackerOptions,
-        class: Option<ObjectClass>,
-    ) -> Result<PooledSession> {
-        let lend_rpn = options.search.is_learned();
-        let lend_scorer = options.scorer.is_learned();
-        // The classical parts are built as usual (they carry per-session state); the learned
-        // ones are placeholders filled by the worker at each step.
-        let classical = TrackerOptions {
-            search: if lend_rpn {
-                SearchKind::Kalman
-            } else {
-                options.search
-            },
-            scorer: ScorerKind::Chamfer,
-            ..*options
-        };
-        let own = SingleObjectTracker::new(&self.config, &classical)?;
-        let tracker = if lend_rpn || lend_scorer {
-            let (proposals, scorer) = own.into_parts();
-            let proposals: Box<dyn ProposalGenerator> = if lend_rpn {
-                Box::new(LentByWorker)
-            } else {
-                proposals
-            };
-            let scorer: Box<dyn CandidateScorer> = if lend_scorer {
-                Box::new(LentByWorker)
-            } else {
-                scorer
-            };
-            SingleObjectTracker::with_parts(&self.config, options, proposals, scorer)
-        } else {
-            own
-        };
-        Ok(PooledSession {
-            tracker,
-            lend_rpn,
-            lend_scorer,
-            set: self.models.index_for(class),
-        })
-    }
 }
 
 impl TrackerBackend for PooledBackend {
@@ -184,14 +100,36 @@ impl TrackerBackend for PooledBackend {
         start: &SessionStart,
     ) -> std::result::Result<SessionState, ServiceError> {
         let options = start.options.as_ref().unwrap_or(&self.options);
-        let mut session = self.session_tracker(options, start.class)?;
-        session
-            .tracker
-            .set_lost_setup(session_lost(self.lost.as_deref(), start, options));
-        session
-            .tracker
-            .start(&start.init_box, &start.points, start.seed);
-        Ok(Box::new(session))
+        validate_settings(&self.config, options)?;
+        let lost = session_lost(self.lost.as_deref(), start.class, options, start.reacquire);
+        let set = self.models.index_for(start.class);
+        Ok(start_state(&self.config, options, lost, set, start))
+    }
+
+    fn resume_session(
+        &self,
+        resume: SessionResume,
+    ) -> std::result::Result<SessionState, ServiceError> {
+        let options = resume.tracker.options;
+        validate_settings(&self.config, &options)?;
+        Ok(SessionState {
+            lost: session_lost(self.lost.as_deref(), resume.class, &options, resume.reacquire),
+            set: self.models.index_for(resume.class),
+            tracker: resume.tracker,
+        })
+    }
+
+    fn fingerprint(&self, class: Option<ObjectClass>) -> String {
+        let set = self.models.for_class(class);
+        let graphs: Vec<&str> = models::GRAPH_NAMES
+            .iter()
+            .map(|&name| set.sha256(name).unwrap_or("unknown"))
+            .collect();
+        fingerprint(&self.config, &graphs.join(","))
+    }
+
+    fn tracker_config(&self) -> &TrackerConfig {
+        &self.config
     }
 
     fn new_worker(
@@ -201,6 +139,7 @@ impl TrackerBackend for PooledBackend {
         // Sessions of a model set are opened on a worker when it first steps a session of it:
         // a server whose clients track only cars never holds the other classes' sessions.
         Ok(Box::new(PoolWorker {
+            config: self.config.clone(),
             models: self.models.clone(),
             sets: (0..self.models.sets().count()).map(|_| None).collect(),
         }))
@@ -245,6 +184,7 @@ struct Networks {
 
 /// One worker's ONNX Runtime sessions, per model set (None until it first needs them).
 struct PoolWorker {
+    config: TrackerConfig,
     models: Arc<ModelSets>,
     sets: Vec<Option<SetNetworks>>,
 }
@@ -268,28 +208,19 @@ impl PoolWorker {
 
 impl BackendWorker for PoolWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> std::result::Result<StepResult, ServiceError> {
-        let session = item.state.downcast_mut::<PooledSession>().ok_or_else(|| {
-            ServiceError::Internal(format!(
-                "session {} holds state of another backend",
-                item.session_id
-            ))
-        })?;
-        let set = self.networks(session.set)?;
+        let config = self.config.clone();
+        let set = self.networks(item.state.set)?;
         let networks = match &mut set.wide {
             Some(wide) if item.alone => wide,
             _ => &mut set.narrow,
         };
-        let parts = Parts {
-            proposals: session
-                .lend_rpn
-                .then_some(&mut networks.rpn as &mut dyn ProposalGenerator),
-            scorer: session
-                .lend_scorer
-                .then_some(&mut networks.scorer as &mut dyn CandidateScorer),
-        };
-        Ok(session
-            .tracker
-            .step_with(item.frame, item.oracle, parts)?
-            .into())
+        step_session(
+            &config,
+            item.state,
+            item.frame,
+            item.oracle,
+            Some(&mut networks.rpn as &mut dyn ProposalGenerator),
+            Some(&mut networks.scorer as &mut dyn CandidateScorer),
+        )
     }
 }

@@ -16,7 +16,7 @@ use crate::tracker::{
 };
 
 use super::auth::{Auth, Tenant};
-use super::backend::{ModelInfo, SessionStart, TrackerBackend};
+use super::backend::{ModelInfo, SessionResume, SessionStart, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
 use super::error::ServiceError;
@@ -24,8 +24,11 @@ use super::input::{InputLimits, MAX_SESSION_CANDIDATES, validate_session_id};
 use super::metrics::{Metrics, Outcome};
 use super::quota::Quotas;
 use super::session::{
-    Job, PendingFrame, Registry, Session, Timing, TrackReply, capacity_error, not_found,
+    Job, PendingFrame, Registry, Session, SessionMeta, SessionSlot, Timing, TrackReply,
+    capacity_error, not_found,
 };
+use super::snapshot::{self, MAX_SNAPSHOT_BYTES};
+use super::store::{Claimed, Saved, StateStore, StoreError};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
@@ -129,6 +132,10 @@ pub struct Service {
     ready: AtomicBool,
     drain: watch::Sender<bool>,
     health: HealthReporter,
+    /// Where sessions outlive this server (`--state-store`); None: memory only.
+    store: Option<Arc<StateStore>>,
+    /// `TrackerBackend::fingerprint` per class, computed once.
+    fingerprints: std::sync::Mutex<std::collections::HashMap<Option<ObjectClass>, Arc<str>>>,
 }
 
 /// A stable 64-bit FNV-1a hash: a session's default seed must not change between Rust
@@ -178,7 +185,52 @@ impl Service {
             ready: AtomicBool::new(false),
             drain,
             health,
+            store: None,
+            fingerprints: Default::default(),
         })
+    }
+
+    /// Keeps every session's snapshot in `store` (None: memory only).
+    pub fn with_store(mut self, store: Option<Arc<StateStore>>) -> Self {
+        if store.is_some() {
+            self.metrics.store.enabled.store(true, Ordering::Relaxed);
+            self.metrics.store.up.set(1);
+        }
+        self.store = store;
+        self
+    }
+
+    /// Whether the state store answered the last request; None without a store.
+    pub fn store_up(&self) -> Option<bool> {
+        self.store
+            .as_ref()
+            .map(|_| self.metrics.store.up.get() == 1)
+    }
+
+    fn store_answered(&self) {
+        if self.metrics.store.up.get() != 1 {
+            self.metrics.store.up.set(1);
+            tracing::info!("state store reachable again; snapshots resume");
+        }
+    }
+
+    fn store_failed(&self, e: &StoreError) {
+        if self.metrics.store.up.get() != 0 {
+            self.metrics.store.up.set(0);
+            tracing::warn!(error = %e, "state store unreachable; frames go on, but sessions are not saved until it is back");
+        }
+    }
+
+    /// What a session's steps depend on besides its state, for its snapshots.
+    fn fingerprint(&self, class: Option<ObjectClass>) -> Arc<str> {
+        let mut known = self
+            .fingerprints
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        known
+            .entry(class)
+            .or_insert_with(|| self.backend.fingerprint(class).into())
+            .clone()
     }
 
     pub fn limits(&self) -> InputLimits {
@@ -238,7 +290,8 @@ impl Service {
                 scorer: None,
                 reacquire: None,
             };
-            sessions.push(self.build_session(Tenant::internal(), input).await?);
+            // Never stored: every server warms up sessions of these ids.
+            sessions.push(self.build_session(Tenant::internal(), input, false).await?);
         }
         let frames = sessions.iter().map(|s| {
             let moved = s.summary().last_box.offset(0.4, 0.0, 0.0, 0.0);
@@ -382,6 +435,7 @@ impl Service {
         &self,
         owner: Tenant,
         input: StartInput,
+        stored: bool,
     ) -> Result<Arc<Session>, ServiceError> {
         let options = input.tracker_options(self.settings.tracker_options())?;
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
@@ -411,15 +465,234 @@ impl Service {
             confidence: None,
             state: TrackState::Tracking,
         };
-        Ok(Arc::new(Session::new(
+        let meta = SessionMeta {
             id,
             owner,
-            input.class,
+            class: input.class,
             seed,
-            input.top_k,
-            state,
-            start_reply,
-        )))
+            top_k: input.top_k,
+            reacquire: input.reacquire,
+            generation: u64::from(stored && self.store.is_some()),
+        };
+        let session = Arc::new(Session::new(meta, state, 0, start_reply));
+        self.record_new(&session).await?;
+        Ok(session)
+    }
+
+    /// Writes a new stored session's first snapshot; refused when the store holds a session
+    /// of its id (another server's). A store that cannot be reached only delays the record
+    /// to the first frame's write.
+    async fn record_new(&self, session: &Arc<Session>) -> Result<(), ServiceError> {
+        let Some(store) = self.store.as_ref().filter(|_| session.generation > 0) else {
+            return Ok(());
+        };
+        let bytes = {
+            let slot = session.lock_slot().await;
+            snapshot::encode(session, &slot, &self.fingerprint(session.class))
+        };
+        match store
+            .create(&session.id, session.owner.name(), &bytes)
+            .await
+        {
+            Ok(true) => {
+                self.store_answered();
+                Ok(())
+            }
+            Ok(false) => {
+                self.store_answered();
+                Err(ServiceError::AlreadyExists(format!(
+                    "session {:?} already exists on another server (it is in the state store); pick another id, or resume it with resume = true",
+                    session.id
+                )))
+            }
+            Err(e) => {
+                self.store_failed(&e);
+                Ok(())
+            }
+        }
+    }
+
+    /// Writes the session's snapshot after a frame, while its slot is still held (so the
+    /// writes of one session land in frame order). `Moved` when another server took it over:
+    /// the session is dropped here and the frame's answer is that error.
+    async fn persist(&self, session: &Arc<Session>, slot: &SessionSlot) -> Result<(), ServiceError> {
+        let Some(store) = self.store.as_ref().filter(|_| session.generation > 0) else {
+            return Ok(());
+        };
+        let started = Instant::now();
+        let bytes = snapshot::encode(session, slot, &self.fingerprint(session.class));
+        let m = &self.metrics.store;
+        m.snapshot_bytes.observe(bytes.len() as f64);
+        let saved = store
+            .save(&session.id, session.generation, session.owner.name(), &bytes)
+            .await;
+        m.write_seconds.observe_duration(started.elapsed());
+        match saved {
+            Ok(Saved::Written) => {
+                self.store_answered();
+                m.writes_ok.inc();
+                Ok(())
+            }
+            Ok(Saved::Moved(theirs)) => {
+                self.store_answered();
+                m.writes_moved.inc();
+                if self.registry.remove_exact(session).is_ok() {
+                    self.metrics.sessions_active.dec();
+                }
+                tracing::info!(session = %session.id, ours = session.generation, theirs, "session moved to another server");
+                Err(ServiceError::Moved(format!(
+                    "session {:?} moved to another server (the state store holds it under generation {theirs}, this server under {}); resume it there, or with resume = true",
+                    session.id, session.generation
+                )))
+            }
+            Err(e) => {
+                self.store_failed(&e);
+                m.writes_failed.inc();
+                Ok(())
+            }
+        }
+    }
+
+    /// The session `id` of `tenant` to resume: this server's own copy while the state store
+    /// does not hold a newer one, else the store's, taken over (`take_over`).
+    pub async fn resume_session(
+        &self,
+        tenant: &Tenant,
+        id: &str,
+    ) -> Result<Arc<Session>, ServiceError> {
+        let local = self.session_for(tenant, id);
+        let Some(store) = &self.store else {
+            return local;
+        };
+        if let Ok(session) = &local {
+            match store.generation(id).await {
+                Ok(Some(g)) if g > session.generation => {
+                    // Another server continued it since: this copy is stale.
+                    if self.registry.remove_exact(session).is_ok() {
+                        self.metrics.sessions_active.dec();
+                    }
+                }
+                Ok(_) => {
+                    self.store_answered();
+                    return local;
+                }
+                Err(e) => {
+                    self.store_failed(&e);
+                    return local;
+                }
+            }
+        }
+        self.take_over(tenant, id).await
+    }
+
+    /// Session `id` of `tenant`: this server's, or, when it holds none, the state store's,
+    /// taken over (a frame for a session that another server started).
+    pub async fn session_or_take_over(
+        &self,
+        tenant: &Tenant,
+        id: &str,
+    ) -> Result<Arc<Session>, ServiceError> {
+        match self.session_for(tenant, id) {
+            Err(ServiceError::NotFound(_)) if self.store.is_some() => {
+                self.take_over(tenant, id).await
+            }
+            other => other,
+        }
+    }
+
+    /// Continues here session `id` that another server started, from its snapshot in the
+    /// state store: the store's generation goes up by one, so the previous server's next
+    /// write fails and it stops applying the session's frames.
+    async fn take_over(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
+        validate_session_id(id)?;
+        let Some(store) = &self.store else {
+            return Err(not_found(id));
+        };
+        self.admit_new_session()?;
+        let quota = self.quotas.session_limit(tenant);
+        if self.registry.is_full() {
+            self.metrics.sessions_rejected.inc();
+            return Err(capacity_error(self.registry.max_sessions()));
+        }
+        if self.registry.count_owned(tenant) >= quota.0 {
+            return Err(self.quotas.sessions_refused(tenant, quota));
+        }
+        let started = Instant::now();
+        let claimed = store
+            .claim(id, tenant.name(), MAX_SNAPSHOT_BYTES)
+            .await
+            .map_err(|e| {
+                self.store_failed(&e);
+                ServiceError::Unavailable(format!(
+                    "session {id:?} is not on this server, and the state store cannot be reached to take it over ({e}); retry shortly"
+                ))
+            })?;
+        self.store_answered();
+        let (generation, bytes) = match claimed {
+            Claimed::Taken {
+                generation,
+                snapshot,
+            } => (generation, snapshot),
+            Claimed::Absent => return Err(not_found(id)),
+            Claimed::TooLarge(n) => {
+                return Err(ServiceError::DataLoss(format!(
+                    "the stored snapshot of session {id:?} has {n} bytes, more than the {MAX_SNAPSHOT_BYTES} a snapshot may have; start the session again"
+                )));
+            }
+        };
+        let snap = snapshot::decode(
+            id,
+            &bytes,
+            self.backend.tracker_config(),
+            self.settings.max_points_per_frame,
+        )?;
+        let here = self.fingerprint(snap.class);
+        if *snap.fingerprint != *here {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "session {id:?} was started under other tracker settings or models (fingerprint {} there, {} here), so its boxes would differ here; resume it on a server of the same release, settings and models",
+                short(&snap.fingerprint),
+                short(&here)
+            )));
+        }
+        check_session_candidates(&snap.tracker.options)?;
+        let state = self.backend.resume_session(SessionResume {
+            tracker: snap.tracker,
+            class: snap.class,
+            reacquire: snap.reacquire,
+        })?;
+        let meta = SessionMeta {
+            id: id.into(),
+            owner: tenant.clone(),
+            class: snap.class,
+            seed: snap.seed,
+            top_k: snap.top_k,
+            reacquire: snap.reacquire,
+            generation,
+        };
+        let session = Arc::new(Session::new(meta, state, snap.last_seq, snap.last_reply));
+        // A stale copy of the session here (it moved away and back) gives way.
+        if let Ok(old) = self.registry.get(id)
+            && self.registry.remove_exact(&old).is_ok()
+        {
+            self.metrics.sessions_active.dec();
+        }
+        self.registry.insert_within(session.clone(), quota.0, || {
+            self.quotas.sessions_refused(tenant, quota)
+        })?;
+        self.metrics.sessions_active.inc();
+        self.metrics.store.taken_over.inc();
+        self.metrics
+            .store
+            .takeover_seconds
+            .observe_duration(started.elapsed());
+        tracing::info!(
+            session = %id,
+            generation,
+            last_seq = snap.last_seq,
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            "session taken over from the state store"
+        );
+        Ok(session)
     }
 
     pub async fn create_session(
@@ -443,7 +716,7 @@ impl Service {
         if self.registry.count_owned(tenant) >= quota.0 {
             return Err(self.quotas.sessions_refused(tenant, quota));
         }
-        let session = self.build_session(tenant.clone(), input).await?;
+        let session = self.build_session(tenant.clone(), input, true).await?;
         let inserted = self.registry.insert_within(session.clone(), quota.0, || {
             self.quotas.sessions_refused(tenant, quota)
         });
@@ -481,10 +754,29 @@ impl Service {
     pub fn close_session(&self, tenant: &Tenant, id: &str) -> Result<Arc<Session>, ServiceError> {
         let session = self.session_for(tenant, id)?;
         self.registry.remove_exact(&session)?;
+        self.forget_stored(&session);
         self.metrics.sessions_closed.inc();
         self.metrics.sessions_active.dec();
         tracing::debug!(session = %id, "session closed");
         Ok(session)
+    }
+
+    /// Removes a closed session's record from the state store, in the background (closing
+    /// answers at once; a record left behind expires after the idle timeout).
+    fn forget_stored(&self, session: &Arc<Session>) {
+        let (Some(store), Ok(runtime)) = (&self.store, tokio::runtime::Handle::try_current())
+        else {
+            return;
+        };
+        if session.generation == 0 {
+            return;
+        }
+        let (store, id, generation) = (store.clone(), session.id.clone(), session.generation);
+        runtime.spawn(async move {
+            if let Err(e) = store.remove(&id, generation).await {
+                tracing::debug!(session = %id, error = %e, "closed session's record not removed");
+            }
+        });
     }
 
     /// One admitted, decoded and validated frame: records its outcome and latency whatever
@@ -580,14 +872,23 @@ impl Service {
             received,
             enqueued: Instant::now(),
             deadline,
+            keep_slot: self.store.is_some() && session.generation > 0,
             reply: reply_tx,
         };
         self.engine.submit(job)?;
-        let reply = reply_rx
+        let applied = reply_rx
             .await
             .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
-        Ok((reply, false))
+        if let Some(slot) = applied.slot {
+            self.persist(session, &slot).await?;
+        }
+        Ok((applied.reply, false))
     }
+}
+
+/// The first 12 hex digits of a fingerprint, enough to tell two apart in a message.
+fn short(fingerprint: &str) -> &str {
+    fingerprint.get(..12).unwrap_or(fingerprint)
 }
 
 /// The per-scorer bound on a session's candidates.

@@ -15,7 +15,7 @@ use tokio::sync::{OwnedMutexGuard, oneshot};
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::TrackState;
+use crate::tracker::{ReacquireMode, TrackState};
 
 use super::auth::Tenant;
 use super::backend::{SessionState, StepResult};
@@ -93,6 +93,22 @@ impl Summary {
     }
 }
 
+/// Who a session belongs to and how it was started: what its snapshot carries besides the
+/// track and the last frame.
+#[derive(Debug, Clone)]
+pub struct SessionMeta {
+    pub id: Arc<str>,
+    pub owner: Tenant,
+    pub class: Option<ObjectClass>,
+    pub seed: u64,
+    pub top_k: u32,
+    /// The session's own re-acquisition mode, when it chose one.
+    pub reacquire: Option<ReacquireMode>,
+    /// Under which generation of the state store's record this server holds the session (0
+    /// without a store; a takeover's is one more than the previous owner's).
+    pub generation: u64,
+}
+
 pub struct Session {
     pub id: Arc<str>,
     /// Who created it: only this tenant can see, feed or close it.
@@ -100,6 +116,8 @@ pub struct Session {
     pub class: Option<ObjectClass>,
     pub seed: u64,
     pub top_k: u32,
+    pub reacquire: Option<ReacquireMode>,
+    pub generation: u64,
     slot: Arc<tokio::sync::Mutex<SessionSlot>>,
     summary: Mutex<Summary>,
     closed: AtomicBool,
@@ -125,36 +143,31 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 impl Session {
-    pub fn new(
-        id: Arc<str>,
-        owner: Tenant,
-        class: Option<ObjectClass>,
-        seed: u64,
-        top_k: u32,
-        state: SessionState,
-        start_reply: TrackReply,
-    ) -> Session {
+    /// A session whose last applied frame is `last_seq` (0 for a new one) with answer `reply`.
+    pub fn new(meta: SessionMeta, state: SessionState, last_seq: u64, reply: TrackReply) -> Session {
         let summary = Summary {
-            last_seq: 0,
-            last_box: start_reply.pred,
-            last_score: start_reply.score,
-            last_confidence: start_reply.confidence,
-            state: start_reply.state,
-            frames: 0,
+            last_seq,
+            last_box: reply.pred,
+            last_score: reply.score,
+            last_confidence: reply.confidence,
+            state: reply.state,
+            frames: last_seq,
             last_active: Instant::now(),
             first_frame_at: None,
-            last_view: Arc::new(LastView::boxed(&start_reply.pred)),
+            last_view: Arc::new(LastView::boxed(&reply.pred)),
         };
         Session {
-            id,
-            owner,
-            class,
-            seed,
-            top_k,
+            id: meta.id,
+            owner: meta.owner,
+            class: meta.class,
+            seed: meta.seed,
+            top_k: meta.top_k,
+            reacquire: meta.reacquire,
+            generation: meta.generation,
             slot: Arc::new(tokio::sync::Mutex::new(SessionSlot {
                 state,
-                last_seq: 0,
-                last_reply: start_reply,
+                last_seq,
+                last_reply: reply,
             })),
             summary: Mutex::new(summary),
             closed: AtomicBool::new(false),
@@ -227,7 +240,16 @@ pub struct Job {
     pub received: Instant,
     pub enqueued: Instant,
     pub deadline: Instant,
-    pub reply: oneshot::Sender<Result<TrackReply, ServiceError>>,
+    /// Hand the slot back with the answer instead of releasing it: the service writes the
+    /// session's snapshot to the state store before the next frame may step it.
+    pub keep_slot: bool,
+    pub reply: oneshot::Sender<Result<Applied, ServiceError>>,
+}
+
+/// An applied frame's answer, and the session's slot when the job was told to keep it.
+pub struct Applied {
+    pub reply: TrackReply,
+    pub slot: Option<OwnedMutexGuard<SessionSlot>>,
 }
 
 /// The best `k` candidates, best first, with their proposal-order indices.
@@ -305,7 +327,8 @@ impl Job {
             .ok()
             .map(|r| (before, r.state))
             .filter(|(a, b)| a != b);
-        let _ = self.reply.send(answer);
+        let slot = self.keep_slot.then_some(self.slot);
+        let _ = self.reply.send(answer.map(|reply| Applied { reply, slot }));
         change
     }
 
@@ -501,15 +524,17 @@ mod tests {
     }
 
     fn owned(id: &str, owner: Tenant) -> Arc<Session> {
-        Arc::new(Session::new(
-            id.into(),
+        let state = crate::server::backend::test_state();
+        let meta = SessionMeta {
+            id: id.into(),
             owner,
-            None,
-            1,
-            0,
-            Box::new(()),
-            reply(id),
-        ))
+            class: None,
+            seed: 1,
+            top_k: 0,
+            reacquire: None,
+            generation: 0,
+        };
+        Arc::new(Session::new(meta, state, 0, reply(id)))
     }
 
     #[test]

@@ -57,14 +57,14 @@ pub struct Evidence<'a> {
 
 /// The running part of the features: the score history, the last motion, the first frame's
 /// point count.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct FeatureState {
-    score_mean: Option<f64>,
-    proposal_mean: Option<f64>,
-    points_mean: Option<f64>,
-    last_motion: Option<[f64; 2]>,
-    first_points: usize,
-    frames: u64,
+    pub(super) score_mean: Option<f64>,
+    pub(super) proposal_mean: Option<f64>,
+    pub(super) points_mean: Option<f64>,
+    pub(super) last_motion: Option<[f64; 2]>,
+    pub(super) first_points: usize,
+    pub(super) frames: u64,
 }
 
 /// The mean score and the RMS distance from the chosen box of the `ev.usual` candidates

@@ -6,6 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use super::sampling::{
     Offset, apply_offset, cholesky3, diagonal, offset_of, sample_gaussian3, score_weights,
 };
+use super::state::{GeneratorState, KalmanState};
 use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
@@ -29,11 +30,7 @@ pub struct KalmanSampler {
     initial_variance: [f64; 3],
     weight_power: f64,
     weight_floor: f64,
-    sum_w: f64,
-    sum_wx: [f64; 3],
-    sum_wxx: [[f64; 3]; 3],
-    samples: usize,
-    rng: ChaCha8Rng,
+    state: KalmanState,
 }
 
 impl KalmanSampler {
@@ -42,38 +39,34 @@ impl KalmanSampler {
             initial_variance: config.kalman_initial_variance,
             weight_power: config.kalman_weight_power,
             weight_floor: config.score_weight_floor,
-            sum_w: 0.0,
-            sum_wx: [0.0; 3],
-            sum_wxx: [[0.0; 3]; 3],
-            samples: 0,
-            rng: ChaCha8Rng::seed_from_u64(0),
+            state: KalmanState::default(),
         }
     }
 
     /// Offsets observed so far in this tracklet.
     pub fn sample_count(&self) -> usize {
-        self.samples
+        self.state.samples as usize
     }
 
     /// The current sampling mean (dx m, dy m, dyaw deg).
     pub fn mean(&self) -> Offset {
-        if self.samples == 0 || self.sum_w <= 0.0 {
+        if self.state.samples == 0 || self.state.sum_w <= 0.0 {
             return [0.0; 3];
         }
-        self.sum_wx.map(|v| v / self.sum_w)
+        self.state.sum_wx.map(|v| v / self.state.sum_w)
     }
 
     /// The current sampling covariance (m², m², deg²).
     #[allow(clippy::needless_range_loop)] // matrix indices read clearer than iterator chains
     pub fn covariance(&self) -> [[f64; 3]; 3] {
-        if self.samples == 0 || self.sum_w <= 0.0 {
+        if self.state.samples == 0 || self.state.sum_w <= 0.0 {
             return diagonal(&self.initial_variance);
         }
         let m = self.mean();
         let mut c = [[0.0; 3]; 3];
         for i in 0..3 {
             for j in 0..3 {
-                c[i][j] = self.sum_wxx[i][j] / self.sum_w - m[i] * m[j];
+                c[i][j] = self.state.sum_wxx[i][j] / self.state.sum_w - m[i] * m[j];
             }
         }
         // Symmetrise away rounding so the Cholesky sees a symmetric matrix.
@@ -90,14 +83,14 @@ impl KalmanSampler {
     /// Adds weighted offsets to the accumulated fit (what `observe` does with scores).
     pub fn add_weighted(&mut self, offsets: &[Offset], weights: &[f64]) {
         for (x, &w) in offsets.iter().zip(weights) {
-            self.sum_w += w;
+            self.state.sum_w += w;
             for i in 0..3 {
-                self.sum_wx[i] += w * x[i];
+                self.state.sum_wx[i] += w * x[i];
                 for j in 0..3 {
-                    self.sum_wxx[i][j] += w * x[i] * x[j];
+                    self.state.sum_wxx[i][j] += w * x[i] * x[j];
                 }
             }
-            self.samples += 1;
+            self.state.samples += 1;
         }
     }
 }
@@ -108,14 +101,28 @@ impl ProposalGenerator for KalmanSampler {
     }
 
     fn reseed(&mut self, seed: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.state.rng = ChaCha8Rng::seed_from_u64(seed);
     }
 
     fn reset(&mut self, _first: &Box3) {
-        self.sum_w = 0.0;
-        self.sum_wx = [0.0; 3];
-        self.sum_wxx = [[0.0; 3]; 3];
-        self.samples = 0;
+        self.state = KalmanState {
+            rng: self.state.rng.clone(),
+            ..KalmanState::default()
+        };
+    }
+
+    fn save(&self) -> GeneratorState {
+        GeneratorState::Kalman(self.state.clone())
+    }
+
+    fn load(&mut self, state: &GeneratorState) -> crate::Result<()> {
+        match state {
+            GeneratorState::Kalman(k) => {
+                self.state = k.clone();
+                Ok(())
+            }
+            other => Err(other.mismatch(self.name())),
+        }
     }
 
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals> {
@@ -126,7 +133,7 @@ impl ProposalGenerator for KalmanSampler {
                 .map(|_| {
                     apply_offset(
                         ctx.reference,
-                        &sample_gaussian3(&mean, &chol, &mut self.rng),
+                        &sample_gaussian3(&mean, &chol, &mut self.state.rng),
                     )
                 })
                 .collect(),

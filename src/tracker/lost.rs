@@ -147,11 +147,11 @@ impl std::fmt::Display for TrackState {
 }
 
 /// The state machine: consecutive low and high frames counted against `[lost]`'s thresholds.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct LostMonitor {
-    state: TrackState,
-    low_run: u32,
-    high_run: u32,
+    pub(super) state: TrackState,
+    pub(super) low_run: u32,
+    pub(super) high_run: u32,
 }
 
 impl LostMonitor {

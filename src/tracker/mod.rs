@@ -12,6 +12,7 @@
 //! - `shape`: crops in the canonical box frame and resampling ([`candidate_shape`]).
 //! - [`confidence`], `lost`, `reacquire`, `watch`: the per-step confidence, the TRACKING /
 //!   LOST / REACQUIRED state machine, the widened search of a lost track ([`LostWatch`]).
+//! - [`TrackerState`] (`state`): a track as data, and [`snapshot`]: its encoding.
 //! - [`synthetic`]: synthetic moving-object scenes for tests and speed measurements.
 
 mod chamfer;
@@ -26,6 +27,8 @@ mod reacquire;
 mod sampling;
 mod shape;
 mod single;
+pub mod snapshot;
+mod state;
 pub mod synthetic;
 mod watch;
 
@@ -46,6 +49,7 @@ pub use single::{
     Parts, SingleObjectTracker, classical_generator, classical_scorer, models_missing,
     validate_settings,
 };
+pub use state::{GeneratorState, KalmanState, ParticleState, TrackerState};
 pub use watch::{LostPlan, LostSetup, LostWatch, Verdict};
 
 use serde::{Deserialize, Serialize};
@@ -200,6 +204,17 @@ pub trait ProposalGenerator: Send {
     /// Feedback after scoring, for samplers that refit on scores (SC3D's Kalman sampler, the
     /// particle filter). `candidates[i]` was scored `scores[i]` (higher is better).
     fn observe(&mut self, _reference: &Box3, _candidates: &[Box3], _scores: &[f32]) {}
+    /// What the generator keeps between frames, for the track's [`TrackerState`].
+    fn save(&self) -> GeneratorState {
+        GeneratorState::Stateless
+    }
+    /// Takes up a state [`ProposalGenerator::save`] gave; refuses another generator's.
+    fn load(&mut self, state: &GeneratorState) -> crate::Result<()> {
+        match state {
+            GeneratorState::Stateless => Ok(()),
+            other => Err(other.mismatch(self.name())),
+        }
+    }
 }
 
 /// Scores candidate shapes against the model shape; higher is more similar.

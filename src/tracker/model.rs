@@ -16,7 +16,7 @@ use crate::geometry::PointCloud;
 /// - `All`: every crop so far (SC3D's default), bounded: a uniform reservoir sample of at most
 ///   `max_points` of all points ever added (Algorithm R with the tracker's seeded RNG). Below the
 ///   cap it is the exact concatenation in frame order.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ModelAggregator {
     policy: Aggregation,
     max_points: usize,
@@ -45,21 +45,59 @@ impl ModelAggregator {
     pub fn start(&mut self, first_crop: PointCloud, rng: &mut ChaCha8Rng) {
         self.reservoir = PointCloud::default();
         self.seen = 0;
-        self.first = first_crop;
-        self.previous = self.first.clone();
-        if self.policy == Aggregation::All {
-            self.offer_all(&self.first.clone(), rng);
-        }
+        // Only the crops the policy reads are kept: a track's snapshot holds nothing else.
+        let (first, previous) = match self.policy {
+            Aggregation::All => {
+                self.offer_all(&first_crop, rng);
+                (PointCloud::default(), PointCloud::default())
+            }
+            Aggregation::First => (first_crop, PointCloud::default()),
+            Aggregation::Previous => (PointCloud::default(), first_crop),
+            Aggregation::FirstAndPrevious => (first_crop.clone(), first_crop),
+        };
+        self.first = first;
+        self.previous = previous;
         self.rebuild();
     }
 
     /// Adds the latest result's crop.
     pub fn update(&mut self, crop: PointCloud, rng: &mut ChaCha8Rng) {
-        if self.policy == Aggregation::All {
-            self.offer_all(&crop, rng);
+        match self.policy {
+            Aggregation::All => self.offer_all(&crop, rng),
+            Aggregation::First => {}
+            Aggregation::Previous | Aggregation::FirstAndPrevious => self.previous = crop,
         }
-        self.previous = crop;
         self.rebuild();
+    }
+
+    /// The aggregator of a restored track: `first`, `previous` and the reservoir (`seen` points
+    /// offered to it so far) as [`ModelAggregator::parts`] gave them.
+    pub(super) fn restore(
+        policy: Aggregation,
+        max_points: usize,
+        parts: ModelParts,
+    ) -> ModelAggregator {
+        let mut m = ModelAggregator {
+            policy,
+            max_points,
+            first: parts.first,
+            previous: parts.previous,
+            reservoir: parts.reservoir,
+            seen: parts.seen,
+            model: PointCloud::default(),
+        };
+        m.rebuild();
+        m
+    }
+
+    /// What [`ModelAggregator::restore`] needs: the model itself is rebuilt from these.
+    pub(super) fn parts(&self) -> ModelParts {
+        ModelParts {
+            first: self.first.clone(),
+            previous: self.previous.clone(),
+            reservoir: self.reservoir.clone(),
+            seen: self.seen,
+        }
     }
 
     pub fn model(&self) -> &PointCloud {
@@ -92,4 +130,13 @@ impl ModelAggregator {
             Aggregation::All => self.reservoir.clone(),
         };
     }
+}
+
+/// The stored part of a [`ModelAggregator`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(super) struct ModelParts {
+    pub(super) first: PointCloud,
+    pub(super) previous: PointCloud,
+    pub(super) reservoir: PointCloud,
+    pub(super) seen: u64,
 }

@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use super::sampling::{
     Offset, apply_offset, cholesky3, diagonal, offset_of, sample_gaussian3, score_weights,
 };
+use super::state::{GeneratorState, ParticleState};
 use super::{ProposalContext, ProposalGenerator, Proposals, TrackerConfig};
 use crate::geometry::Box3;
 
@@ -29,9 +30,7 @@ pub struct ParticleFilter {
     noise_variance: [f64; 3],
     weight_power: f64,
     weight_floor: f64,
-    particles: Vec<Offset>,
-    weights: Vec<f64>,
-    rng: ChaCha8Rng,
+    state: ParticleState,
 }
 
 impl ParticleFilter {
@@ -41,15 +40,13 @@ impl ParticleFilter {
             noise_variance: config.particle_noise_variance,
             weight_power: config.particle_weight_power,
             weight_floor: config.score_weight_floor,
-            particles: Vec::new(),
-            weights: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(0),
+            state: ParticleState::default(),
         }
     }
 
     /// The current particles and their (unnormalised) weights.
     pub fn particles(&self) -> (&[Offset], &[f64]) {
-        (&self.particles, &self.weights)
+        (&self.state.particles, &self.state.weights)
     }
 }
 
@@ -83,26 +80,40 @@ impl ProposalGenerator for ParticleFilter {
     }
 
     fn reseed(&mut self, seed: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.state.rng = ChaCha8Rng::seed_from_u64(seed);
     }
 
     fn reset(&mut self, _first: &Box3) {
-        self.particles.clear();
-        self.weights.clear();
+        self.state.particles.clear();
+        self.state.weights.clear();
+    }
+
+    fn save(&self) -> GeneratorState {
+        GeneratorState::Particle(self.state.clone())
+    }
+
+    fn load(&mut self, state: &GeneratorState) -> crate::Result<()> {
+        match state {
+            GeneratorState::Particle(p) => {
+                self.state = p.clone();
+                Ok(())
+            }
+            other => Err(other.mismatch(self.name())),
+        }
     }
 
     fn propose(&mut self, ctx: &ProposalContext<'_>) -> crate::Result<Proposals> {
-        let indices = systematic_resample(&self.weights, ctx.count, &mut self.rng);
+        let indices = systematic_resample(&self.state.weights, ctx.count, &mut self.state.rng);
         let offsets: Vec<Offset> = if indices.is_empty() {
             let chol = cholesky3(&diagonal(&self.initial_variance));
             (0..ctx.count)
-                .map(|_| sample_gaussian3(&[0.0; 3], &chol, &mut self.rng))
+                .map(|_| sample_gaussian3(&[0.0; 3], &chol, &mut self.state.rng))
                 .collect()
         } else {
             let chol = cholesky3(&diagonal(&self.noise_variance));
             indices
                 .iter()
-                .map(|&i| sample_gaussian3(&self.particles[i], &chol, &mut self.rng))
+                .map(|&i| sample_gaussian3(&self.state.particles[i], &chol, &mut self.state.rng))
                 .collect()
         };
         Ok(Proposals::unscored(
@@ -114,7 +125,7 @@ impl ProposalGenerator for ParticleFilter {
     }
 
     fn observe(&mut self, reference: &Box3, candidates: &[Box3], scores: &[f32]) {
-        self.particles = candidates.iter().map(|c| offset_of(reference, c)).collect();
-        self.weights = score_weights(scores, self.weight_power, self.weight_floor);
+        self.state.particles = candidates.iter().map(|c| offset_of(reference, c)).collect();
+        self.state.weights = score_weights(scores, self.weight_power, self.weight_floor);
     }
 }

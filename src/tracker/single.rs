@@ -7,9 +7,10 @@ use super::confidence::Evidence;
 use super::reacquire::{Widened, widened_choice};
 use super::watch::{LostSetup, LostWatch};
 use super::{
-    CandidateScorer, ChamferScorer, ExhaustiveGrid, KalmanSampler, ModelAggregator, ParticleFilter,
-    ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind, SearchRegion,
-    StepOutput, TrackState, TrackerConfig, TrackerOptions, crop_canonical, resample_points,
+    CandidateScorer, ChamferScorer, ExhaustiveGrid, GeneratorState, KalmanSampler,
+    ModelAggregator, ParticleFilter, ProposalContext, ProposalGenerator, Proposals, ScorerKind,
+    SearchKind, SearchRegion, StepOutput, TrackState, TrackerConfig, TrackerOptions,
+    TrackerState, crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -29,18 +30,29 @@ pub struct Parts<'a> {
 /// The model then takes the new box's crop by the aggregation policy, and the generator gets
 /// `observe`. A step that fails (no candidates, a non-finite box or score) changes nothing the
 /// tracker owns: the next step continues from the last good box, model and RNG state.
+///
+/// The track itself is a [`TrackerState`]; this type owns the parts that step it.
 pub struct SingleObjectTracker {
     config: TrackerConfig,
     options: TrackerOptions,
     proposals: Box<dyn ProposalGenerator>,
     scorer: Box<dyn CandidateScorer>,
-    model: ModelAggregator,
-    last_box: Box3,
-    rng: ChaCha8Rng,
-    started: bool,
     /// Confidence, state and re-acquisition; None leaves every step as the paper's.
-    watch: Option<LostWatch>,
+    setup: Option<LostSetup>,
+    track: Option<TrackerState>,
 }
+
+/// What [`SingleObjectTracker::last_box`] and `model` show before the first `start`.
+const NO_BOX: Box3 = Box3 {
+    x: 0.0,
+    y: 0.0,
+    z: 0.0,
+    l: 0.0,
+    w: 0.0,
+    h: 0.0,
+    yaw: 0.0,
+};
+static NO_POINTS: PointCloud = PointCloud { points: Vec::new() };
 
 /// The chosen candidate: the highest `scores[i] + weight × prior[i]`, the first on ties; an absent
 /// prior counts as zero. The prior holds one value per candidate ([`Proposals`](super::Proposals) guarantees it).
@@ -58,6 +70,7 @@ fn select(scores: &[f32], prior: Option<&[f32]>, weight: f64) -> usize {
 
 /// What one frame's search looks at.
 struct Search<'a> {
+    watch: Option<(&'a LostWatch, &'a LostSetup)>,
     frame: &'a PointCloud,
     reference: &'a Box3,
     model: &'a PointCloud,
@@ -72,9 +85,11 @@ impl Search<'_> {
     fn propose(
         &self,
         proposals: &mut dyn ProposalGenerator,
-        watch: Option<&LostWatch>,
     ) -> Result<(Proposals, Option<(usize, Box3)>)> {
-        let Some((mode, watch)) = watch.and_then(|w| w.widened().map(|m| (m, w))) else {
+        let widened = self
+            .watch
+            .and_then(|(w, setup)| w.widened(setup).map(|m| (m, w, setup)));
+        let Some((mode, watch, setup)) = widened else {
             let usual = proposals.propose(&ProposalContext {
                 reference: self.reference,
                 frame: self.frame,
@@ -83,10 +98,10 @@ impl Search<'_> {
             })?;
             return Ok((usual, None));
         };
-        let predicted = watch.predicted().unwrap_or(*self.reference);
+        let predicted = watch.predicted(setup).unwrap_or(*self.reference);
         let (proposals, usual) = Widened {
             mode,
-            config: &watch.setup().config,
+            config: &setup.config,
             last: self.reference,
             predicted: &predicted,
             frame: self.frame,
@@ -207,27 +222,23 @@ impl SingleObjectTracker {
             options: *options,
             proposals,
             scorer,
-            model: ModelAggregator::new(options.aggregation, config.model_max_points),
-            last_box: Box3::new([0.0; 3], [0.0; 3], 0.0),
-            rng: ChaCha8Rng::seed_from_u64(0),
-            started: false,
-            watch: None,
+            setup: None,
+            track: None,
         }
     }
 
     /// New tracklet: first box is ground truth; seed makes candidate sampling and point
     /// resampling reproducible.
     pub fn start(&mut self, first_box: &Box3, first_frame: &PointCloud, seed: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1));
-        self.proposals.reseed(derive_seed(seed, 2));
-        self.proposals.reset(first_box);
-        let crop = crop_canonical(first_frame, first_box, self.config.crop_scale);
-        if let Some(w) = &mut self.watch {
-            w.start(first_box, crop.len());
-        }
-        self.model.start(crop, &mut self.rng);
-        self.last_box = *first_box;
-        self.started = true;
+        self.track = Some(TrackerState::start_with(
+            &self.config,
+            &self.options,
+            self.setup.is_some(),
+            first_box,
+            first_frame,
+            seed,
+            Some(self.proposals.as_mut()),
+        ));
     }
 
     /// One frame. `oracle_reference` = Some(current GT) centres the search on it (SC3D's
@@ -240,9 +251,8 @@ impl SingleObjectTracker {
         self.step_with(frame, oracle_reference, Parts::default())
     }
 
-    /// [`SingleObjectTracker::step`] with stateless parts lent by the caller in place of the
-    /// tracker's own: a serving worker owns the ONNX Runtime sessions (their `run` takes
-    /// `&mut self`) and lends them to whichever session it steps, so sessions hold only state.
+    /// [`SingleObjectTracker::step`] with parts lent by the caller in place of the tracker's
+    /// own.
     pub fn step_with(
         &mut self,
         frame: &PointCloud,
@@ -257,30 +267,146 @@ impl SingleObjectTracker {
             Some(s) => s,
             None => self.scorer.as_mut(),
         };
-        if !self.started {
-            return Err(Error::Tracker("step called before start".to_string()));
+        let track = self
+            .track
+            .as_mut()
+            .ok_or_else(|| Error::Tracker("step called before start".to_string()))?;
+        track.step(
+            &self.config,
+            self.setup.as_ref(),
+            frame,
+            oracle_reference,
+            proposals,
+            scorer,
+        )
+    }
+
+    /// The generator and scorer, to rebuild a tracker around some of them.
+    pub fn into_parts(self) -> (Box<dyn ProposalGenerator>, Box<dyn CandidateScorer>) {
+        (self.proposals, self.scorer)
+    }
+
+    /// Judges every later step by `setup` (confidence, state, re-acquisition), from the next
+    /// `start` on; None turns it off.
+    pub fn set_lost_setup(&mut self, setup: Option<LostSetup>) {
+        self.setup = setup;
+    }
+
+    /// The track's state after the last step (TRACKING without a lost setup).
+    pub fn state(&self) -> TrackState {
+        self.track
+            .as_ref()
+            .map_or(TrackState::Tracking, TrackerState::track_state)
+    }
+
+    /// The track as data, once started.
+    pub fn track(&self) -> Option<&TrackerState> {
+        self.track.as_ref()
+    }
+
+    pub fn last_box(&self) -> &Box3 {
+        self.track.as_ref().map_or(&NO_BOX, |t| &t.last_box)
+    }
+
+    /// The accumulated model point cloud, in the object's canonical frame.
+    pub fn model(&self) -> &PointCloud {
+        self.track.as_ref().map_or(&NO_POINTS, TrackerState::model)
+    }
+
+    pub fn options(&self) -> &TrackerOptions {
+        &self.options
+    }
+}
+
+impl TrackerState {
+    /// A new tracklet of `options` from its ground-truth box, judged (confidence and state) when
+    /// `judged`. A classical generator's state is started here; a learned one keeps none.
+    pub fn start(
+        config: &TrackerConfig,
+        options: &TrackerOptions,
+        judged: bool,
+        first_box: &Box3,
+        first_frame: &PointCloud,
+        seed: u64,
+    ) -> TrackerState {
+        let mut generator = classical_generator(config, options.search);
+        Self::start_with(
+            config,
+            options,
+            judged,
+            first_box,
+            first_frame,
+            seed,
+            generator.as_mut().map(|g| g.as_mut() as &mut dyn ProposalGenerator),
+        )
+    }
+
+    fn start_with(
+        config: &TrackerConfig,
+        options: &TrackerOptions,
+        judged: bool,
+        first_box: &Box3,
+        first_frame: &PointCloud,
+        seed: u64,
+        proposals: Option<&mut dyn ProposalGenerator>,
+    ) -> TrackerState {
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1));
+        let generator = proposals.map_or(GeneratorState::Stateless, |p| {
+            p.reseed(derive_seed(seed, 2));
+            p.reset(first_box);
+            p.save()
+        });
+        let crop = crop_canonical(first_frame, first_box, config.crop_scale);
+        let watch = judged.then(|| LostWatch::start(first_box, crop.len()));
+        let mut model = ModelAggregator::new(options.aggregation, config.model_max_points);
+        model.start(crop, &mut rng);
+        TrackerState {
+            options: *options,
+            last_box: *first_box,
+            rng,
+            model,
+            generator,
+            watch,
         }
+    }
+
+    /// One frame of this track, with the generator and scorer a caller lends (a serving
+    /// worker owns the ONNX Runtime sessions, whose `run` takes `&mut self`, and lends them to
+    /// whichever session it steps). `setup` judges the step; it must be given exactly when the
+    /// track was started judged. On an error the state is unchanged.
+    pub fn step(
+        &mut self,
+        config: &TrackerConfig,
+        setup: Option<&LostSetup>,
+        frame: &PointCloud,
+        oracle_reference: Option<&Box3>,
+        proposals: &mut dyn ProposalGenerator,
+        scorer: &mut dyn CandidateScorer,
+    ) -> Result<StepOutput> {
+        proposals.load(&self.generator)?;
         let reference = *oracle_reference.unwrap_or(&self.last_box);
         if !reference.is_finite() {
             return Err(Error::Tracker(format!(
                 "reference box is not finite: {reference:?}"
             )));
         }
+        let judge = self.watch.as_ref().zip(setup);
         let search = Search {
+            watch: judge,
             frame,
             reference: &reference,
             model: self.model.model(),
             count: self.options.candidates,
-            crop_scale: self.config.crop_scale,
+            crop_scale: config.crop_scale,
         };
-        let (proposed, widened) = search.propose(proposals, self.watch.as_ref())?;
+        let (proposed, widened) = search.propose(proposals)?;
         let (candidates, proposal_scores) = proposed.into_parts();
         check_candidates(proposals.name(), &candidates)?;
 
         // Work on a copy of the RNG, kept only if the frame succeeds.
         let mut rng = self.rng.clone();
-        let scale = self.config.crop_scale;
-        let n = scorer.shape_points().unwrap_or(self.config.shape_points);
+        let scale = config.crop_scale;
+        let n = scorer.shape_points().unwrap_or(config.shape_points);
         let region = SearchRegion::new(frame, &candidates, scale);
         let shapes: Vec<PointCloud> = candidates
             .iter()
@@ -294,16 +420,16 @@ impl SingleObjectTracker {
         let mut best = select(
             &scores[..usual],
             proposal_scores.as_deref().map(|p| &p[..usual]),
-            self.config.proposal_score_weight,
+            config.proposal_score_weight,
         );
-        if let (Some((_, predicted)), Some(w)) = (widened, &self.watch) {
+        if let (Some((_, predicted)), Some(setup)) = (widened, setup) {
             best = widened_choice(
                 &scores,
                 &candidates,
                 usual,
                 best,
                 &predicted,
-                &w.setup().config,
+                &setup.config,
             );
         }
         let widened = widened.is_some();
@@ -320,26 +446,33 @@ impl SingleObjectTracker {
         } else {
             crop_canonical(frame, &pred, scale)
         };
-        let verdict = self.watch.as_mut().map(|w| {
-            w.observe(&Evidence {
-                scores: &scores,
-                candidates: &candidates,
-                proposal_scores: proposal_scores.as_deref(),
-                best,
-                usual: self.options.candidates,
-                previous: &self.last_box,
-                pred: &pred,
-                crop: &crop,
-            })
+        let mut watch = self.watch.clone();
+        let verdict = watch.as_mut().zip(setup).map(|(w, setup)| {
+            w.observe(
+                setup,
+                &Evidence {
+                    scores: &scores,
+                    candidates: &candidates,
+                    proposal_scores: proposal_scores.as_deref(),
+                    best,
+                    usual: self.options.candidates,
+                    previous: &self.last_box,
+                    pred: &pred,
+                    crop: &crop,
+                },
+            )
         });
         // While LOST the model is frozen: the crops of a drifting box would poison it.
-        if !self.watch.as_ref().is_some_and(LostWatch::frozen) {
+        let frozen = watch.as_ref().zip(setup).is_some_and(|(w, s)| w.frozen(s));
+        if !frozen {
             self.model.update(crop, &mut rng);
         }
         // A sampler refits on the usual search only; tiles around a guess would mislead it.
         if !widened {
             proposals.observe(&reference, &candidates, &scores);
         }
+        self.generator = proposals.save();
+        self.watch = watch;
         self.rng = rng;
         self.last_box = pred;
         tracing::trace!(
@@ -359,37 +492,6 @@ impl SingleObjectTracker {
             features: verdict.map(|v| v.features),
             widened,
         })
-    }
-
-    /// The generator and scorer, to rebuild a tracker around some of them.
-    pub fn into_parts(self) -> (Box<dyn ProposalGenerator>, Box<dyn CandidateScorer>) {
-        (self.proposals, self.scorer)
-    }
-
-    /// Judges every later step by `setup` (confidence, state, re-acquisition), from the next
-    /// `start` on; None turns it off.
-    pub fn set_lost_setup(&mut self, setup: Option<LostSetup>) {
-        self.watch = setup.map(LostWatch::new);
-    }
-
-    /// The track's state after the last step (TRACKING without a lost setup).
-    pub fn state(&self) -> TrackState {
-        self.watch
-            .as_ref()
-            .map_or(TrackState::Tracking, LostWatch::state)
-    }
-
-    pub fn last_box(&self) -> &Box3 {
-        &self.last_box
-    }
-
-    /// The accumulated model point cloud, in the object's canonical frame.
-    pub fn model(&self) -> &PointCloud {
-        self.model.model()
-    }
-
-    pub fn options(&self) -> &TrackerOptions {
-        &self.options
     }
 }
 

@@ -51,49 +51,38 @@ pub struct Verdict {
 }
 
 /// The last box the track trusted, how it moved, and how many frames ago.
-#[derive(Debug, Clone, Copy)]
-struct Anchor {
-    bbox: Box3,
-    velocity: [f64; 2],
-    since: u32,
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Anchor {
+    pub(super) bbox: Box3,
+    pub(super) velocity: [f64; 2],
+    pub(super) since: u32,
 }
 
-/// One tracklet's watch.
-#[derive(Debug, Clone)]
+/// What one tracklet's watch carries from step to step: data only. The [`LostSetup`] that
+/// judges it (settings, mode, calibration) is the server's or the run's, lent to each call, so
+/// a snapshot of a track holds no calibration.
+#[derive(Debug, Clone, PartialEq)]
 pub struct LostWatch {
-    setup: LostSetup,
-    features: FeatureState,
-    monitor: LostMonitor,
-    anchor: Option<Anchor>,
+    pub(super) features: FeatureState,
+    pub(super) monitor: LostMonitor,
+    pub(super) anchor: Option<Anchor>,
     /// Consecutive LOST steps so far.
-    lost_steps: u32,
+    pub(super) lost_steps: u32,
 }
 
 impl LostWatch {
-    pub fn new(setup: LostSetup) -> Self {
-        LostWatch {
-            setup,
-            features: FeatureState::default(),
-            monitor: LostMonitor::default(),
-            anchor: None,
-            lost_steps: 0,
-        }
-    }
-
-    pub fn setup(&self) -> &LostSetup {
-        &self.setup
-    }
-
     /// A new tracklet from its ground-truth box, whose crop holds `points` points.
-    pub fn start(&mut self, first: &Box3, points: usize) {
-        self.features = FeatureState::start(points);
-        self.monitor = LostMonitor::default();
-        self.lost_steps = 0;
-        self.anchor = Some(Anchor {
-            bbox: *first,
-            velocity: [0.0; 2],
-            since: 0,
-        });
+    pub fn start(first: &Box3, points: usize) -> Self {
+        LostWatch {
+            features: FeatureState::start(points),
+            monitor: LostMonitor::default(),
+            lost_steps: 0,
+            anchor: Some(Anchor {
+                bbox: *first,
+                velocity: [0.0; 2],
+                since: 0,
+            }),
+        }
     }
 
     pub fn state(&self) -> TrackState {
@@ -103,21 +92,21 @@ impl LostWatch {
     /// Whether the last step left the model frozen: the track is LOST, for at most
     /// `max_frozen_frames` steps (past them a stale model only keeps the confidence down, so
     /// the model follows the box again).
-    pub fn frozen(&self) -> bool {
-        self.state() == TrackState::Lost && self.lost_steps <= self.setup.config.max_frozen_frames
+    pub fn frozen(&self, setup: &LostSetup) -> bool {
+        self.state() == TrackState::Lost && self.lost_steps <= setup.config.max_frozen_frames
     }
 
     /// Whether the next step should search wider: the track is LOST and re-acquisition is on.
-    pub fn widened(&self) -> Option<ReacquireMode> {
-        let mode = self.setup.mode;
+    pub fn widened(&self, setup: &LostSetup) -> Option<ReacquireMode> {
+        let mode = setup.mode;
         (self.state() == TrackState::Lost && mode != ReacquireMode::Off).then_some(mode)
     }
 
     /// Where the target should be now: the last trusted box moved on by its velocity for as
     /// many frames as have passed (at most `coast_frames`).
-    pub fn predicted(&self) -> Option<Box3> {
+    pub fn predicted(&self, setup: &LostSetup) -> Option<Box3> {
         self.anchor.map(|a| {
-            let k = f64::from((a.since + 1).min(self.setup.config.coast_frames));
+            let k = f64::from((a.since + 1).min(setup.config.coast_frames));
             Box3 {
                 x: a.bbox.x + k * a.velocity[0],
                 y: a.bbox.y + k * a.velocity[1],
@@ -127,11 +116,10 @@ impl LostWatch {
     }
 
     /// Judges a step and moves the history on. Call once per successful step.
-    pub fn observe(&mut self, evidence: &Evidence<'_>) -> Verdict {
-        let config = &self.setup.config;
+    pub fn observe(&mut self, setup: &LostSetup, evidence: &Evidence<'_>) -> Verdict {
+        let config = &setup.config;
         let features = self.features.next(evidence, config.score_ema_weight);
-        let confidence = self
-            .setup
+        let confidence = setup
             .calibration
             .as_ref()
             .map(|c| c.confidence(&features));

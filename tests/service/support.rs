@@ -6,9 +6,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
+use bevtrack::config::Config;
 use bevtrack::geometry::{Box3, PointCloud};
 use bevtrack::server::backend::{
-    BackendWorker, BatchItem, ModelInfo, SessionStart, SessionState, StepResult, TrackerBackend,
+    BackendWorker, BatchItem, ModelInfo, SessionResume, SessionStart, SessionState, StepResult,
+    TrackerBackend,
 };
 use bevtrack::server::input::encode_packed;
 use bevtrack::server::proto::{self, track_request, tracker_client::TrackerClient};
@@ -281,6 +283,7 @@ pub struct SlowBackend {
     gate: Arc<(Mutex<bool>, Condvar)>,
     pub max_batch_seen: Arc<AtomicUsize>,
     pub duplicate_batches: Arc<AtomicUsize>,
+    config: bevtrack::tracker::TrackerConfig,
 }
 
 impl SlowBackend {
@@ -290,6 +293,7 @@ impl SlowBackend {
             gate: Arc::new((Mutex::new(open), Condvar::new())),
             max_batch_seen: Arc::new(AtomicUsize::new(0)),
             duplicate_batches: Arc::new(AtomicUsize::new(0)),
+            config: Config::load(None).unwrap().tracker,
         }
     }
 
@@ -315,7 +319,35 @@ impl TrackerBackend for SlowBackend {
     }
 
     fn start_session(&self, start: &SessionStart) -> Result<SessionState, ServiceError> {
-        Ok(Box::new(start.init_box))
+        let options = bevtrack::tracker::TrackerOptions {
+            search: bevtrack::tracker::SearchKind::Kalman,
+            candidates: 2,
+            aggregation: bevtrack::tracker::Aggregation::Previous,
+            scorer: bevtrack::tracker::ScorerKind::Chamfer,
+        };
+        Ok(bevtrack::server::backend::start_state(
+            &self.config,
+            &options,
+            None,
+            0,
+            start,
+        ))
+    }
+
+    fn resume_session(&self, resume: SessionResume) -> Result<SessionState, ServiceError> {
+        Ok(SessionState {
+            tracker: resume.tracker,
+            set: 0,
+            lost: None,
+        })
+    }
+
+    fn fingerprint(&self, _class: Option<bevtrack::kitti::ObjectClass>) -> String {
+        "slow-fake".to_string()
+    }
+
+    fn tracker_config(&self) -> &bevtrack::tracker::TrackerConfig {
+        &self.config
     }
 
     fn new_worker(&self, _index: usize) -> Result<Box<dyn BackendWorker>, ServiceError> {
@@ -360,7 +392,7 @@ impl BackendWorker for SlowWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
         // A frame of this many points stands for a tracker bug: the step panics halfway,
         // after it has moved the session's box.
-        let b = item.state.downcast_mut::<Box3>().unwrap();
+        let b = &mut item.state.tracker.last_box;
         *b = b.offset(0.5, 0.0, 0.0, 0.0);
         if item.frame.points.len() == PANICKING_FRAME_POINTS {
             panic!("a step that panics halfway");
