@@ -306,7 +306,12 @@ impl TrackerBackend for BaselineBackend {
         let options = resume.tracker.options;
         classical_options(&self.config, &options)?;
         Ok(SessionState {
-            lost: session_lost(self.lost.as_deref(), resume.class, &options, resume.reacquire),
+            lost: session_lost(
+                self.lost.as_deref(),
+                resume.class,
+                &options,
+                resume.reacquire,
+            ),
             tracker: resume.tracker,
             set: 0,
         })
@@ -333,7 +338,14 @@ struct BaselineWorker {
 
 impl BackendWorker for BaselineWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
-        step_session(&self.config, item.state, item.frame, item.oracle, None, None)
+        step_session(
+            &self.config,
+            item.state,
+            item.frame,
+            item.oracle,
+            None,
+            None,
+        )
     }
 }
 

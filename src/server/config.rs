@@ -146,7 +146,12 @@ pub struct ServiceSettings {
     /// Keep each session's snapshot in this Redis or Valkey (`redis://HOST:PORT[/DB]`) after
     /// every frame, so that another server sharing it can take the session over when this one
     /// is gone (docs/serving.md#sessions-that-survive-their-server). Unset: memory only.
-    #[arg(long, value_name = "URL", env = "BEVTRACK_STATE_STORE", hide_env_values = true)]
+    #[arg(
+        long,
+        value_name = "URL",
+        env = "BEVTRACK_STATE_STORE",
+        hide_env_values = true
+    )]
     pub state_store: Option<String>,
     /// Start memory-only when the state store cannot be reached at start (default: refuse to
     /// start).

@@ -115,7 +115,9 @@ pub async fn run(
 
 /// The state store `--state-store` names, connected; None without one, or when it cannot be
 /// reached and `--state-store-optional` says to serve memory-only.
-async fn connect_store(settings: &ServiceSettings) -> crate::Result<Option<Arc<store::StateStore>>> {
+async fn connect_store(
+    settings: &ServiceSettings,
+) -> crate::Result<Option<Arc<store::StateStore>>> {
     let Some(url) = &settings.state_store else {
         return Ok(None);
     };

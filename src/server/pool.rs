@@ -56,7 +56,6 @@ impl PooledBackend {
         self.lost = lost;
         self
     }
-
 }
 
 impl TrackerBackend for PooledBackend {
@@ -113,7 +112,12 @@ impl TrackerBackend for PooledBackend {
         let options = resume.tracker.options;
         validate_settings(&self.config, &options)?;
         Ok(SessionState {
-            lost: session_lost(self.lost.as_deref(), resume.class, &options, resume.reacquire),
+            lost: session_lost(
+                self.lost.as_deref(),
+                resume.class,
+                &options,
+                resume.reacquire,
+            ),
             set: self.models.index_for(resume.class),
             tracker: resume.tracker,
         })

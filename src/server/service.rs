@@ -515,7 +515,11 @@ impl Service {
     /// Writes the session's snapshot after a frame, while its slot is still held (so the
     /// writes of one session land in frame order). `Moved` when another server took it over:
     /// the session is dropped here and the frame's answer is that error.
-    async fn persist(&self, session: &Arc<Session>, slot: &SessionSlot) -> Result<(), ServiceError> {
+    async fn persist(
+        &self,
+        session: &Arc<Session>,
+        slot: &SessionSlot,
+    ) -> Result<(), ServiceError> {
         let Some(store) = self.store.as_ref().filter(|_| session.generation > 0) else {
             return Ok(());
         };
@@ -524,7 +528,12 @@ impl Service {
         let m = &self.metrics.store;
         m.snapshot_bytes.observe(bytes.len() as f64);
         let saved = store
-            .save(&session.id, session.generation, session.owner.name(), &bytes)
+            .save(
+                &session.id,
+                session.generation,
+                session.owner.name(),
+                &bytes,
+            )
             .await;
         m.write_seconds.observe_duration(started.elapsed());
         match saved {

@@ -144,7 +144,12 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl Session {
     /// A session whose last applied frame is `last_seq` (0 for a new one) with answer `reply`.
-    pub fn new(meta: SessionMeta, state: SessionState, last_seq: u64, reply: TrackReply) -> Session {
+    pub fn new(
+        meta: SessionMeta,
+        state: SessionState,
+        last_seq: u64,
+        reply: TrackReply,
+    ) -> Session {
         let summary = Summary {
             last_seq,
             last_box: reply.pred,

@@ -128,7 +128,10 @@ pub fn encode(session: &Session, slot: &SessionSlot, fingerprint: &str) -> Vec<u
         version: SNAPSHOT_VERSION,
         session_id: session.id.to_string(),
         owner: session.owner.name().to_string(),
-        class: session.class.map(|c| c.as_str().to_string()).unwrap_or_default(),
+        class: session
+            .class
+            .map(|c| c.as_str().to_string())
+            .unwrap_or_default(),
         seed: session.seed,
         top_k: session.top_k,
         reacquire: session.reacquire.map(value_name),
@@ -179,7 +182,8 @@ pub fn decode(
             bytes.len()
         )));
     }
-    let record = SessionRecord::decode(bytes).map_err(|e| corrupt(format!("not a snapshot: {e}")))?;
+    let record =
+        SessionRecord::decode(bytes).map_err(|e| corrupt(format!("not a snapshot: {e}")))?;
     if record.version != SNAPSHOT_VERSION {
         return Err(ServiceError::FailedPrecondition(format!(
             "the stored snapshot of session {id:?} is of format version {}, and this server reads version {SNAPSHOT_VERSION}; resume it on a server of the release that wrote it",
@@ -249,15 +253,25 @@ fn box_of(field: &str, v: &[f64]) -> Result<Box3, String> {
 }
 
 fn reply_of(id: &str, seq: u64, m: &ReplyMessage) -> Result<TrackReply, String> {
-    let state = [TrackState::Tracking, TrackState::Lost, TrackState::Reacquired]
-        .into_iter()
-        .find(|s| s.as_str() == m.state)
-        .ok_or_else(|| format!("last reply state {:?} is not one of the three", m.state))?;
+    let state = [
+        TrackState::Tracking,
+        TrackState::Lost,
+        TrackState::Reacquired,
+    ]
+    .into_iter()
+    .find(|s| s.as_str() == m.state)
+    .ok_or_else(|| format!("last reply state {:?} is not one of the three", m.state))?;
     let candidates = m
         .candidates
         .iter()
         .enumerate()
-        .map(|(i, c)| Ok((box_of(&format!("last reply candidate {i}"), &c.bbox)?, c.score, c.index)))
+        .map(|(i, c)| {
+            Ok((
+                box_of(&format!("last reply candidate {i}"), &c.bbox)?,
+                c.score,
+                c.index,
+            ))
+        })
         .collect::<Result<Vec<_>, String>>()?;
     Ok(TrackReply {
         session_id: Arc::from(id),

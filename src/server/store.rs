@@ -182,9 +182,7 @@ impl StateStore {
         let mut conn = self.conn.clone();
         let mut call = self.create.key(Self::key(id));
         call.arg(owner).arg(snapshot).arg(millis(self.ttl));
-        let created: i64 = self
-            .bounded("create", call.invoke_async(&mut conn))
-            .await?;
+        let created: i64 = self.bounded("create", call.invoke_async(&mut conn)).await?;
         Ok(created == 1)
     }
 
@@ -202,9 +200,8 @@ impl StateStore {
             .arg(owner)
             .arg(snapshot)
             .arg(millis(self.ttl));
-        let (written, stored): (i64, u64) = self
-            .bounded("save", call.invoke_async(&mut conn))
-            .await?;
+        let (written, stored): (i64, u64) =
+            self.bounded("save", call.invoke_async(&mut conn)).await?;
         Ok(if written == 1 {
             Saved::Written
         } else {
@@ -214,13 +211,17 @@ impl StateStore {
 
     /// Takes session `id` of `owner` over: its generation goes up by one, so its previous
     /// server's next write fails.
-    pub async fn claim(&self, id: &str, owner: &str, max_bytes: usize) -> Result<Claimed, StoreError> {
+    pub async fn claim(
+        &self,
+        id: &str,
+        owner: &str,
+        max_bytes: usize,
+    ) -> Result<Claimed, StoreError> {
         let mut conn = self.conn.clone();
         let mut call = self.claim.key(Self::key(id));
         call.arg(owner).arg(max_bytes).arg(millis(self.ttl));
-        let (code, body): (i64, Vec<u8>) = self
-            .bounded("claim", call.invoke_async(&mut conn))
-            .await?;
+        let (code, body): (i64, Vec<u8>) =
+            self.bounded("claim", call.invoke_async(&mut conn)).await?;
         Ok(match code {
             0 => Claimed::Absent,
             -1 => Claimed::TooLarge(
@@ -248,9 +249,7 @@ impl StateStore {
         let mut conn = self.conn.clone();
         let mut call = self.remove.key(Self::key(id));
         call.arg(generation);
-        let _: i64 = self
-            .bounded("remove", call.invoke_async(&mut conn))
-            .await?;
+        let _: i64 = self.bounded("remove", call.invoke_async(&mut conn)).await?;
         Ok(())
     }
 }

@@ -7,10 +7,10 @@ use super::confidence::Evidence;
 use super::reacquire::{Widened, widened_choice};
 use super::watch::{LostSetup, LostWatch};
 use super::{
-    CandidateScorer, ChamferScorer, ExhaustiveGrid, GeneratorState, KalmanSampler,
-    ModelAggregator, ParticleFilter, ProposalContext, ProposalGenerator, Proposals, ScorerKind,
-    SearchKind, SearchRegion, StepOutput, TrackState, TrackerConfig, TrackerOptions,
-    TrackerState, crop_canonical, resample_points,
+    CandidateScorer, ChamferScorer, ExhaustiveGrid, GeneratorState, KalmanSampler, ModelAggregator,
+    ParticleFilter, ProposalContext, ProposalGenerator, Proposals, ScorerKind, SearchKind,
+    SearchRegion, StepOutput, TrackState, TrackerConfig, TrackerOptions, TrackerState,
+    crop_canonical, resample_points,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -337,7 +337,9 @@ impl TrackerState {
             first_box,
             first_frame,
             seed,
-            generator.as_mut().map(|g| g.as_mut() as &mut dyn ProposalGenerator),
+            generator
+                .as_mut()
+                .map(|g| g.as_mut() as &mut dyn ProposalGenerator),
         )
     }
 
@@ -423,14 +425,7 @@ impl TrackerState {
             config.proposal_score_weight,
         );
         if let (Some((_, predicted)), Some(setup)) = (widened, setup) {
-            best = widened_choice(
-                &scores,
-                &candidates,
-                usual,
-                best,
-                &predicted,
-                &setup.config,
-            );
+            best = widened_choice(&scores, &candidates, usual, best, &predicted, &setup.config);
         }
         let widened = widened.is_some();
         let pred = Box3 {

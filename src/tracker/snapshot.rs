@@ -13,8 +13,8 @@ use super::lost::LostMonitor;
 use super::model::{ModelAggregator, ModelParts};
 use super::watch::{Anchor, LostWatch};
 use super::{
-    Aggregation, GeneratorState, KalmanState, ParticleState, ScorerKind, SearchKind,
-    TrackState, TrackerConfig, TrackerOptions, TrackerState,
+    Aggregation, GeneratorState, KalmanState, ParticleState, ScorerKind, SearchKind, TrackState,
+    TrackerConfig, TrackerOptions, TrackerState,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -156,7 +156,8 @@ fn kind_name<T: clap::ValueEnum>(value: T) -> String {
 }
 
 fn kind_of<T: clap::ValueEnum>(field: &str, name: &str) -> Result<T> {
-    T::from_str(name, false).map_err(|_| bad(format!("{field} {name:?} is not one this server knows")))
+    T::from_str(name, false)
+        .map_err(|_| bad(format!("{field} {name:?} is not one this server knows")))
 }
 
 fn box_values(b: &Box3) -> Vec<f64> {
@@ -208,12 +209,11 @@ fn rng_message(rng: &ChaCha8Rng) -> RngMessage {
 
 fn rng_of(field: &str, m: Option<&RngMessage>) -> Result<ChaCha8Rng> {
     let m = m.ok_or_else(|| bad(format!("{field} is missing")))?;
-    let seed: [u8; 32] = m.seed.as_slice().try_into().map_err(|_| {
-        bad(format!(
-            "{field}.seed holds {} bytes, not 32",
-            m.seed.len()
-        ))
-    })?;
+    let seed: [u8; 32] = m
+        .seed
+        .as_slice()
+        .try_into()
+        .map_err(|_| bad(format!("{field}.seed holds {} bytes, not 32", m.seed.len())))?;
     let mut rng = ChaCha8Rng::from_seed(seed);
     rng.set_stream(m.stream);
     rng.set_word_pos((u128::from(m.word_pos_high) << 64) | u128::from(m.word_pos_low));
@@ -258,10 +258,18 @@ fn state_name(s: TrackState) -> String {
 }
 
 fn state_of(name: &str) -> Result<TrackState> {
-    [TrackState::Tracking, TrackState::Lost, TrackState::Reacquired]
-        .into_iter()
-        .find(|s| s.as_str() == name)
-        .ok_or_else(|| bad(format!("watch.state {name:?} is not TRACKING, LOST or REACQUIRED")))
+    [
+        TrackState::Tracking,
+        TrackState::Lost,
+        TrackState::Reacquired,
+    ]
+    .into_iter()
+    .find(|s| s.as_str() == name)
+    .ok_or_else(|| {
+        bad(format!(
+            "watch.state {name:?} is not TRACKING, LOST or REACQUIRED"
+        ))
+    })
 }
 
 impl TrackerState {
@@ -306,13 +314,11 @@ impl TrackerState {
                     samples: k.samples,
                     rng: Some(rng_message(&k.rng)),
                 })),
-                GeneratorState::Particle(p) => {
-                    Some(GeneratorMessage::Particle(ParticleMessage {
-                        particles: p.particles.iter().flatten().copied().collect(),
-                        weights: p.weights.clone(),
-                        rng: Some(rng_message(&p.rng)),
-                    }))
-                }
+                GeneratorState::Particle(p) => Some(GeneratorMessage::Particle(ParticleMessage {
+                    particles: p.particles.iter().flatten().copied().collect(),
+                    weights: p.weights.clone(),
+                    rng: Some(rng_message(&p.rng)),
+                })),
             },
             watch: self.watch.as_ref().map(watch_message),
         }
@@ -438,7 +444,10 @@ fn watch_message(w: &LostWatch) -> WatchMessage {
 
 fn watch_of(m: &WatchMessage) -> Result<LostWatch> {
     let means = [m.score_mean, m.proposal_mean, m.points_mean];
-    finite("watch means", &means.iter().flatten().copied().collect::<Vec<_>>())?;
+    finite(
+        "watch means",
+        &means.iter().flatten().copied().collect::<Vec<_>>(),
+    )?;
     let last_motion = match m.last_motion.as_slice() {
         [] => None,
         v => Some(fixed::<2>("watch.last_motion", v)?),

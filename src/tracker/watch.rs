@@ -119,10 +119,7 @@ impl LostWatch {
     pub fn observe(&mut self, setup: &LostSetup, evidence: &Evidence<'_>) -> Verdict {
         let config = &setup.config;
         let features = self.features.next(evidence, config.score_ema_weight);
-        let confidence = setup
-            .calibration
-            .as_ref()
-            .map(|c| c.confidence(&features));
+        let confidence = setup.calibration.as_ref().map(|c| c.confidence(&features));
         let state = match confidence {
             Some(c) => self.monitor.update(c, config),
             None => TrackState::Tracking,

@@ -8,6 +8,7 @@ mod support;
 
 mod bench_load;
 mod deploy_manifests;
+mod failover;
 mod fleet_eval;
 mod fuzz_replay;
 mod grpc;

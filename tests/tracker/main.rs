@@ -6,4 +6,5 @@ mod lost;
 mod own_scans;
 mod parts;
 mod real;
+mod snapshot;
 mod speed;
