@@ -169,10 +169,18 @@ impl Fleet {
 
     /// The server that owns session `key`.
     pub fn route(&self, key: &str) -> &ServerHandle {
-        let urls: Vec<&str> = self.servers.iter().map(|s| s.url.as_str()).collect();
         // `connect` refuses an empty list, so there is always an owner.
-        let i = super::route::owner(&urls, key).unwrap_or(0);
-        &self.servers[i]
+        self.routes(key)[0]
+    }
+
+    /// Every server, in the order a session of `key` tries them: its owner first, then where
+    /// it fails over to.
+    pub fn routes(&self, key: &str) -> Vec<&ServerHandle> {
+        let urls: Vec<&str> = self.servers.iter().map(|s| s.url.as_str()).collect();
+        super::route::preference(&urls, key)
+            .into_iter()
+            .map(|i| &self.servers[i])
+            .collect()
     }
 
     /// A request with the API key and, for session calls, `x-session-id` (what an L7 balancer

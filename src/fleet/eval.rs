@@ -14,8 +14,9 @@ use futures_util::{StreamExt, TryStreamExt};
 use indicatif::ProgressBar;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::Code;
 
-use super::connect::Fleet;
+use super::connect::{Fleet, ServerHandle};
 use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::eval::record::record_order;
@@ -121,15 +122,36 @@ struct Stream {
     url: String,
 }
 
+/// Why a tracklet's stream stopped.
+enum Failure {
+    /// The stream or its server went away (or the session moved): resumable elsewhere.
+    Stream(Error),
+    /// The server answered, and the answer ends the tracklet.
+    Fatal(Error),
+    /// A session of this id exists already (a start that reached a server before it went).
+    Exists(Error),
+}
+
+impl Failure {
+    fn into_error(self) -> Error {
+        match self {
+            Failure::Stream(e) | Failure::Fatal(e) | Failure::Exists(e) => e,
+        }
+    }
+}
+
 impl Stream {
     /// Sends one message and waits for its response; a stream-level failure is an error naming
     /// the server and the session.
-    async fn call(&mut self, request: proto::TrackRequest) -> Result<proto::TrackResponse> {
+    async fn call(
+        &mut self,
+        request: proto::TrackRequest,
+    ) -> Result<proto::TrackResponse, Failure> {
         let what = |detail: String| {
-            Error::Server(format!(
+            Failure::Stream(Error::Server(format!(
                 "{}: session {:?}: {detail}",
                 self.url, self.session_id
-            ))
+            )))
         };
         if self.tx.send(request).await.is_err() {
             return Err(what("the stream closed".into()));
@@ -140,6 +162,133 @@ impl Stream {
             Err(s) => Err(what(format!("{:?}: {}", s.code(), s.message()))),
         }
     }
+
+    /// Opens session `start` on `server`: the stream and the answer to its start (for a
+    /// resume, the session's last applied frame).
+    async fn open(
+        fleet: &Fleet,
+        server: &ServerHandle,
+        start: proto::Start,
+    ) -> Result<(Stream, proto::TrackResponse), Failure> {
+        let session_id = start.session_id.clone();
+        let (tx, rx) = mpsc::channel(2);
+        // Queued before the call, so the start travels with the stream's opening.
+        tx.send(proto::TrackRequest {
+            kind: Some(track_request::Kind::Start(start)),
+        })
+        .await
+        .map_err(|_| Failure::Fatal(Error::Server("the request channel closed".into())))?;
+        let mut client = server.client.clone();
+        let request = fleet
+            .request(ReceiverStream::new(rx), Some(&session_id))
+            .map_err(Failure::Fatal)?;
+        let refused = |what: &str, s: &tonic::Status| {
+            let e = Error::Server(format!(
+                "{}: {what} session {session_id:?}: {:?}: {}",
+                server.url,
+                s.code(),
+                s.message()
+            ));
+            match s.code() {
+                Code::AlreadyExists => Failure::Exists(e),
+                // Requests and keys do not get better on another server.
+                Code::InvalidArgument | Code::PermissionDenied | Code::Unauthenticated => {
+                    Failure::Fatal(e)
+                }
+                _ => Failure::Stream(e),
+            }
+        };
+        let response = client
+            .track(request)
+            .await
+            .map_err(|s| refused("cannot open the Track stream of", &s))?;
+        let mut stream = Stream {
+            tx,
+            rx: response.into_inner(),
+            session_id: session_id.clone(),
+            url: server.url.clone(),
+        };
+        let reply = match stream.rx.message().await {
+            Ok(Some(r)) => r,
+            Ok(None) => {
+                return Err(Failure::Stream(Error::Server(format!(
+                    "{}: no reply to the start of session {session_id:?}",
+                    server.url
+                ))));
+            }
+            Err(s) => return Err(refused("the server refused", &s)),
+        };
+        if let Some(e) = reply.error {
+            return Err(Failure::Fatal(Error::Server(format!(
+                "{}: start of session {session_id:?}: {}",
+                server.url, e.message
+            ))));
+        }
+        Ok((stream, reply))
+    }
+}
+
+/// Starts a tracklet's session on its first server that answers, in `routes` order from
+/// `at`; a start that reached a server which then went is resumed instead.
+async fn open_start(
+    fleet: &Fleet,
+    routes: &[&ServerHandle],
+    at: &mut usize,
+    start: proto::Start,
+) -> Result<(Stream, proto::TrackResponse)> {
+    let session_id = start.session_id.clone();
+    let mut tried = 0;
+    loop {
+        let failure = match Stream::open(fleet, routes[*at], start.clone()).await {
+            Ok(opened) => return Ok(opened),
+            Err(f) => f,
+        };
+        match failure {
+            Failure::Exists(e) if tried > 0 => {
+                return fail_over(fleet, routes, at, &session_id, e).await;
+            }
+            Failure::Stream(e) if tried + 1 < routes.len() => {
+                tracing::warn!(session = %session_id, error = %e, "starting the session on the next server");
+                tried += 1;
+                *at = (*at + 1) % routes.len();
+            }
+            other => return Err(other.into_error()),
+        }
+    }
+}
+
+/// How often a tracklet's session may be resumed on another server before it fails.
+const MAX_FAILOVERS: usize = 4;
+
+/// A tracklet's session resumed on the servers after the one whose stream failed (through a
+/// load balancer, the same address reaches another replica): the new stream and the answer
+/// of the session's last applied frame there.
+async fn fail_over(
+    fleet: &Fleet,
+    routes: &[&ServerHandle],
+    at: &mut usize,
+    session_id: &str,
+    mut cause: Error,
+) -> Result<(Stream, proto::TrackResponse)> {
+    for attempt in 1..=MAX_FAILOVERS {
+        *at = (*at + 1) % routes.len();
+        let server = routes[*at];
+        tracing::warn!(session = session_id, server = %server.url, attempt, error = %cause, "resuming the session on another server");
+        tokio::time::sleep(Duration::from_millis(100 * attempt as u64)).await;
+        let resume = proto::Start {
+            session_id: session_id.to_string(),
+            resume: true,
+            ..Default::default()
+        };
+        match Stream::open(fleet, server, resume).await {
+            Ok(opened) => return Ok(opened),
+            Err(Failure::Fatal(e) | Failure::Exists(e)) => return Err(e),
+            Err(Failure::Stream(e)) => cause = e,
+        }
+    }
+    Err(Error::Server(format!(
+        "session {session_id:?} could not be resumed on any server after {MAX_FAILOVERS} tries (its servers need a shared --state-store to continue it elsewhere): {cause}"
+    )))
 }
 
 async fn track_one<S: PointSource + Send + 'static>(
@@ -154,7 +303,8 @@ async fn track_one<S: PointSource + Send + 'static>(
     };
     let key = format!("{}-{}", tracklet.scene, tracklet.track_id);
     let session_id = format!("{}{key}", options.session_prefix);
-    let server = fleet.route(&key);
+    let routes = fleet.routes(&key);
+    let mut at = 0;
     let run = &options.run;
     let candidates = options.tracker.candidates as u32;
 
@@ -173,55 +323,8 @@ async fn track_one<S: PointSource + Send + 'static>(
         scorer: Some(cli_name(&options.tracker.scorer)),
         reacquire: options.reacquire.map(|m| cli_name(&m)),
     };
-    let (tx, rx) = mpsc::channel(2);
     let started = Instant::now();
-    // Queued before the call, so the start travels with the stream's opening.
-    tx.send(proto::TrackRequest {
-        kind: Some(track_request::Kind::Start(start)),
-    })
-    .await
-    .map_err(|_| Error::Server("the request channel closed".into()))?;
-    let mut client = server.client.clone();
-    let response = client
-        .track(fleet.request(ReceiverStream::new(rx), Some(&session_id))?)
-        .await
-        .map_err(|s| {
-            Error::Server(format!(
-                "{}: cannot open the Track stream of session {session_id:?}: {:?}: {}",
-                server.url,
-                s.code(),
-                s.message()
-            ))
-        })?;
-    let mut stream = Stream {
-        tx,
-        rx: response.into_inner(),
-        session_id: session_id.clone(),
-        url: server.url.clone(),
-    };
-    let reply = match stream.rx.message().await {
-        Ok(Some(r)) => r,
-        Ok(None) => {
-            return Err(Error::Server(format!(
-                "{}: no reply to the start of session {session_id:?}",
-                server.url
-            )));
-        }
-        Err(s) => {
-            return Err(Error::Server(format!(
-                "{}: the server refused session {session_id:?}: {:?}: {}",
-                server.url,
-                s.code(),
-                s.message()
-            )));
-        }
-    };
-    if let Some(e) = reply.error {
-        return Err(Error::Server(format!(
-            "{}: start of session {session_id:?}: {}",
-            server.url, e.message
-        )));
-    }
+    let (mut stream, _) = open_start(fleet, &routes, &mut at, start).await?;
     let mut records = TrackletRecords::start(
         tracklet,
         first,
@@ -230,10 +333,13 @@ async fn track_one<S: PointSource + Send + 'static>(
         run.best_proposal,
         progress,
     );
-    // The seq of the next frame: one past the last frame the server applied (a frame the
-    // tracker failed on is not applied, so its seq is reused).
-    let mut seq = 1u64;
-    for gt in rest {
+    // The frames the server applied, by seq (a frame the tracker failed on is not applied,
+    // so its seq is reused): what a resumed session may need again.
+    let mut applied: Vec<u32> = Vec::with_capacity(rest.len());
+    let mut next = 0;
+    let mut failovers = 0;
+    while let Some(gt) = rest.get(next) {
+        let seq = applied.len() as u64 + 1;
         let points = load(&source, tracklet.scene, gt.frame).await?;
         let frame = proto::Frame {
             seq,
@@ -241,19 +347,56 @@ async fn track_one<S: PointSource + Send + 'static>(
             points: Some(packed(&points)),
             oracle_box: run.oracle.then(|| box_to_proto(&gt.bbox)),
         };
-        let (reply, latency_ms) = send_frame(&mut stream, frame, tracklet, gt.frame).await?;
+        let (reply, latency_ms) = match send_frame(&mut stream, frame, tracklet, gt.frame).await {
+            Ok(answered) => answered,
+            Err(Failure::Fatal(e) | Failure::Exists(e)) => return Err(e),
+            // Resumed on the next server; with one address (a load balancer) the same one,
+            // which reaches another replica.
+            Err(Failure::Stream(e)) if failovers < MAX_FAILOVERS => {
+                failovers += 1;
+                let resumed_at = Instant::now();
+                let (resumed, last) = fail_over(fleet, &routes, &mut at, &session_id, e).await?;
+                stream = resumed;
+                match last.seq.cmp(&seq) {
+                    // The frame in flight was applied before its server went: its answer is
+                    // the resumed session's last.
+                    std::cmp::Ordering::Equal => (last, elapsed_ms(resumed_at)),
+                    std::cmp::Ordering::Greater => {
+                        return Err(Error::Server(format!(
+                            "session {session_id:?} resumed at seq {}, past the {seq} sent",
+                            last.seq
+                        )));
+                    }
+                    std::cmp::Ordering::Less => {
+                        // The store may be behind (it was unreachable): replay what it lacks.
+                        replay(
+                            &mut stream,
+                            &source,
+                            tracklet,
+                            &applied,
+                            last.seq,
+                            run.oracle,
+                        )
+                        .await?;
+                        continue;
+                    }
+                }
+            }
+            Err(Failure::Stream(e)) => return Err(e),
+        };
         let result = match &reply.error {
             Some(e) => Err(e.message.clone()),
             None => {
                 // Applied by the server, even if the check below rejects it: the next frame
                 // moves on.
-                seq += 1;
+                applied.push(gt.frame);
                 step_output(&reply, run.best_proposal)
                     .and_then(|out| checked(out).map_err(|e| e.to_string()))
                     .map(|out| (out, reply.num_candidates as usize))
             }
         };
         records.frame(gt, &points, result, latency_ms);
+        next += 1;
     }
     // Closing is best effort: the records are complete, and an unclosed session idles out.
     // The server ends the stream once the session is closed; waiting for that keeps the process
@@ -271,6 +414,36 @@ async fn track_one<S: PointSource + Send + 'static>(
     Ok(records.finish())
 }
 
+/// Sends again the applied frames after seq `from` (their answers were recorded already and
+/// are the same: the session continues exactly).
+async fn replay<S: PointSource + Send + 'static>(
+    stream: &mut Stream,
+    source: &Arc<S>,
+    tracklet: &Tracklet,
+    applied: &[u32],
+    from: u64,
+    oracle: bool,
+) -> Result<()> {
+    for (i, &frame_no) in applied.iter().enumerate().skip(from as usize) {
+        let points = load(source, tracklet.scene, frame_no).await?;
+        let gt = tracklet
+            .frames
+            .iter()
+            .find(|f| f.frame == frame_no)
+            .ok_or_else(|| Error::Server(format!("frame {frame_no} is not in the tracklet")))?;
+        let frame = proto::Frame {
+            seq: i as u64 + 1,
+            timestamp_us: i64::from(frame_no) * 100_000,
+            points: Some(packed(&points)),
+            oracle_box: oracle.then(|| box_to_proto(&gt.bbox)),
+        };
+        send_frame(stream, frame, tracklet, frame_no)
+            .await
+            .map_err(Failure::into_error)?;
+    }
+    Ok(())
+}
+
 /// Sends a frame until it is answered with a result or a tracker failure: an overloaded or
 /// stale frame (not applied) is resent after a pause; any other in-band error is fatal.
 async fn send_frame(
@@ -278,7 +451,7 @@ async fn send_frame(
     frame: proto::Frame,
     tracklet: &Tracklet,
     frame_no: u32,
-) -> Result<(proto::TrackResponse, f64)> {
+) -> Result<(proto::TrackResponse, f64), Failure> {
     let mut attempt = 0;
     loop {
         let started = Instant::now();
@@ -299,10 +472,10 @@ async fn send_frame(
                 tokio::time::sleep(Duration::from_millis(50 * u64::from(attempt))).await;
             }
             _ => {
-                return Err(Error::Server(format!(
+                return Err(Failure::Fatal(Error::Server(format!(
                     "{}: session {:?} (scene {} track {} frame {frame_no}): {}",
                     stream.url, stream.session_id, tracklet.scene, tracklet.track_id, e.message
-                )));
+                ))));
             }
         }
     }

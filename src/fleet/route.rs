@@ -16,20 +16,29 @@ fn mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+fn weight(server: &str, key: &str) -> u64 {
+    let mut buf = Vec::with_capacity(server.len() + key.len() + 1);
+    buf.extend_from_slice(server.as_bytes());
+    buf.push(0);
+    buf.extend_from_slice(key.as_bytes());
+    mix(fnv1a(&buf))
+}
+
 /// The index of the server in `servers` that owns `key` (None when there are none).
 pub fn owner<S: AsRef<str>>(servers: &[S], key: &str) -> Option<usize> {
-    servers
+    preference(servers, key).first().copied()
+}
+
+/// Every server's index, the owner of `key` first, then the one that would own it without
+/// the owner, and so on: where a session goes when its server is lost.
+pub fn preference<S: AsRef<str>>(servers: &[S], key: &str) -> Vec<usize> {
+    let mut ranked: Vec<(u64, usize)> = servers
         .iter()
         .enumerate()
-        .map(|(i, s)| {
-            let mut buf = Vec::with_capacity(s.as_ref().len() + key.len() + 1);
-            buf.extend_from_slice(s.as_ref().as_bytes());
-            buf.push(0);
-            buf.extend_from_slice(key.as_bytes());
-            (mix(fnv1a(&buf)), i)
-        })
-        .max()
-        .map(|(_, i)| i)
+        .map(|(i, s)| (weight(s.as_ref(), key), i))
+        .collect();
+    ranked.sort_unstable_by(|a, b| b.cmp(a));
+    ranked.into_iter().map(|(_, i)| i).collect()
 }
 
 #[cfg(test)]
@@ -59,5 +68,27 @@ mod tests {
             }
         }
         assert_eq!(owner::<&str>(&[], "x"), None);
+    }
+
+    #[test]
+    fn the_next_preference_is_the_owner_once_the_first_is_gone() {
+        let servers = ["http://a:1", "http://b:1", "http://c:1"];
+        for i in 0..50 {
+            let key = format!("20-{i}");
+            let order = preference(&servers, &key);
+            assert_eq!(order.len(), 3);
+            assert_eq!(Some(order[0]), owner(&servers, &key));
+            let rest: Vec<&str> = servers
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != order[0])
+                .map(|(_, s)| *s)
+                .collect();
+            assert_eq!(
+                rest[owner(&rest, &key).unwrap()],
+                servers[order[1]],
+                "key {key}"
+            );
+        }
     }
 }

@@ -517,3 +517,93 @@ async fn frames_flow_while_redis_is_lost_and_snapshots_resume_when_it_is_back() 
     assert_eq!(stored, Some(1), "the session is saved again");
     assert_eq!(a.get("/readyz").await, "ready\n");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evaluator() {
+    use crate::fleet_eval::{bevtrack, eval_args, records, summary, write_dataset_of};
+    let _cores = shared().await;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("kitti");
+    write_dataset_of(&data, 40);
+    let redis = Redis::start();
+    let mut servers = [
+        Serve::with_store(&redis).await,
+        Serve::with_store(&redis).await,
+    ];
+    let urls = servers
+        .iter()
+        .map(|s| format!("http://127.0.0.1:{}", s.grpc))
+        .collect::<Vec<_>>()
+        .join(",");
+    let settings = [
+        "--search",
+        "particle",
+        "--candidates",
+        "32",
+        "--best-proposal",
+    ];
+    let local = dir.path().join("local");
+    let out = tokio::task::spawn_blocking({
+        let args = eval_args(&data, &local, &settings);
+        move || bevtrack(&args)
+    })
+    .await
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let fleet = dir.path().join("fleet");
+    let mut remote = settings.to_vec();
+    remote.extend_from_slice(&["--server", &urls, "--concurrency", "1"]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
+        .args(eval_args(&data, &fleet, &remote))
+        .env("BEVTRACK_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first server to have tracked a few frames is killed mid-tracklet.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let killed = 'kill: loop {
+        for (i, s) in servers.iter().enumerate() {
+            if metric(
+                &s.get("/metrics").await,
+                "bevtrack_frames_total{outcome=\"ok\"}",
+            ) >= 5.0
+            {
+                break 'kill i;
+            }
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the evaluation ended before a server was killed"
+        );
+        assert!(Instant::now() < deadline, "no server tracked any frame");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    };
+    servers[killed].kill();
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let survivor = &servers[1 - killed];
+    let m = survivor.get("/metrics").await;
+    assert!(
+        metric(&m, "bevtrack_sessions_taken_over_total") >= 1.0,
+        "{m}"
+    );
+    assert_eq!(
+        records(&local),
+        records(&fleet),
+        "fleet records after the failover"
+    );
+    assert_eq!(summary(&local), summary(&fleet));
+}

@@ -19,11 +19,16 @@ const FRAMES: u32 = 6;
 
 /// Three cars driving through scene 19, sampled as points on their boxes over a ground plane.
 fn write_dataset(root: &Path) {
+    write_dataset_of(root, FRAMES);
+}
+
+/// [`write_dataset`] with `frames` frames.
+pub(crate) fn write_dataset_of(root: &Path, frames: u32) {
     let calib = Calib::kitti_default();
     calib.write(&layout::calib_path(root, SCENE)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut rows = Vec::new();
-    for k in 0..FRAMES {
+    for k in 0..frames {
         let t = f64::from(k);
         let cars = [
             (
@@ -83,7 +88,7 @@ fn write_dataset(root: &Path) {
     write_label_file(&layout::label_path(root, SCENE), &rows).unwrap();
 }
 
-fn bevtrack(args: &[String]) -> Output {
+pub(crate) fn bevtrack(args: &[String]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_bevtrack"))
         .args(args)
         .env("BEVTRACK_LOG", "warn")
@@ -91,7 +96,7 @@ fn bevtrack(args: &[String]) -> Output {
         .expect("run the bevtrack binary")
 }
 
-fn eval_args(data: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+pub(crate) fn eval_args(data: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     let mut args: Vec<String> = [
         "eval",
         "--data",
@@ -128,7 +133,7 @@ fn assert_ok(out: &Output) {
     );
 }
 
-fn records(dir: &Path) -> Vec<FrameRecord> {
+pub(crate) fn records(dir: &Path) -> Vec<FrameRecord> {
     let mut r = bevtrack::eval::report::read_frames(&dir.join("frames.jsonl")).unwrap();
     for rec in &mut r {
         rec.latency_ms = 0.0;
@@ -137,7 +142,7 @@ fn records(dir: &Path) -> Vec<FrameRecord> {
 }
 
 /// summary.json without what depends on wall time or the command line.
-fn summary(dir: &Path) -> Value {
+pub(crate) fn summary(dir: &Path) -> Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
     let mut v: Value = serde_json::from_str(&text).unwrap();
     let obj = v.as_object_mut().unwrap();
