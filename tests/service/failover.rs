@@ -203,6 +203,77 @@ impl Drop for Serve {
     }
 }
 
+fn nginx() -> PathBuf {
+    ["/usr/sbin/nginx", "/usr/local/sbin/nginx", "/usr/bin/nginx"]
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.exists())
+        .expect("nginx is not installed: the load-balancer test needs it (scripts/test.sh installs it, or apt-get install nginx)")
+}
+
+/// A real nginx on a loopback port balancing gRPC over `backends` by a consistent hash of
+/// `x-session-id`, as deploy/ describes; a backend that refuses connections is skipped.
+struct Nginx {
+    child: Child,
+    port: u16,
+    dir: tempfile::TempDir,
+}
+
+impl Nginx {
+    fn start(backends: &[u16]) -> Nginx {
+        let dir = tempfile::tempdir().unwrap();
+        let port = free_port();
+        let root = dir.path().display().to_string();
+        let servers: String = backends
+            .iter()
+            .map(|p| format!("    server 127.0.0.1:{p} max_fails=1 fail_timeout=30s;\n"))
+            .collect();
+        // SAFETY: geteuid only reads the process's user id.
+        let user = if unsafe { libc::geteuid() } == 0 {
+            "user root;"
+        } else {
+            ""
+        };
+        let conf = format!(
+            "{user}\nworker_processes 1;\ndaemon off;\npid {root}/nginx.pid;\nerror_log {root}/error.log warn;\nevents {{ worker_connections 256; }}\nhttp {{\n  access_log off;\n  client_body_temp_path {root}/body;\n  proxy_temp_path {root}/proxy;\n  fastcgi_temp_path {root}/fastcgi;\n  uwsgi_temp_path {root}/uwsgi;\n  scgi_temp_path {root}/scgi;\n  upstream bevtrack {{\n    hash $http_x_session_id consistent;\n{servers}  }}\n  server {{\n    listen 127.0.0.1:{port} http2;\n    client_max_body_size 64m;\n    location / {{\n      grpc_pass grpc://bevtrack;\n      grpc_next_upstream error timeout;\n      grpc_read_timeout 60s;\n      grpc_send_timeout 60s;\n    }}\n  }}\n}}\n"
+        );
+        std::fs::write(dir.path().join("nginx.conf"), conf).unwrap();
+        let child = Command::new(nginx())
+            .arg("-p")
+            .arg(dir.path())
+            .arg("-c")
+            .arg(dir.path().join("nginx.conf"))
+            .arg("-e")
+            .arg(dir.path().join("error.log"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start nginx");
+        let n = Nginx { child, port, dir };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                Instant::now() < deadline,
+                "nginx never listened:\n{}",
+                n.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        n
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.path().join("error.log")).unwrap_or_default()
+    }
+}
+
+impl Drop for Nginx {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 fn scene() -> Sequence {
     let spec = SceneSpec {
         frames: 16,
@@ -604,6 +675,93 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
         records(&local),
         records(&fleet),
         "fleet records after the failover"
+    );
+    assert_eq!(summary(&local), summary(&fleet));
+}
+
+/// The fleet's real shape: two servers behind nginx hashing on `x-session-id`, one of them
+/// killed mid-evaluation; the client reconnects through the same address, nginx sends it to
+/// the survivor, which takes the session over from the store.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn behind_a_load_balancer_the_client_reconnects_to_the_survivor() {
+    use crate::fleet_eval::{bevtrack, eval_args, records, summary, write_dataset_of};
+    let _cores = shared().await;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("kitti");
+    write_dataset_of(&data, 40);
+    let redis = Redis::start();
+    let mut servers = [
+        Serve::with_store(&redis).await,
+        Serve::with_store(&redis).await,
+    ];
+    let lb = Nginx::start(&[servers[0].grpc, servers[1].grpc]);
+    let settings = ["--search", "kalman", "--candidates", "32"];
+    let local = dir.path().join("local");
+    let out = tokio::task::spawn_blocking({
+        let args = eval_args(&data, &local, &settings);
+        move || bevtrack(&args)
+    })
+    .await
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let fleet = dir.path().join("fleet");
+    let address = format!("http://127.0.0.1:{}", lb.port);
+    let mut remote = settings.to_vec();
+    remote.extend_from_slice(&["--server", &address, "--concurrency", "3"]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
+        .args(eval_args(&data, &fleet, &remote))
+        .env("BEVTRACK_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let killed = 'kill: loop {
+        for (i, s) in servers.iter().enumerate() {
+            if metric(
+                &s.get("/metrics").await,
+                "bevtrack_frames_total{outcome=\"ok\"}",
+            ) >= 5.0
+            {
+                break 'kill i;
+            }
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the evaluation ended before a server was killed"
+        );
+        assert!(
+            Instant::now() < deadline,
+            "no server tracked any frame:\n{}",
+            lb.log()
+        );
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    };
+    servers[killed].kill();
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        lb.log()
+    );
+    let m = servers[1 - killed].get("/metrics").await;
+    assert!(
+        metric(&m, "bevtrack_sessions_taken_over_total") >= 1.0,
+        "{m}"
+    );
+    assert_eq!(
+        records(&local),
+        records(&fleet),
+        "records through the balancer"
     );
     assert_eq!(summary(&local), summary(&fleet));
 }
