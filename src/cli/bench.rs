@@ -64,6 +64,9 @@ pub enum Bench {
     /// the server's peak and settled resident memory, and a bystander session's latency idle
     /// and under attack.
     Attack(super::bench_attack::AttackArgs),
+    /// Two `bevtrack serve` children sharing a state store, one SIGKILLed mid-run: frames lost,
+    /// boxes changed against an uninterrupted run, resume round trips, snapshot sizes.
+    Failover(super::bench_failover::FailoverArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -115,6 +118,10 @@ pub struct LoadArgs {
     /// Frames stepped in this process for the in-process latency comparison.
     #[arg(long, default_value_t = 60)]
     pub in_process_frames: usize,
+    /// With --spawn: the servers keep every session in this Redis (`serve --state-store`), to
+    /// measure what the snapshots cost.
+    #[arg(long, value_name = "URL")]
+    pub state_store: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -138,6 +145,7 @@ pub fn run(args: Args, config: &Config) -> anyhow::Result<()> {
         Bench::Learned(args) => bench_learned(config, &args),
         Bench::Load(args) => bench_load(&args, config),
         Bench::Attack(args) => super::bench_attack::run(&args),
+        Bench::Failover(args) => super::bench_failover::run(&args),
     }
 }
 
@@ -648,6 +656,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                 intra_op_threads: args.intra_op_threads,
                 max_batch_size: if on { args.max_batch_size } else { 1 },
                 max_sessions: 4096,
+                state_store: args.state_store.clone(),
                 ..Default::default()
             };
             let label = format!("{name} (max batch {})", settings.max_batch_size);

@@ -42,7 +42,7 @@ pub struct AttackArgs {
 const ATTACKER_KEY: &str = "attacker-key-0123456789";
 const BYSTANDER_KEY: &str = "bystander-key-0123456789";
 
-fn free_port() -> anyhow::Result<SocketAddr> {
+pub(super) fn free_port() -> anyhow::Result<SocketAddr> {
     let l = TcpListener::bind("127.0.0.1:0").context("cannot bind a loopback port")?;
     Ok(l.local_addr()?)
 }
@@ -102,22 +102,30 @@ async fn target(grpc: SocketAddr, http: SocketAddr, key: &str) -> anyhow::Result
     })
 }
 
-/// Whether the server runs the learned models, from `/v1/models`.
-async fn serves_learned(http: SocketAddr) -> anyhow::Result<bool> {
+/// A plain HTTP GET of `path`: the answer with its headers.
+pub(super) async fn http_get(http: SocketAddr, path: &str) -> anyhow::Result<String> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut s = tokio::net::TcpStream::connect(http).await?;
-    s.write_all(b"GET /v1/models HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
         .await?;
     let mut text = String::new();
     s.read_to_string(&mut text).await?;
-    Ok(text.contains("\"onnxruntime\""))
+    Ok(text)
 }
 
-/// Waits until the child listens on `addr` (it loads its models first), or says why not.
-fn wait_listening(server: &mut Server, addr: SocketAddr) -> anyhow::Result<()> {
+/// Whether the server runs the learned models, from `/v1/models`.
+async fn serves_learned(http: SocketAddr) -> anyhow::Result<bool> {
+    Ok(http_get(http, "/v1/models")
+        .await?
+        .contains("\"onnxruntime\""))
+}
+
+/// Waits until the `bevtrack serve` child listens on `addr` (it loads its models first), or
+/// says why not.
+pub(super) fn wait_listening(child: &mut Child, addr: SocketAddr) -> anyhow::Result<()> {
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     while std::net::TcpStream::connect(addr).is_err() {
-        if let Some(status) = server.child.try_wait()? {
+        if let Some(status) = child.try_wait()? {
             anyhow::bail!("`bevtrack serve` exited before listening ({status})");
         }
         anyhow::ensure!(
@@ -133,8 +141,8 @@ pub fn run(args: &AttackArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.period_ms > 0, "--period-ms must be positive");
     let (grpc, http) = (free_port()?, free_port()?);
     let mut server = spawn_server(args, grpc, http)?;
-    wait_listening(&mut server, grpc)?;
-    wait_listening(&mut server, http)?;
+    wait_listening(&mut server.child, grpc)?;
+    wait_listening(&mut server.child, http)?;
     let pid = server.child.id().to_string();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -2,6 +2,7 @@
 
 pub mod bench;
 mod bench_attack;
+mod bench_failover;
 pub mod calibrate;
 pub mod common;
 pub mod eval;

@@ -115,7 +115,7 @@ async fn load<S: PointSource + Send + 'static>(
 }
 
 /// One tracklet's Track stream: its request sender and response stream.
-struct Stream {
+pub(super) struct Stream {
     tx: mpsc::Sender<proto::TrackRequest>,
     rx: tonic::Streaming<proto::TrackResponse>,
     session_id: String,
@@ -123,7 +123,7 @@ struct Stream {
 }
 
 /// Why a tracklet's stream stopped.
-enum Failure {
+pub(super) enum Failure {
     /// The stream or its server went away (or the session moved): resumable elsewhere.
     Stream(Error),
     /// The server answered, and the answer ends the tracklet.
@@ -133,7 +133,7 @@ enum Failure {
 }
 
 impl Failure {
-    fn into_error(self) -> Error {
+    pub(super) fn into_error(self) -> Error {
         match self {
             Failure::Stream(e) | Failure::Fatal(e) | Failure::Exists(e) => e,
         }
@@ -143,7 +143,7 @@ impl Failure {
 impl Stream {
     /// Sends one message and waits for its response; a stream-level failure is an error naming
     /// the server and the session.
-    async fn call(
+    pub(super) async fn call(
         &mut self,
         request: proto::TrackRequest,
     ) -> Result<proto::TrackResponse, Failure> {
@@ -230,7 +230,7 @@ impl Stream {
 
 /// Starts a tracklet's session on its first server that answers, in `routes` order from
 /// `at`; a start that reached a server which then went is resumed instead.
-async fn open_start(
+pub(super) async fn open_start(
     fleet: &Fleet,
     routes: &[&ServerHandle],
     at: &mut usize,
@@ -263,7 +263,7 @@ const MAX_FAILOVERS: usize = 4;
 /// A tracklet's session resumed on the servers after the one whose stream failed (through a
 /// load balancer, the same address reaches another replica): the new stream and the answer
 /// of the session's last applied frame there.
-async fn fail_over(
+pub(super) async fn fail_over(
     fleet: &Fleet,
     routes: &[&ServerHandle],
     at: &mut usize,
@@ -274,7 +274,9 @@ async fn fail_over(
         *at = (*at + 1) % routes.len();
         let server = routes[*at];
         tracing::warn!(session = session_id, server = %server.url, attempt, error = %cause, "resuming the session on another server");
-        tokio::time::sleep(Duration::from_millis(100 * attempt as u64)).await;
+        if attempt > 1 {
+            tokio::time::sleep(Duration::from_millis(100 * attempt as u64)).await;
+        }
         let resume = proto::Start {
             session_id: session_id.to_string(),
             resume: true,

@@ -5,10 +5,13 @@
 //! - [`eval`]: fleet evaluation — every tracklet of a data set streamed to the servers over
 //!   `Track`, producing the same [`crate::eval::FrameRecord`]s as the local evaluator.
 //! - [`load`]: the load benchmark (frames/s, latency percentiles, batch sizes).
+//! - [`failover`]: the failover benchmark (a server killed mid-run; frames lost, boxes
+//!   changed, resume times).
 
 pub mod attack;
 pub mod connect;
 pub mod eval;
+pub mod failover;
 pub mod load;
 pub mod route;
 

@@ -95,8 +95,8 @@ pub struct StateStore {
     remove: Script,
 }
 
-/// `redis://user:secret@host/0` → `redis://user:***@host/0`.
-fn redacted(url: &str) -> String {
+/// `redis://user:secret@host/0` → `redis://user:***@host/0`: a URL fit for logs.
+pub fn redacted(url: &str) -> String {
     match (url.find("://"), url.rfind('@')) {
         (Some(scheme), Some(at)) if at > scheme => match url[scheme + 3..at].find(':') {
             Some(colon) => format!("{}:***{}", &url[..scheme + 3 + colon], &url[at..]),
