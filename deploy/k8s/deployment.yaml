@@ -55,6 +55,10 @@ spec:
               value: "20000"
             - name: BEVTRACK_SESSION_IDLE_TIMEOUT_MS
               value: "30000"
+            # Sessions survive the loss of a replica: another one takes them over from here
+            # (redis.yaml). Unset, sessions live in one replica's memory only.
+            - name: BEVTRACK_STATE_STORE
+              value: "redis://bevtrack-state:6379/0"
           readinessProbe:
             httpGet:
               path: /readyz

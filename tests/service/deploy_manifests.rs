@@ -98,7 +98,10 @@ fn deploy_manifests_parse_and_agree() {
     let envoy = std::fs::read_to_string(repo().join("deploy/envoy/envoy-ring-hash.yaml")).unwrap();
     assert!(envoy.contains("RING_HASH") && envoy.contains("header_name: x-session-id"));
 
-    let deploy = docs.iter().find(|d| d["kind"] == "Deployment").unwrap();
+    let deploy = docs
+        .iter()
+        .find(|d| d["kind"] == "Deployment" && d["metadata"]["name"] == "bevtrack")
+        .unwrap();
     let pod = &deploy["spec"]["template"]["spec"];
     let c = &pod["containers"][0];
     assert_eq!(c["readinessProbe"]["httpGet"]["path"], "/readyz");
@@ -122,6 +125,21 @@ fn deploy_manifests_parse_and_agree() {
         "grace {grace_s} s must outlast preStop {pre_stop_s} s + drain {drain_ms} ms"
     );
     assert_eq!(pod["securityContext"]["runAsNonRoot"], true);
+
+    // The replicas' state store is the Redis Service of redis.yaml.
+    let store = c["env"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["name"] == "BEVTRACK_STATE_STORE")
+        .and_then(|e| e["value"].as_str())
+        .expect("BEVTRACK_STATE_STORE set");
+    let redis = docs
+        .iter()
+        .find(|d| d["kind"] == "Service" && d["metadata"]["name"] == "bevtrack-state")
+        .expect("the state store's Service");
+    let port = redis["spec"]["ports"][0]["port"].as_i64().unwrap();
+    assert_eq!(store, format!("redis://bevtrack-state:{port}/0"));
 }
 
 #[test]

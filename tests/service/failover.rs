@@ -211,8 +211,9 @@ fn nginx() -> PathBuf {
         .expect("nginx is not installed: the load-balancer test needs it (scripts/test.sh installs it, or apt-get install nginx)")
 }
 
-/// A real nginx on a loopback port balancing gRPC over `backends` by a consistent hash of
-/// `x-session-id`, as deploy/ describes; a backend that refuses connections is skipped.
+/// A real nginx on a loopback port running deploy/nginx/bevtrack-grpc.conf over `backends`:
+/// gRPC balanced by a consistent hash of `x-session-id`, a backend that refuses connections
+/// skipped.
 struct Nginx {
     child: Child,
     port: u16,
@@ -224,10 +225,35 @@ impl Nginx {
         let dir = tempfile::tempdir().unwrap();
         let port = free_port();
         let root = dir.path().display().to_string();
-        let servers: String = backends
-            .iter()
-            .map(|p| format!("    server 127.0.0.1:{p} max_fails=1 fail_timeout=30s;\n"))
-            .collect();
+        // The shipped balancer, its upstreams and port replaced by the test's.
+        let shipped = std::fs::read_to_string(
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy/nginx/bevtrack-grpc.conf"),
+        )
+        .unwrap();
+        let mut site = String::new();
+        let mut upstreams = backends.iter();
+        for line in shipped.lines() {
+            let t = line.trim_start();
+            if t.starts_with("server bevtrack-") {
+                if let Some(p) = upstreams.next() {
+                    site += &line.replace(
+                        t.split_whitespace().nth(1).unwrap(),
+                        &format!("127.0.0.1:{p}"),
+                    );
+                    site.push('\n');
+                }
+            } else if t.starts_with("listen 50051") {
+                site += &line.replace("listen 50051", &format!("listen 127.0.0.1:{port}"));
+                site.push('\n');
+            } else {
+                site += line;
+                site.push('\n');
+            }
+        }
+        assert!(
+            upstreams.next().is_none(),
+            "the shipped file has fewer upstreams than the test"
+        );
         // SAFETY: geteuid only reads the process's user id.
         let user = if unsafe { libc::geteuid() } == 0 {
             "user root;"
@@ -235,7 +261,7 @@ impl Nginx {
             ""
         };
         let conf = format!(
-            "{user}\nworker_processes 1;\ndaemon off;\npid {root}/nginx.pid;\nerror_log {root}/error.log warn;\nevents {{ worker_connections 256; }}\nhttp {{\n  access_log off;\n  client_body_temp_path {root}/body;\n  proxy_temp_path {root}/proxy;\n  fastcgi_temp_path {root}/fastcgi;\n  uwsgi_temp_path {root}/uwsgi;\n  scgi_temp_path {root}/scgi;\n  upstream bevtrack {{\n    hash $http_x_session_id consistent;\n{servers}  }}\n  server {{\n    listen 127.0.0.1:{port} http2;\n    client_max_body_size 64m;\n    location / {{\n      grpc_pass grpc://bevtrack;\n      grpc_next_upstream error timeout;\n      grpc_read_timeout 60s;\n      grpc_send_timeout 60s;\n    }}\n  }}\n}}\n"
+            "{user}\nworker_processes 1;\ndaemon off;\npid {root}/nginx.pid;\nerror_log {root}/error.log warn;\nevents {{ worker_connections 256; }}\nhttp {{\n  access_log off;\n  client_body_temp_path {root}/body;\n  proxy_temp_path {root}/proxy;\n  fastcgi_temp_path {root}/fastcgi;\n  uwsgi_temp_path {root}/uwsgi;\n  scgi_temp_path {root}/scgi;\n{site}}}\n"
         );
         std::fs::write(dir.path().join("nginx.conf"), conf).unwrap();
         let child = Command::new(nginx())
