@@ -424,3 +424,50 @@ pub fn replay(corpus: &Path, target: &str, harness: fn(&[u8])) -> usize {
     );
     files.len()
 }
+
+/// A session snapshot as a state store holds it (one encoded `SessionRecord`): decoded and
+/// checked as a server taking the session over does. A corrupt or foreign one must be refused
+/// with DATA_LOSS or FAILED_PRECONDITION and a message; one that reads is continued in the
+/// baseline backend and steps a frame, to a finite box or an error, never a panic.
+pub fn session_snapshot(data: &[u8]) {
+    use bevtrack::server::backend::SessionResume;
+    let snap = match bevtrack::server::snapshot::decode("fuzz", data, &config().tracker, LIMITS) {
+        Ok(snap) => snap,
+        Err(e) => {
+            assert!(
+                matches!(
+                    e,
+                    ServiceError::DataLoss(_) | ServiceError::FailedPrecondition(_)
+                ) && !e.to_string().is_empty(),
+                "a bad snapshot must be DATA_LOSS or FAILED_PRECONDITION with a message, got {e:?}"
+            );
+            return;
+        }
+    };
+    let mut tracker = snap.tracker;
+    tracker.options.candidates = tracker.options.candidates.min(MAX_CANDIDATES);
+    let resume = SessionResume {
+        tracker,
+        class: snap.class,
+        reacquire: snap.reacquire,
+    };
+    let Ok(mut state) = backend().resume_session(resume) else {
+        return;
+    };
+    let frame = PointCloud {
+        points: (0..64)
+            .map(|i| [i as f32 * 0.3 - 10.0, (i % 7) as f32 - 3.0, -1.0, 0.2])
+            .collect(),
+    };
+    let mut worker = backend().new_worker(0).expect("a baseline worker");
+    let mut item = BatchItem {
+        session_id: "fuzz",
+        state: &mut state,
+        frame: &frame,
+        oracle: None,
+        alone: true,
+    };
+    if let Ok(step) = worker.step(&mut item) {
+        assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+    }
+}

@@ -649,12 +649,7 @@ impl Service {
                 )));
             }
         };
-        let snap = snapshot::decode(
-            id,
-            &bytes,
-            self.backend.tracker_config(),
-            self.settings.max_points_per_frame,
-        )?;
+        let snap = snapshot::decode(id, &bytes, self.backend.tracker_config(), self.limits())?;
         let here = self.fingerprint(snap.class);
         if *snap.fingerprint != *here {
             return Err(ServiceError::FailedPrecondition(format!(

@@ -11,6 +11,7 @@ use std::time::Duration;
 use prost::Message;
 
 use super::error::ServiceError;
+use super::input::{InputLimits, validate_box};
 use super::session::{Session, SessionSlot, Timing, TrackReply};
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
@@ -163,13 +164,14 @@ pub fn encode(session: &Session, slot: &SessionSlot, fingerprint: &str) -> Vec<u
     .encode_to_vec()
 }
 
-/// The snapshot of session `id` that `bytes` hold, checked against this server's `config`
-/// (`max_points`: the most points a frame, and so a stored crop, may hold).
+/// The snapshot of session `id` that `bytes` hold, checked against this server's `config` and
+/// `limits` (the most points a frame, and so a stored crop, may hold; the boxes a client may
+/// send, which the crops and rasters are sized from).
 pub fn decode(
     id: &str,
     bytes: &[u8],
     config: &TrackerConfig,
-    max_points: usize,
+    limits: InputLimits,
 ) -> Result<SessionSnapshot, ServiceError> {
     let corrupt = |why: String| {
         ServiceError::DataLoss(format!(
@@ -214,8 +216,18 @@ pub fn decode(
         .tracker
         .as_ref()
         .ok_or_else(|| corrupt("the tracker state is missing".to_string()))?;
-    let tracker = TrackerState::from_message(tracker, config, max_points)
+    let tracker = TrackerState::from_message(tracker, config, limits.max_points)
         .map_err(|e| corrupt(e.to_string()))?;
+    let boxes = std::iter::once(("last_box", tracker.last_box)).chain(
+        tracker
+            .watch
+            .as_ref()
+            .and_then(|w| w.anchor_box())
+            .map(|b| ("watch.anchor_box", b)),
+    );
+    for (field, b) in boxes {
+        validate_box(field, b, limits).map_err(|e| corrupt(e.to_string()))?;
+    }
     let reply = record
         .last_reply
         .as_ref()

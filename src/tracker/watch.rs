@@ -89,6 +89,11 @@ impl LostWatch {
         self.monitor.state()
     }
 
+    /// The last box the track trusted.
+    pub fn anchor_box(&self) -> Option<Box3> {
+        self.anchor.map(|a| a.bbox)
+    }
+
     /// Whether the last step left the model frozen: the track is LOST, for at most
     /// `max_frozen_frames` steps (past them a stale model only keeps the confidence down, so
     /// the model follows the box again).

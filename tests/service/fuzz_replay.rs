@@ -40,3 +40,87 @@ fn fuzz_corpus_create_session_request() {
         harness::create_session_request,
     );
 }
+
+#[test]
+fn fuzz_corpus_session_snapshot() {
+    harness::replay(corpus(), "session_snapshot", harness::session_snapshot);
+}
+
+/// Writes the seeds of the `session_snapshot` target: real snapshots of baseline sessions of
+/// each classical search after a few frames (`cargo test --test service -- --ignored
+/// write_session_snapshot_seeds`, then commit fuzz/corpus/session_snapshot/).
+#[tokio::test]
+#[ignore = "writes fuzz seeds into the source tree"]
+async fn write_session_snapshot_seeds() {
+    use bevtrack::server::backend::{BatchItem, SessionStart, TrackerBackend, start_state};
+    use bevtrack::server::session::{Session, SessionMeta, Timing, TrackReply};
+    use bevtrack::server::{BaselineBackend, auth::Tenant, snapshot};
+    use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackState, TrackerOptions};
+
+    let config = bevtrack::config::Config::load(None).unwrap().tracker;
+    let seq = crate::support::car_sequence(3);
+    let dir = corpus().join("session_snapshot");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (search, aggregation) in [
+        (SearchKind::Kalman, Aggregation::All),
+        (SearchKind::Particle, Aggregation::FirstAndPrevious),
+        (SearchKind::Exhaustive, Aggregation::Previous),
+    ] {
+        let options = TrackerOptions {
+            search,
+            candidates: 32,
+            aggregation,
+            scorer: ScorerKind::Chamfer,
+        };
+        let backend = BaselineBackend::new(config.clone(), options).unwrap();
+        let start = SessionStart {
+            init_box: seq.boxes[0],
+            points: seq.frames[0].clone(),
+            seed: 9,
+            options: Some(options),
+            class: Some(bevtrack::kitti::ObjectClass::Car),
+            reacquire: None,
+        };
+        let mut state = start_state(&config, &options, None, 0, &start);
+        let mut worker = backend.new_worker(0).unwrap();
+        let mut last = None;
+        for frame in &seq.frames[1..4] {
+            let mut item = BatchItem {
+                session_id: "fuzz",
+                state: &mut state,
+                frame,
+                oracle: None,
+                alone: true,
+            };
+            last = Some(worker.step(&mut item).unwrap());
+        }
+        let step = last.unwrap();
+        let reply = TrackReply {
+            session_id: "fuzz".into(),
+            seq: 3,
+            timestamp_us: 300_000,
+            pred: step.pred,
+            score: step.score,
+            candidates: vec![(step.pred, step.score, 0)],
+            num_candidates: step.candidates.len() as u32,
+            timing: Timing::default(),
+            batch_size: 1,
+            confidence: None,
+            state: TrackState::Tracking,
+        };
+        let meta = SessionMeta {
+            id: "fuzz".into(),
+            owner: Tenant::anonymous(),
+            class: Some(bevtrack::kitti::ObjectClass::Car),
+            seed: 9,
+            top_k: 1,
+            reacquire: None,
+            generation: 1,
+        };
+        let session = Session::new(meta, state, 3, reply);
+        let slot = session.lock_slot().await;
+        let bytes = snapshot::encode(&session, &slot, &backend.fingerprint(None));
+        let name = format!("seed-{}", format!("{search:?}").to_lowercase());
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+}
