@@ -190,13 +190,7 @@ fn check_class_tables(raw: &toml::Table, origin: &str) -> Result<()> {
     Ok(())
 }
 
-/// A clap value's command-line spelling (`kalman`, `first-and-previous`, ...): how settings are
-/// written in reports, summaries and requests to a server.
-pub fn cli_name<T: clap::ValueEnum>(v: &T) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
-}
+pub use crate::tracker::cli_name;
 
 #[cfg(test)]
 mod tests {

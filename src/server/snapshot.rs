@@ -13,9 +13,10 @@ use prost::Message;
 use super::error::ServiceError;
 use super::input::{InputLimits, validate_box};
 use super::session::{Session, SessionSlot, Timing, TrackReply};
+use crate::config::cli_name;
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;
-use crate::tracker::snapshot::TrackMessage;
+use crate::tracker::snapshot::{self, TrackMessage, box_values};
 use crate::tracker::{ReacquireMode, TrackState, TrackerConfig, TrackerState};
 
 /// The snapshot format this server writes and reads.
@@ -106,18 +107,6 @@ pub struct SessionSnapshot {
     pub tracker: TrackerState,
 }
 
-/// A command-line value's own spelling (`tiles`), as the flags and the API take it.
-fn value_name<T: clap::ValueEnum>(value: T) -> String {
-    value
-        .to_possible_value()
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default()
-}
-
-fn box_values(b: &Box3) -> Vec<f64> {
-    vec![b.x, b.y, b.z, b.l, b.w, b.h, b.yaw]
-}
-
 fn micros(d: Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
@@ -135,7 +124,7 @@ pub fn encode(session: &Session, slot: &SessionSlot, fingerprint: &str) -> Vec<u
             .unwrap_or_default(),
         seed: session.seed,
         top_k: session.top_k,
-        reacquire: session.reacquire.map(value_name),
+        reacquire: session.reacquire.as_ref().map(cli_name),
         fingerprint: fingerprint.to_string(),
         last_seq: slot.last_seq,
         last_reply: Some(ReplyMessage {
@@ -247,21 +236,7 @@ pub fn decode(
 }
 
 fn box_of(field: &str, v: &[f64]) -> Result<Box3, String> {
-    let [x, y, z, l, w, h, yaw] = v else {
-        return Err(format!("{field} holds {} values, not 7", v.len()));
-    };
-    let b = Box3 {
-        x: *x,
-        y: *y,
-        z: *z,
-        l: *l,
-        w: *w,
-        h: *h,
-        yaw: *yaw,
-    };
-    b.is_finite()
-        .then_some(b)
-        .ok_or_else(|| format!("{field} is not finite"))
+    snapshot::box_of(field, v).map_err(|e| e.to_string())
 }
 
 fn reply_of(id: &str, seq: u64, m: &ReplyMessage) -> Result<TrackReply, String> {

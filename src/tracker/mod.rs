@@ -56,6 +56,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Box3, PointCloud};
 
+/// A clap value's command-line spelling (`kalman`, `first-and-previous`, ...): how settings are
+/// written in reports, summaries, snapshots and requests to a server.
+pub fn cli_name<T: clap::ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
 /// Which proposal generator a [`SingleObjectTracker`] searches with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

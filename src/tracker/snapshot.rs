@@ -14,7 +14,7 @@ use super::model::{ModelAggregator, ModelParts};
 use super::watch::{Anchor, LostWatch};
 use super::{
     Aggregation, GeneratorState, KalmanState, ParticleState, ScorerKind, SearchKind, TrackState,
-    TrackerConfig, TrackerOptions, TrackerState,
+    TrackerConfig, TrackerOptions, TrackerState, cli_name,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
@@ -148,23 +148,18 @@ fn bad(message: impl Into<String>) -> Error {
     Error::Snapshot(message.into())
 }
 
-fn kind_name<T: clap::ValueEnum>(value: T) -> String {
-    value
-        .to_possible_value()
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default()
-}
-
 fn kind_of<T: clap::ValueEnum>(field: &str, name: &str) -> Result<T> {
     T::from_str(name, false)
         .map_err(|_| bad(format!("{field} {name:?} is not one this server knows")))
 }
 
-fn box_values(b: &Box3) -> Vec<f64> {
+/// A box as the snapshots store it: x, y, z, l, w, h, yaw.
+pub fn box_values(b: &Box3) -> Vec<f64> {
     vec![b.x, b.y, b.z, b.l, b.w, b.h, b.yaw]
 }
 
-fn box_of(field: &str, v: &[f64]) -> Result<Box3> {
+/// The box [`box_values`] stored, refused (naming `field`) unless it is 7 finite values.
+pub fn box_of(field: &str, v: &[f64]) -> Result<Box3> {
     let [x, y, z, l, w, h, yaw] = v else {
         return Err(bad(format!("{field} holds {} values, not 7", v.len())));
     };
@@ -292,10 +287,10 @@ impl TrackerState {
         let parts = self.model.parts();
         TrackMessage {
             options: Some(OptionsMessage {
-                search: kind_name(o.search),
+                search: cli_name(&o.search),
                 candidates: o.candidates as u64,
-                aggregation: kind_name(o.aggregation),
-                scorer: kind_name(o.scorer),
+                aggregation: cli_name(&o.aggregation),
+                scorer: cli_name(&o.scorer),
             }),
             last_box: box_values(&self.last_box),
             rng: Some(rng_message(&self.rng)),
@@ -372,7 +367,7 @@ impl TrackerState {
             return Err(bad(format!(
                 "the generator state is that of {}, but search {} keeps that of {expected}",
                 generator.kind(),
-                kind_name(options.search)
+                cli_name(&options.search)
             )));
         }
         Ok(TrackerState {
