@@ -25,7 +25,8 @@ pub struct FailoverReport {
     pub frames: usize,
     /// Frames answered with a box (after the resumes).
     pub answered: usize,
-    /// Boxes that differ from the uninterrupted run's.
+    /// Boxes that differ from the uninterrupted run's (or, for a frame sent again after a
+    /// resume, from its first answer).
     pub different: usize,
     /// Sessions resumed on another server, and each resume's round trip (ms).
     pub resume_ms: Vec<f64>,
@@ -40,13 +41,13 @@ fn cloud(points: &crate::geometry::PointCloud) -> proto::PointCloud {
     }
 }
 
-/// One session's boxes by seq (index 0 = seq 1), and its resumes' round trips.
+/// One session, resumed on another server when its stream fails.
 async fn session(
     fleet: &Fleet,
     id: String,
     seq: &LoadSequence,
     answered: &AtomicUsize,
-) -> Result<(Vec<Box3>, Vec<f64>)> {
+) -> Result<SessionRun> {
     let routes = fleet.routes(&id);
     let mut at = 0;
     let start = proto::Start {
@@ -58,36 +59,44 @@ async fn session(
         ..Default::default()
     };
     let (mut stream, _) = open_start(fleet, &routes, &mut at, start).await?;
-    let mut boxes = Vec::with_capacity(seq.frames.len());
+    let mut boxes: Vec<Box3> = Vec::with_capacity(seq.frames.len());
     let mut resumes = Vec::new();
+    // Frames answered again after a resume, whose box differs from the first answer.
+    let mut replayed_different = 0;
     while boxes.len() + 1 < seq.frames.len() {
         let n = boxes.len() + 1;
-        let frame = proto::TrackRequest {
-            kind: Some(track_request::Kind::Frame(proto::Frame {
-                seq: n as u64,
-                timestamp_us: n as i64 * 100_000,
-                points: Some(cloud(&seq.frames[n])),
-                oracle_box: None,
-            })),
-        };
-        let reply = match stream.call(frame).await {
+        let reply = match stream.call(frame_request(n, seq)).await {
             Ok(r) => r,
             Err(Failure::Stream(e)) if resumes.len() < 4 => {
                 let started = Instant::now();
                 let (resumed, last) = fail_over(fleet, &routes, &mut at, &id, e).await?;
                 resumes.push(started.elapsed().as_secs_f64() * 1e3);
                 stream = resumed;
-                if last.seq + 1 == n as u64 {
-                    continue;
-                }
-                // The frame in flight was applied before its server went.
-                if last.seq != n as u64 {
+                let stored = last.seq as usize;
+                if stored > n {
                     return Err(Error::Server(format!(
-                        "session {id:?} resumed at seq {}, sent {n}",
-                        last.seq
+                        "session {id:?} resumed at seq {stored}, sent {n}"
                     )));
                 }
-                last
+                // The frame in flight was applied and stored before its server went.
+                if stored == n {
+                    last
+                } else {
+                    // Snapshots are written after the answer: the store may lack the last
+                    // answered frames. They are sent again and must come back the same.
+                    for k in stored + 1..n {
+                        let again = stream
+                            .call(frame_request(k, seq))
+                            .await
+                            .map_err(Failure::into_error)?;
+                        let b = again.r#box.unwrap_or_default();
+                        let b = Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw);
+                        if bits(&b) != bits(&boxes[k - 1]) {
+                            replayed_different += 1;
+                        }
+                    }
+                    continue;
+                }
             }
             Err(f) => return Err(f.into_error()),
         };
@@ -108,16 +117,41 @@ async fn session(
             kind: Some(track_request::Kind::End(proto::End {})),
         })
         .await;
-    Ok((boxes, resumes))
+    Ok(SessionRun {
+        boxes,
+        resumes,
+        replayed_different,
+    })
 }
 
-/// Every session's boxes, all sessions at once.
+/// What one session of a run saw.
+struct SessionRun {
+    /// Its boxes by seq (index 0 = seq 1).
+    boxes: Vec<Box3>,
+    /// Its resumes' round trips (ms).
+    resumes: Vec<f64>,
+    replayed_different: usize,
+}
+
+/// Frame `n` of `seq` as its session sends it.
+fn frame_request(n: usize, seq: &LoadSequence) -> proto::TrackRequest {
+    proto::TrackRequest {
+        kind: Some(track_request::Kind::Frame(proto::Frame {
+            seq: n as u64,
+            timestamp_us: n as i64 * 100_000,
+            points: Some(cloud(&seq.frames[n])),
+            oracle_box: None,
+        })),
+    }
+}
+
+/// Every session, all at once.
 async fn all_sessions(
     fleet: &Fleet,
     prefix: &str,
     sequences: &[LoadSequence],
     answered: &Arc<AtomicUsize>,
-) -> Result<Vec<(Vec<Box3>, Vec<f64>)>> {
+) -> Result<Vec<SessionRun>> {
     let runs = sequences
         .iter()
         .enumerate()
@@ -161,14 +195,16 @@ pub async fn run(
         seconds,
         ..Default::default()
     };
-    for ((want, _), (got, resumes)) in reference.iter().zip(&failed_over) {
-        report.answered += got.len();
-        report.different += want
-            .iter()
-            .zip(got)
-            .filter(|(a, b)| bits(a) != bits(b))
-            .count();
-        report.resume_ms.extend(resumes);
+    for (want, got) in reference.iter().zip(&failed_over) {
+        report.answered += got.boxes.len();
+        report.different += got.replayed_different
+            + want
+                .boxes
+                .iter()
+                .zip(&got.boxes)
+                .filter(|(a, b)| bits(a) != bits(b))
+                .count();
+        report.resume_ms.extend(&got.resumes);
     }
     Ok(report)
 }

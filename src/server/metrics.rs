@@ -310,6 +310,22 @@ impl Default for StoreMetrics {
 }
 
 impl StoreMetrics {
+    /// The store answered: up again, if it was down.
+    pub fn answered(&self) {
+        if self.up.get() != 1 {
+            self.up.set(1);
+            tracing::info!("state store reachable again; snapshots resume");
+        }
+    }
+
+    /// The store did not answer: down, said once.
+    pub fn failed(&self, e: &dyn std::fmt::Display) {
+        if self.up.get() != 0 {
+            self.up.set(0);
+            tracing::warn!(error = %e, "state store unreachable; frames go on, but sessions are not saved until it is back");
+        }
+    }
+
     fn render(&self, out: &mut String) {
         if !self.enabled.load(Ordering::Relaxed) {
             return;

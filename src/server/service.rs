@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
+use tokio::sync::{OwnedMutexGuard, OwnedSemaphorePermit, Semaphore, oneshot, watch};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
@@ -28,7 +28,7 @@ use super::session::{
     capacity_error, not_found,
 };
 use super::snapshot::{self, MAX_SNAPSHOT_BYTES};
-use super::store::{Claimed, Saved, StateStore, StoreError};
+use super::store::{Claimed, Saved, StateStore};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
@@ -205,20 +205,6 @@ impl Service {
         self.store
             .as_ref()
             .map(|_| self.metrics.store.up.get() == 1)
-    }
-
-    fn store_answered(&self) {
-        if self.metrics.store.up.get() != 1 {
-            self.metrics.store.up.set(1);
-            tracing::info!("state store reachable again; snapshots resume");
-        }
-    }
-
-    fn store_failed(&self, e: &StoreError) {
-        if self.metrics.store.up.get() != 0 {
-            self.metrics.store.up.set(0);
-            tracing::warn!(error = %e, "state store unreachable; frames go on, but sessions are not saved until it is back");
-        }
     }
 
     /// What a session's steps depend on besides its state, for its snapshots.
@@ -495,71 +481,66 @@ impl Service {
             .await
         {
             Ok(true) => {
-                self.store_answered();
+                self.metrics.store.answered();
                 Ok(())
             }
             Ok(false) => {
-                self.store_answered();
+                self.metrics.store.answered();
                 Err(ServiceError::AlreadyExists(format!(
                     "session {:?} already exists on another server (it is in the state store); pick another id, or resume it with resume = true",
                     session.id
                 )))
             }
             Err(e) => {
-                self.store_failed(&e);
+                self.metrics.store.failed(&e);
                 Ok(())
             }
         }
     }
 
-    /// Writes the session's snapshot after a frame, while its slot is still held (so the
-    /// writes of one session land in frame order). `Moved` when another server took it over:
-    /// the session is dropped here and the frame's answer is that error.
-    async fn persist(
-        &self,
-        session: &Arc<Session>,
-        slot: &SessionSlot,
-    ) -> Result<(), ServiceError> {
-        let Some(store) = self.store.as_ref().filter(|_| session.generation > 0) else {
-            return Ok(());
+    /// Writes the session's snapshot once its frame is answered, in the background, holding
+    /// the session's slot until the write is done: the session's next frame steps only after
+    /// it, so one session's snapshots land in frame order and the write overlaps the client's
+    /// turn-around instead of sitting on the answer. When another server took the session over,
+    /// the write fails and the session is marked moved: its next frame here is refused.
+    fn persist_behind(&self, session: Arc<Session>, slot: OwnedMutexGuard<SessionSlot>) {
+        let Some(store) = self.store.clone().filter(|_| session.generation > 0) else {
+            return;
         };
-        let started = Instant::now();
-        let bytes = snapshot::encode(session, slot, &self.fingerprint(session.class));
-        let m = &self.metrics.store;
-        m.snapshot_bytes.observe(bytes.len() as f64);
-        let saved = store
-            .save(
-                &session.id,
-                session.generation,
-                session.owner.name(),
-                &bytes,
-            )
-            .await;
-        m.write_seconds.observe_duration(started.elapsed());
-        match saved {
-            Ok(Saved::Written) => {
-                self.store_answered();
-                m.writes_ok.inc();
-                Ok(())
-            }
-            Ok(Saved::Moved(theirs)) => {
-                self.store_answered();
-                m.writes_moved.inc();
-                if self.registry.remove_exact(session).is_ok() {
-                    self.metrics.sessions_active.dec();
+        let fingerprint = self.fingerprint(session.class);
+        let metrics = self.metrics.clone();
+        tokio::spawn(async move {
+            let started = Instant::now();
+            let bytes = snapshot::encode(&session, &slot, &fingerprint);
+            let m = &metrics.store;
+            m.snapshot_bytes.observe(bytes.len() as f64);
+            let saved = store
+                .save(
+                    &session.id,
+                    session.generation,
+                    session.owner.name(),
+                    &bytes,
+                )
+                .await;
+            m.write_seconds.observe_duration(started.elapsed());
+            match saved {
+                Ok(Saved::Written) => {
+                    m.answered();
+                    m.writes_ok.inc();
                 }
-                tracing::info!(session = %session.id, ours = session.generation, theirs, "session moved to another server");
-                Err(ServiceError::Moved(format!(
-                    "session {:?} moved to another server (the state store holds it under generation {theirs}, this server under {}); resume it there, or with resume = true",
-                    session.id, session.generation
-                )))
+                Ok(Saved::Moved(theirs)) => {
+                    m.answered();
+                    m.writes_moved.inc();
+                    session.mark_moved(theirs);
+                    tracing::info!(session = %session.id, ours = session.generation, theirs, "session moved to another server");
+                }
+                Err(e) => {
+                    m.failed(&e);
+                    m.writes_failed.inc();
+                }
             }
-            Err(e) => {
-                self.store_failed(&e);
-                m.writes_failed.inc();
-                Ok(())
-            }
-        }
+            drop(slot);
+        });
     }
 
     /// The session `id` of `tenant` to resume: this server's own copy while the state store
@@ -582,11 +563,11 @@ impl Service {
                     }
                 }
                 Ok(_) => {
-                    self.store_answered();
+                    self.metrics.store.answered();
                     return local;
                 }
                 Err(e) => {
-                    self.store_failed(&e);
+                    self.metrics.store.failed(&e);
                     return local;
                 }
             }
@@ -631,12 +612,12 @@ impl Service {
             .claim(id, tenant.name(), MAX_SNAPSHOT_BYTES)
             .await
             .map_err(|e| {
-                self.store_failed(&e);
+                self.metrics.store.failed(&e);
                 ServiceError::Unavailable(format!(
                     "session {id:?} is not on this server, and the state store cannot be reached to take it over ({e}); retry shortly"
                 ))
             })?;
-        self.store_answered();
+        self.metrics.store.answered();
         let (generation, bytes) = match claimed {
             Claimed::Taken {
                 generation,
@@ -775,10 +756,12 @@ impl Service {
         if session.generation == 0 {
             return;
         }
-        let (store, id, generation) = (store.clone(), session.id.clone(), session.generation);
+        let (store, session) = (store.clone(), session.clone());
         runtime.spawn(async move {
-            if let Err(e) = store.remove(&id, generation).await {
-                tracing::debug!(session = %id, error = %e, "closed session's record not removed");
+            // After the last frame's write, which would otherwise write the record again.
+            let _slot = session.lock_slot().await;
+            if let Err(e) = store.remove(&session.id, session.generation).await {
+                tracing::debug!(session = %session.id, error = %e, "closed session's record not removed");
             }
         });
     }
@@ -851,6 +834,16 @@ impl Service {
         if session.is_closed() {
             return Err(not_found(&session.id));
         }
+        if let Some(theirs) = session.moved_to() {
+            // The last frame's write found the session taken over: this copy is stale.
+            if self.registry.remove_exact(session).is_ok() {
+                self.metrics.sessions_active.dec();
+            }
+            return Err(ServiceError::Moved(format!(
+                "session {:?} moved to another server (the state store holds it under generation {theirs}, this server under {}); resume it there, or with resume = true",
+                session.id, session.generation
+            )));
+        }
         if input.seq == slot.last_seq {
             return Ok((slot.last_reply.clone(), true));
         }
@@ -884,7 +877,7 @@ impl Service {
             .await
             .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
         if let Some(slot) = applied.slot {
-            self.persist(session, &slot).await?;
+            self.persist_behind(session.clone(), slot);
         }
         Ok((applied.reply, false))
     }

@@ -7,7 +7,7 @@
 //! cannot leave the state half-updated.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -125,6 +125,9 @@ pub struct Session {
     failed: AtomicBool,
     /// Frames admitted and not yet answered (see [`Session::reserve_frame`]).
     pending: AtomicUsize,
+    /// The generation another server took the session over under, once a write found it (0:
+    /// not moved).
+    moved_to: AtomicU64,
 }
 
 /// A frame's place in its session's line, from admission to its answer.
@@ -178,7 +181,18 @@ impl Session {
             closed: AtomicBool::new(false),
             failed: AtomicBool::new(false),
             pending: AtomicUsize::new(0),
+            moved_to: AtomicU64::new(0),
         }
+    }
+
+    /// Another server holds the session now, under `generation`.
+    pub fn mark_moved(&self, generation: u64) {
+        self.moved_to.store(generation.max(1), Ordering::Release);
+    }
+
+    /// The generation another server took the session over under, if one did.
+    pub fn moved_to(&self) -> Option<u64> {
+        Some(self.moved_to.load(Ordering::Acquire)).filter(|&g| g > 0)
     }
 
     pub fn summary(&self) -> Summary {

@@ -385,19 +385,22 @@ async fn sessions_of_a_killed_server_continue_on_another_exactly() {
         )))
         .await;
         let reference = frames(&mut r, &seq, 1, n).await;
+        // The last answered frame's snapshot is written after its answer: A may have died
+        // before it landed, and then the session resumes one frame earlier.
         let resumed = s.ok(resume(&format!("moved-{variant}"))).await;
-        assert_eq!(
-            resumed.seq, cut as u64,
-            "{variant}: resumed at the last applied frame"
+        let stored = resumed.seq as usize;
+        assert!(
+            stored == cut || stored + 1 == cut,
+            "{variant}: resumed at seq {stored}, A answered {cut}"
         );
         let last = from_proto_box(resumed.r#box.as_ref().unwrap());
         assert_eq!(
             bits(&last),
-            bits(&reference[cut - 1].1),
+            bits(&reference[stored - 1].1),
             "{variant}: the replayed answer"
         );
-        let after = frames(&mut s, &seq, cut + 1, n).await;
-        for ((seq_a, box_a), (seq_r, box_r)) in after.iter().zip(&reference[cut..]) {
+        let after = frames(&mut s, &seq, stored + 1, n).await;
+        for ((seq_a, box_a), (seq_r, box_r)) in after.iter().zip(&reference[stored..]) {
             assert_eq!(seq_a, seq_r);
             assert_eq!(
                 bits(box_a),
@@ -440,8 +443,11 @@ async fn the_old_owner_stops_once_another_server_takes_the_session() {
 
     let mut on_b = TrackStream::open(&mut b.client().await).await;
     assert_eq!(on_b.ok(resume("fenced")).await.seq, 3);
+    // A learns at its next write: that frame is answered (the same box B gives it, and never
+    // stored), the one after it is refused.
+    let last_on_a = on_a.ok(frame_request(4, &seq.frames[4])).await;
     let stale = on_a
-        .call(frame_request(4, &seq.frames[4]))
+        .call(frame_request(5, &seq.frames[5]))
         .await
         .expect_err("the old owner no longer applies frames");
     assert_eq!(stale.code(), Code::FailedPrecondition, "{stale:?}");
@@ -450,7 +456,13 @@ async fn the_old_owner_stops_once_another_server_takes_the_session() {
         "{}",
         stale.message()
     );
-    assert_eq!(frames(&mut on_b, &seq, 4, 6).await.last().unwrap().0, 5);
+    let on_b_frames = frames(&mut on_b, &seq, 4, 6).await;
+    assert_eq!(on_b_frames.last().unwrap().0, 5);
+    assert_eq!(
+        bits(&on_b_frames[0].1),
+        bits(&from_proto_box(last_on_a.r#box.as_ref().unwrap())),
+        "frame 4 by A and by B"
+    );
     let m = a.get("/metrics").await;
     assert_eq!(
         metric(&m, "bevtrack_snapshot_writes_total{result=\"moved\"}"),
