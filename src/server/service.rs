@@ -498,20 +498,29 @@ impl Service {
         }
     }
 
-    /// Writes the session's snapshot once its frame is answered, in the background, holding
-    /// the session's slot until the write is done: the session's next frame steps only after
-    /// it, so one session's snapshots land in frame order and the write overlaps the client's
-    /// turn-around instead of sitting on the answer. When another server took the session over,
-    /// the write fails and the session is marked moved: its next frame here is refused.
-    fn persist_behind(&self, session: Arc<Session>, slot: OwnedMutexGuard<SessionSlot>) {
+    /// After a frame was applied, before it is answered (its slot still held): waits for the
+    /// session's previous snapshot write, refuses the frame when that write found the session
+    /// taken over by another server (the frame is then never answered nor stored), encodes the
+    /// snapshot, and writes it in the background. The slot is released before the write, so
+    /// the next frame steps while it is in flight; the write lane keeps one session's writes in
+    /// frame order and makes the next answer wait for this write.
+    async fn persist(
+        &self,
+        session: &Arc<Session>,
+        slot: OwnedMutexGuard<SessionSlot>,
+    ) -> Result<(), ServiceError> {
         let Some(store) = self.store.clone().filter(|_| session.generation > 0) else {
-            return;
+            return Ok(());
         };
-        let fingerprint = self.fingerprint(session.class);
-        let metrics = self.metrics.clone();
+        let lane = session.lock_write_lane().await;
+        if let Some(theirs) = session.moved_to() {
+            return Err(self.moved(session, theirs));
+        }
+        let started = Instant::now();
+        let bytes = snapshot::encode(session, &slot, &self.fingerprint(session.class));
+        drop(slot);
+        let (session, metrics) = (session.clone(), self.metrics.clone());
         tokio::spawn(async move {
-            let started = Instant::now();
-            let bytes = snapshot::encode(&session, &slot, &fingerprint);
             let m = &metrics.store;
             m.snapshot_bytes.observe(bytes.len() as f64);
             let saved = store
@@ -539,8 +548,21 @@ impl Service {
                     m.writes_failed.inc();
                 }
             }
-            drop(slot);
+            drop(lane);
         });
+        Ok(())
+    }
+
+    /// Drops this server's stale copy of a session another server holds under `theirs`, and
+    /// the error that says so.
+    fn moved(&self, session: &Arc<Session>, theirs: u64) -> ServiceError {
+        if self.registry.remove_exact(session).is_ok() {
+            self.metrics.sessions_active.dec();
+        }
+        ServiceError::Moved(format!(
+            "session {:?} moved to another server (the state store holds it under generation {theirs}, this server under {}); resume it there, or with resume = true",
+            session.id, session.generation
+        ))
     }
 
     /// The session `id` of `tenant` to resume: this server's own copy while the state store
@@ -759,7 +781,7 @@ impl Service {
         let (store, session) = (store.clone(), session.clone());
         runtime.spawn(async move {
             // After the last frame's write, which would otherwise write the record again.
-            let _slot = session.lock_slot().await;
+            let _lane = session.lock_write_lane().await;
             if let Err(e) = store.remove(&session.id, session.generation).await {
                 tracing::debug!(session = %session.id, error = %e, "closed session's record not removed");
             }
@@ -836,13 +858,7 @@ impl Service {
         }
         if let Some(theirs) = session.moved_to() {
             // The last frame's write found the session taken over: this copy is stale.
-            if self.registry.remove_exact(session).is_ok() {
-                self.metrics.sessions_active.dec();
-            }
-            return Err(ServiceError::Moved(format!(
-                "session {:?} moved to another server (the state store holds it under generation {theirs}, this server under {}); resume it there, or with resume = true",
-                session.id, session.generation
-            )));
+            return Err(self.moved(session, theirs));
         }
         if input.seq == slot.last_seq {
             return Ok((slot.last_reply.clone(), true));
@@ -877,7 +893,7 @@ impl Service {
             .await
             .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
         if let Some(slot) = applied.slot {
-            self.persist_behind(session.clone(), slot);
+            self.persist(session, slot).await?;
         }
         Ok((applied.reply, false))
     }

@@ -128,6 +128,9 @@ pub struct Session {
     /// The generation another server took the session over under, once a write found it (0:
     /// not moved).
     moved_to: AtomicU64,
+    /// Held by the session's snapshot write in flight: the next write, and the next answer,
+    /// wait for it (tokio's mutex is fair, so writes land in frame order).
+    write_lane: Arc<tokio::sync::Mutex<()>>,
 }
 
 /// A frame's place in its session's line, from admission to its answer.
@@ -182,7 +185,13 @@ impl Session {
             failed: AtomicBool::new(false),
             pending: AtomicUsize::new(0),
             moved_to: AtomicU64::new(0),
+            write_lane: Arc::new(tokio::sync::Mutex::new(())),
         }
+    }
+
+    /// Waits for the session's snapshot write in flight, and holds the lane for the next.
+    pub async fn lock_write_lane(&self) -> OwnedMutexGuard<()> {
+        self.write_lane.clone().lock_owned().await
     }
 
     /// Another server holds the session now, under `generation`.
