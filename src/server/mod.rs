@@ -307,6 +307,9 @@ pub async fn run_with_backend(
     if let Some(task) = key_reloads {
         task.abort();
     }
+    // The sessions' last snapshots land before the process goes, so another server resumes
+    // them where this one stopped.
+    svc.flush_snapshots(grace_end).await;
     let remaining = grace_end.saturating_duration_since(Instant::now());
     let stopped = {
         let svc = svc.clone();

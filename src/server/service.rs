@@ -314,6 +314,23 @@ impl Service {
         tracing::info!(sessions = self.registry.len(), "draining");
     }
 
+    /// Waits, until `deadline`, for every session's snapshot write in flight.
+    pub async fn flush_snapshots(&self, deadline: Instant) {
+        if self.store.is_none() {
+            return;
+        }
+        let sessions = self.registry.list();
+        let flushed = tokio::time::timeout_at(deadline.into(), async {
+            for s in &sessions {
+                drop(s.lock_write_lane().await);
+            }
+        })
+        .await;
+        if flushed.is_err() {
+            tracing::warn!("shutdown grace period over before every session snapshot was written");
+        }
+    }
+
     /// After the listeners closed: drop the remaining sessions and stop the workers (queued
     /// frames still finish). Returns false if the workers did not stop within `timeout`.
     pub fn finish_drain(&self, timeout: Duration) -> bool {

@@ -803,3 +803,35 @@ async fn behind_a_load_balancer_the_client_reconnects_to_the_survivor() {
     );
     assert_eq!(summary(&local), summary(&fleet));
 }
+
+/// A server stopped with SIGTERM drains: its open streams end UNAVAILABLE, the sessions'
+/// last snapshots are written before it exits, and another server resumes each session at
+/// its last answered frame.
+#[tokio::test]
+async fn a_drained_server_leaves_its_sessions_at_their_last_answered_frame() {
+    let _cores = shared().await;
+    let redis = Redis::start();
+    let mut a = Serve::with_store(&redis).await;
+    let b = Serve::with_store(&redis).await;
+    let seq = scene();
+    let mut on_a = TrackStream::open(&mut a.client().await).await;
+    on_a.ok(start_request(start_for("drained", "particle", &seq)))
+        .await;
+    frames(&mut on_a, &seq, 1, 6).await;
+    // SAFETY: kill only sends a signal to the child this test started.
+    let sent = unsafe { libc::kill(a.child.id() as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(sent, 0);
+    let ended = on_a.rx.message().await.expect_err("the drain ends the stream");
+    assert_eq!(ended.code(), Code::Unavailable, "{ended:?}");
+    let status = tokio::task::spawn_blocking(move || {
+        let status = a.child.wait();
+        (a, status)
+    })
+    .await
+    .unwrap()
+    .1
+    .unwrap();
+    assert!(status.success(), "a drained server exits cleanly: {status}");
+    let mut on_b = TrackStream::open(&mut b.client().await).await;
+    assert_eq!(on_b.ok(resume("drained")).await.seq, 5);
+}
