@@ -821,7 +821,11 @@ async fn a_drained_server_leaves_its_sessions_at_their_last_answered_frame() {
     // SAFETY: kill only sends a signal to the child this test started.
     let sent = unsafe { libc::kill(a.child.id() as libc::pid_t, libc::SIGTERM) };
     assert_eq!(sent, 0);
-    let ended = on_a.rx.message().await.expect_err("the drain ends the stream");
+    let ended = on_a
+        .rx
+        .message()
+        .await
+        .expect_err("the drain ends the stream");
     assert_eq!(ended.code(), Code::Unavailable, "{ended:?}");
     let status = tokio::task::spawn_blocking(move || {
         let status = a.child.wait();
