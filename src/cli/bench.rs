@@ -236,6 +236,7 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     // judged by that class's calibration unless --no-lost.
     let judged = if args.no_lost { None } else { class };
     let p50 = time_models(config, &dir, class, judged, &options, &work)?;
+    time_wire(&work)?;
     if let Some(base) = &args.baseline {
         let base_config = match &args.baseline_config {
             Some(path) => Config::load(Some(path))?,
@@ -253,6 +254,68 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
     if args.compare_eager {
         compare_eager(args, &dir, p50)?;
     }
+    Ok(())
+}
+
+/// What the service does to a frame before the tracker sees it, timed on the same frames: a
+/// `Track` frame message of each cloud (packed f32, as clients send) decoded by prost, and its
+/// points checked and unpacked under the server's default limits (`frame_from_proto`). The
+/// client's encoding is timed too. One thread; printed, never asserted.
+fn time_wire(work: &crate::bench::latency::Work) -> anyhow::Result<()> {
+    use crate::server::config::{
+        DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M, DEFAULT_MAX_POINTS,
+    };
+    use crate::server::input::{InputLimits, encode_packed};
+    use crate::server::proto::{self, track_request};
+    use prost::Message;
+
+    let limits = InputLimits {
+        max_points: DEFAULT_MAX_POINTS,
+        max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
+        max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
+    };
+    let (mut encode_ms, mut decode_ms, mut points) = (Vec::new(), Vec::new(), 0usize);
+    for (_, clouds) in work {
+        for (seq, cloud) in clouds.iter().enumerate().skip(1) {
+            let started = std::time::Instant::now();
+            let bytes = proto::TrackRequest {
+                kind: Some(track_request::Kind::Frame(proto::Frame {
+                    seq: seq as u64,
+                    timestamp_us: 0,
+                    points: Some(proto::PointCloud {
+                        data: encode_packed(&cloud.points, 4),
+                        num_points: cloud.points.len() as u32,
+                        point_dim: 4,
+                    }),
+                    oracle_box: None,
+                })),
+            }
+            .encode_to_vec();
+            encode_ms.push(started.elapsed().as_secs_f64() * 1e3);
+            let started = std::time::Instant::now();
+            let request = proto::TrackRequest::decode(bytes.as_slice())?;
+            let Some(track_request::Kind::Frame(frame)) = request.kind else {
+                anyhow::bail!("a frame message decoded as something else");
+            };
+            let input = crate::server::grpc::frame_from_proto(frame, None, limits)
+                .map_err(|e| anyhow::anyhow!("frame {seq}: {e}"))?;
+            decode_ms.push(started.elapsed().as_secs_f64() * 1e3);
+            points += input.points.len();
+        }
+    }
+    for v in [&mut encode_ms, &mut decode_ms] {
+        v.sort_by(f64::total_cmp);
+    }
+    use crate::fleet::load::quantile;
+    println!(
+        "wire, {} frames of {} points on average: server decode + checks p50 {:.2} ms, p99 {:.2} ms; client encode p50 {:.2} ms, p99 {:.2} ms",
+        decode_ms.len(),
+        points / decode_ms.len().max(1),
+        quantile(&decode_ms, 0.5),
+        quantile(&decode_ms, 0.99),
+        quantile(&encode_ms, 0.5),
+        quantile(&encode_ms, 0.99)
+    );
     Ok(())
 }
 
@@ -544,6 +607,7 @@ fn load_sequence(args: &LoadArgs) -> anyhow::Result<crate::fleet::load::LoadSequ
 /// An in-process server on loopback ports, stopped by `stop`.
 struct SpawnedServer {
     grpc: std::net::SocketAddr,
+    http: std::net::SocketAddr,
     stop: tokio::sync::oneshot::Sender<()>,
     task: tokio::task::JoinHandle<crate::Result<()>>,
 }
@@ -555,6 +619,7 @@ async fn spawn_server(
     let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let http = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = grpc.local_addr()?;
+    let http_addr = http.local_addr()?;
     let (stop, rx) = tokio::sync::oneshot::channel::<()>();
     let server_config = crate::server::ServerConfig {
         settings,
@@ -565,6 +630,7 @@ async fn spawn_server(
     }));
     Ok(SpawnedServer {
         grpc: addr,
+        http: http_addr,
         stop,
         task,
     })
@@ -583,6 +649,57 @@ pub(crate) fn proc_status_mib(pid: &str, field: &str) -> Option<f64> {
         .find(|l| l.strip_prefix(field).is_some_and(|r| r.starts_with(':')))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+/// The server's own per-frame histograms (sum, count), read from its `/metrics`: where a
+/// frame's round trip goes on the server's side.
+struct ServerStages([(f64, f64); 4]);
+
+impl ServerStages {
+    const NAMES: [(&'static str, &'static str); 4] = [
+        ("bevtrack_decode_duration_seconds", "decode"),
+        ("bevtrack_queue_duration_seconds", "queue"),
+        ("bevtrack_inference_duration_seconds", "step"),
+        ("bevtrack_frame_duration_seconds", "arrival to answer"),
+    ];
+
+    async fn read(http: std::net::SocketAddr) -> anyhow::Result<ServerStages> {
+        use super::bench_attack::{http_get, sample};
+        let text = http_get(http, "/metrics").await?;
+        let read = |name: &str| {
+            let get = |what: &str| sample(&text, &format!("{name}_{what}")).unwrap_or(0.0);
+            (get("sum"), get("count"))
+        };
+        Ok(ServerStages(Self::NAMES.map(|(name, _)| read(name))))
+    }
+
+    fn since(&self, before: &ServerStages) -> ServerStages {
+        ServerStages(std::array::from_fn(|i| {
+            (self.0[i].0 - before.0[i].0, self.0[i].1 - before.0[i].1)
+        }))
+    }
+
+    /// The means in ms, and what the round trip (p50 `round_trip_ms`) spends outside the server.
+    fn print(&self, round_trip_ms: f64) {
+        let mean = |(sum, count): (f64, f64)| {
+            if count > 0.0 {
+                1e3 * sum / count
+            } else {
+                f64::NAN
+            }
+        };
+        let parts: Vec<String> = Self::NAMES
+            .iter()
+            .zip(&self.0)
+            .map(|((_, label), v)| format!("{label} {:.2}", mean(*v)))
+            .collect();
+        println!(
+            "{:<28} server side, mean ms a frame: {}; outside the server (client, transport) ≈ {:.2} ms of the p50 round trip",
+            "",
+            parts.join(", "),
+            round_trip_ms - mean(self.0[3])
+        );
+    }
 }
 
 fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
@@ -680,10 +797,15 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                         }
                     }
                 });
+                let stages_before = ServerStages::read(server.http).await?;
                 let r =
                     load::run(&fleet, &sequence, n, duration, &format!("{run_id}-{on}")).await?;
                 sampler.abort();
                 print_report(&label, &r);
+                ServerStages::read(server.http)
+                    .await?
+                    .since(&stages_before)
+                    .print(r.p50_ms);
                 let samples = samples.lock().unwrap_or_else(|e| e.into_inner()).clone();
                 if let (Some(b), Some(a)) = (before, resident_mib()) {
                     let series: Vec<String> = samples.iter().map(|m| format!("{m:.0}")).collect();

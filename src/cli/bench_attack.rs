@@ -113,6 +113,12 @@ pub(super) async fn http_get(http: SocketAddr, path: &str) -> anyhow::Result<Str
     Ok(text)
 }
 
+/// The value of one Prometheus sample `name` (with its labels, if any) in `text`.
+pub(super) fn sample(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+}
+
 /// Whether the server runs the learned models, from `/v1/models`.
 async fn serves_learned(http: SocketAddr) -> anyhow::Result<bool> {
     Ok(http_get(http, "/v1/models")

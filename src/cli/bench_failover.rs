@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use super::bench_attack::{free_port, http_get, wait_listening};
+use super::bench_attack::{free_port, http_get, sample, wait_listening};
 use crate::fleet::load::{LoadSequence, quantile};
 use crate::fleet::{Access, Fleet, failover};
 
@@ -85,12 +85,6 @@ fn sequences(args: &FailoverArgs) -> Vec<LoadSequence> {
             }
         })
         .collect()
-}
-
-/// The value of one Prometheus sample in `text`.
-fn sample(text: &str, name: &str) -> Option<f64> {
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
 }
 
 pub fn run(args: &FailoverArgs) -> anyhow::Result<()> {

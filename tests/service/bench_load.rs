@@ -55,6 +55,12 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
         assert!(line.contains("sessions   2"), "{line}");
     }
     assert!(stdout.contains("in-process step"), "{stdout}");
+    // Where the round trip goes on the server's side, once per measurement.
+    let stages = stdout
+        .lines()
+        .filter(|l| l.contains("server side, mean ms a frame: decode"))
+        .count();
+    assert_eq!(stages, 2, "{stdout}");
 }
 
 #[test]
