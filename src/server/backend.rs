@@ -12,9 +12,9 @@ use super::error::ServiceError;
 use crate::compose::SessionLost;
 use crate::kitti::ObjectClass;
 use crate::tracker::{
-    CandidateScorer, LostSetup, ProposalGenerator, ReacquireMode, StepOutput, TrackState,
-    TrackerConfig, TrackerOptions, TrackerState, classical_generator, classical_scorer,
-    models_missing, validate_settings,
+    CandidateScorer, ChamferScorer, LostSetup, ProposalGenerator, ReacquireMode, ScorerKind,
+    SearchKind, StepOutput, TrackState, TrackerConfig, TrackerOptions, TrackerState,
+    classical_generator, models_missing, validate_settings,
 };
 
 /// A session's track, owned by the session and lent to one worker at a time: data only. The
@@ -39,36 +39,68 @@ pub struct SessionResume {
     pub reacquire: Option<ReacquireMode>,
 }
 
-/// Steps `state` with the learned parts a worker lends (None where it has none) and classical
-/// parts built for this step where the session's settings want those.
-pub fn step_session(
-    config: &TrackerConfig,
-    state: &mut SessionState,
-    frame: &PointCloud,
-    oracle: Option<&Box3>,
-    rpn: Option<&mut dyn ProposalGenerator>,
-    siamese: Option<&mut dyn CandidateScorer>,
-) -> Result<StepResult, ServiceError> {
-    let options = state.tracker.options;
-    let mut own_generator = classical_generator(config, options.search);
-    let mut own_scorer = classical_scorer(config, options.scorer);
-    let proposals = match own_generator.as_deref_mut() {
-        Some(g) => g,
-        None => rpn.ok_or_else(|| models_missing("search rpn"))?,
-    };
-    let scorer = match own_scorer.as_deref_mut() {
-        Some(s) => s,
-        None => siamese.ok_or_else(|| models_missing("scorer siamese"))?,
-    };
-    let out = state.tracker.step(
-        config,
-        state.lost.as_ref(),
-        frame,
-        oracle,
-        proposals,
-        scorer,
-    )?;
-    Ok(out.into())
+/// The classical parts a worker keeps for whichever sessions it steps: built once per kind and
+/// loaded with each session's own generator state at every step (the step saves it back), so a
+/// frame allocates no generator or scorer and the Chamfer scorer keeps its scratch buffers.
+pub struct ClassicalParts {
+    config: TrackerConfig,
+    generators: Vec<(SearchKind, Box<dyn ProposalGenerator>)>,
+    scorer: Option<Box<dyn CandidateScorer>>,
+}
+
+impl ClassicalParts {
+    pub fn new(config: TrackerConfig) -> ClassicalParts {
+        ClassicalParts {
+            config,
+            generators: Vec::new(),
+            scorer: None,
+        }
+    }
+
+    /// Steps `state` with the learned parts the worker lends (None where it has none) and this
+    /// worker's classical parts where the session's settings want those.
+    pub fn step(
+        &mut self,
+        state: &mut SessionState,
+        frame: &PointCloud,
+        oracle: Option<&Box3>,
+        rpn: Option<&mut dyn ProposalGenerator>,
+        siamese: Option<&mut dyn CandidateScorer>,
+    ) -> Result<StepResult, ServiceError> {
+        let options = state.tracker.options;
+        let config = &self.config;
+        let proposals = match options.search {
+            SearchKind::Rpn => rpn.ok_or_else(|| models_missing("search rpn"))?,
+            kind => {
+                let i = match self.generators.iter().position(|(k, _)| *k == kind) {
+                    Some(i) => i,
+                    None => {
+                        let g = classical_generator(config, kind)
+                            .ok_or_else(|| models_missing("search rpn"))?;
+                        self.generators.push((kind, g));
+                        self.generators.len() - 1
+                    }
+                };
+                self.generators[i].1.as_mut()
+            }
+        };
+        let scorer = match options.scorer {
+            ScorerKind::Siamese => siamese.ok_or_else(|| models_missing("scorer siamese"))?,
+            ScorerKind::Chamfer => self
+                .scorer
+                .get_or_insert_with(|| Box::new(ChamferScorer::new(config)))
+                .as_mut(),
+        };
+        let out = state.tracker.step(
+            config,
+            state.lost.as_ref(),
+            frame,
+            oracle,
+            proposals,
+            scorer,
+        )?;
+        Ok(out.into())
+    }
 }
 
 /// The first frame of a session.
@@ -255,6 +287,25 @@ pub fn session_lost(
     lost.map(|l| l.setup(class, options, reacquire))
 }
 
+/// A session's track from another server's snapshot, judged by this server's calibration for
+/// its class and settings, on model set `set`.
+pub fn resumed_state(
+    lost: Option<&SessionLost>,
+    resume: SessionResume,
+    set: usize,
+) -> SessionState {
+    SessionState {
+        lost: session_lost(
+            lost,
+            resume.class,
+            &resume.tracker.options,
+            resume.reacquire,
+        ),
+        tracker: resume.tracker,
+        set,
+    }
+}
+
 /// A session's new track from its first frame, judged by `lost` when it is Some.
 pub fn start_state(
     config: &TrackerConfig,
@@ -303,18 +354,8 @@ impl TrackerBackend for BaselineBackend {
     }
 
     fn resume_session(&self, resume: SessionResume) -> Result<SessionState, ServiceError> {
-        let options = resume.tracker.options;
-        classical_options(&self.config, &options)?;
-        Ok(SessionState {
-            lost: session_lost(
-                self.lost.as_deref(),
-                resume.class,
-                &options,
-                resume.reacquire,
-            ),
-            tracker: resume.tracker,
-            set: 0,
-        })
+        classical_options(&self.config, &resume.tracker.options)?;
+        Ok(resumed_state(self.lost.as_deref(), resume, 0))
     }
 
     fn fingerprint(&self, _class: Option<ObjectClass>) -> String {
@@ -327,25 +368,19 @@ impl TrackerBackend for BaselineBackend {
 
     fn new_worker(&self, _index: usize) -> Result<Box<dyn BackendWorker>, ServiceError> {
         Ok(Box::new(BaselineWorker {
-            config: self.config.clone(),
+            parts: ClassicalParts::new(self.config.clone()),
         }))
     }
 }
 
 struct BaselineWorker {
-    config: TrackerConfig,
+    parts: ClassicalParts,
 }
 
 impl BackendWorker for BaselineWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> Result<StepResult, ServiceError> {
-        step_session(
-            &self.config,
-            item.state,
-            item.frame,
-            item.oracle,
-            None,
-            None,
-        )
+        self.parts
+            .step(item.state, item.frame, item.oracle, None, None)
     }
 }
 

@@ -8,8 +8,9 @@
 use std::sync::Arc;
 
 use super::backend::{
-    BackendWorker, BatchItem, GraphInfo, ModelInfo, SessionResume, SessionStart, SessionState,
-    StepResult, TrackerBackend, fingerprint, session_lost, start_state, step_session,
+    BackendWorker, BatchItem, ClassicalParts, GraphInfo, ModelInfo, SessionResume, SessionStart,
+    SessionState, StepResult, TrackerBackend, fingerprint, resumed_state, session_lost,
+    start_state,
 };
 use super::error::ServiceError;
 use crate::compose::{self, SessionLost};
@@ -109,18 +110,9 @@ impl TrackerBackend for PooledBackend {
         &self,
         resume: SessionResume,
     ) -> std::result::Result<SessionState, ServiceError> {
-        let options = resume.tracker.options;
-        validate_settings(&self.config, &options)?;
-        Ok(SessionState {
-            lost: session_lost(
-                self.lost.as_deref(),
-                resume.class,
-                &options,
-                resume.reacquire,
-            ),
-            set: self.models.index_for(resume.class),
-            tracker: resume.tracker,
-        })
+        validate_settings(&self.config, &resume.tracker.options)?;
+        let set = self.models.index_for(resume.class);
+        Ok(resumed_state(self.lost.as_deref(), resume, set))
     }
 
     fn fingerprint(&self, class: Option<ObjectClass>) -> String {
@@ -143,9 +135,11 @@ impl TrackerBackend for PooledBackend {
         // Sessions of a model set are opened on a worker when it first steps a session of it:
         // a server whose clients track only cars never holds the other classes' sessions.
         Ok(Box::new(PoolWorker {
-            config: self.config.clone(),
-            models: self.models.clone(),
-            sets: (0..self.models.sets().count()).map(|_| None).collect(),
+            parts: ClassicalParts::new(self.config.clone()),
+            networks: WorkerNetworks {
+                models: self.models.clone(),
+                sets: (0..self.models.sets().count()).map(|_| None).collect(),
+            },
         }))
     }
 }
@@ -186,15 +180,20 @@ struct Networks {
     scorer: SiameseScorer,
 }
 
-/// One worker's ONNX Runtime sessions, per model set (None until it first needs them).
+/// One worker: its classical parts and its ONNX Runtime sessions.
 struct PoolWorker {
-    config: TrackerConfig,
+    parts: ClassicalParts,
+    networks: WorkerNetworks,
+}
+
+/// One worker's ONNX Runtime sessions, per model set (None until it first needs them).
+struct WorkerNetworks {
     models: Arc<ModelSets>,
     sets: Vec<Option<SetNetworks>>,
 }
 
-impl PoolWorker {
-    fn networks(&mut self, set: usize) -> std::result::Result<&mut SetNetworks, ServiceError> {
+impl WorkerNetworks {
+    fn get(&mut self, set: usize) -> std::result::Result<&mut SetNetworks, ServiceError> {
         let bundle = self.models.sets().nth(set).ok_or_else(|| {
             ServiceError::Internal(format!("a session of model set {set}, which is not loaded"))
         })?;
@@ -212,14 +211,12 @@ impl PoolWorker {
 
 impl BackendWorker for PoolWorker {
     fn step(&mut self, item: &mut BatchItem<'_>) -> std::result::Result<StepResult, ServiceError> {
-        let config = self.config.clone();
-        let set = self.networks(item.state.set)?;
+        let set = self.networks.get(item.state.set)?;
         let networks = match &mut set.wide {
             Some(wide) if item.alone => wide,
             _ => &mut set.narrow,
         };
-        step_session(
-            &config,
+        self.parts.step(
             item.state,
             item.frame,
             item.oracle,

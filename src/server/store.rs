@@ -149,10 +149,6 @@ impl StateStore {
         })
     }
 
-    pub fn url(&self) -> &str {
-        &self.url
-    }
-
     fn key(id: &str) -> String {
         format!("{KEY_PREFIX}{id}")
     }

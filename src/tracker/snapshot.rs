@@ -359,15 +359,16 @@ impl TrackerState {
         };
         let generator = generator_of(m.generator.as_ref())?;
         let expected = match options.search {
-            SearchKind::Kalman => "the kalman sampler",
-            SearchKind::Particle => "the particle filter",
-            SearchKind::Exhaustive | SearchKind::Rpn => "a stateless generator",
+            SearchKind::Kalman => GeneratorState::Kalman(KalmanState::default()),
+            SearchKind::Particle => GeneratorState::Particle(ParticleState::default()),
+            SearchKind::Exhaustive | SearchKind::Rpn => GeneratorState::Stateless,
         };
-        if generator.kind() != expected {
+        if std::mem::discriminant(&generator) != std::mem::discriminant(&expected) {
             return Err(bad(format!(
-                "the generator state is that of {}, but search {} keeps that of {expected}",
+                "the generator state is that of {}, but search {} keeps that of {}",
                 generator.kind(),
-                cli_name(&options.search)
+                cli_name(&options.search),
+                expected.kind()
             )));
         }
         Ok(TrackerState {

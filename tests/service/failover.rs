@@ -634,13 +634,90 @@ async fn frames_flow_while_redis_is_lost_and_snapshots_resume_when_it_is_back() 
     assert_eq!(a.get("/readyz").await, "ready\n");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evaluator() {
+/// Evaluates a 3 × 40-frame data set locally and through `address` (the two `servers`, or a
+/// balancer in front of them) with `settings`, SIGKILLs the first server that has tracked a
+/// few frames mid-run, and checks that the fleet's records and summary equal the local ones
+/// and that the survivor took sessions over. `log` adds context to a failure.
+async fn evaluate_through_a_kill(
+    servers: &mut [Serve; 2],
+    address: &str,
+    settings: &[&str],
+    log: &dyn Fn() -> String,
+) {
     use crate::fleet_eval::{bevtrack, eval_args, records, summary, write_dataset_of};
-    let _cores = shared().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("kitti");
     write_dataset_of(&data, 40);
+    let local = dir.path().join("local");
+    let out = tokio::task::spawn_blocking({
+        let args = eval_args(&data, &local, settings);
+        move || bevtrack(&args)
+    })
+    .await
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let fleet = dir.path().join("fleet");
+    let mut remote = settings.to_vec();
+    remote.extend_from_slice(&["--server", address, "--concurrency", "3"]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
+        .args(eval_args(&data, &fleet, &remote))
+        .env("BEVTRACK_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let killed = 'kill: loop {
+        for (i, s) in servers.iter().enumerate() {
+            let m = s.get("/metrics").await;
+            if metric(&m, "bevtrack_frames_total{outcome=\"ok\"}") >= 5.0 {
+                break 'kill i;
+            }
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the evaluation ended before a server was killed"
+        );
+        assert!(
+            Instant::now() < deadline,
+            "no server tracked any frame:\n{}",
+            log()
+        );
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    };
+    servers[killed].kill();
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        log()
+    );
+    let m = servers[1 - killed].get("/metrics").await;
+    assert!(
+        metric(&m, "bevtrack_sessions_taken_over_total") >= 1.0,
+        "{m}"
+    );
+    assert_eq!(
+        records(&local),
+        records(&fleet),
+        "fleet records after the failover"
+    );
+    assert_eq!(summary(&local), summary(&fleet));
+}
+
+/// `eval --server A,B`: the streams of the killed server resume on the other one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evaluator() {
+    let _cores = shared().await;
     let redis = Redis::start();
     let mut servers = [
         Serve::with_store(&redis).await,
@@ -658,70 +735,7 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
         "32",
         "--best-proposal",
     ];
-    let local = dir.path().join("local");
-    let out = tokio::task::spawn_blocking({
-        let args = eval_args(&data, &local, &settings);
-        move || bevtrack(&args)
-    })
-    .await
-    .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-
-    let fleet = dir.path().join("fleet");
-    let mut remote = settings.to_vec();
-    remote.extend_from_slice(&["--server", &urls, "--concurrency", "1"]);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
-        .args(eval_args(&data, &fleet, &remote))
-        .env("BEVTRACK_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // The first server to have tracked a few frames is killed mid-tracklet.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let killed = 'kill: loop {
-        for (i, s) in servers.iter().enumerate() {
-            if metric(
-                &s.get("/metrics").await,
-                "bevtrack_frames_total{outcome=\"ok\"}",
-            ) >= 5.0
-            {
-                break 'kill i;
-            }
-        }
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the evaluation ended before a server was killed"
-        );
-        assert!(Instant::now() < deadline, "no server tracked any frame");
-        tokio::time::sleep(Duration::from_millis(2)).await;
-    };
-    servers[killed].kill();
-    let out = tokio::task::spawn_blocking(move || child.wait_with_output())
-        .await
-        .unwrap()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let survivor = &servers[1 - killed];
-    let m = survivor.get("/metrics").await;
-    assert!(
-        metric(&m, "bevtrack_sessions_taken_over_total") >= 1.0,
-        "{m}"
-    );
-    assert_eq!(
-        records(&local),
-        records(&fleet),
-        "fleet records after the failover"
-    );
-    assert_eq!(summary(&local), summary(&fleet));
+    evaluate_through_a_kill(&mut servers, &urls, &settings, &String::new).await;
 }
 
 /// The fleet's real shape: two servers behind nginx hashing on `x-session-id`, one of them
@@ -729,91 +743,18 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
 /// the survivor, which takes the session over from the store.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn behind_a_load_balancer_the_client_reconnects_to_the_survivor() {
-    use crate::fleet_eval::{bevtrack, eval_args, records, summary, write_dataset_of};
     let _cores = shared().await;
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("kitti");
-    write_dataset_of(&data, 40);
     let redis = Redis::start();
     let mut servers = [
         Serve::with_store(&redis).await,
         Serve::with_store(&redis).await,
     ];
     let lb = Nginx::start(&[servers[0].grpc, servers[1].grpc]);
-    let settings = ["--search", "kalman", "--candidates", "32"];
-    let local = dir.path().join("local");
-    let out = tokio::task::spawn_blocking({
-        let args = eval_args(&data, &local, &settings);
-        move || bevtrack(&args)
-    })
-    .await
-    .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-
-    let fleet = dir.path().join("fleet");
     let address = format!("http://127.0.0.1:{}", lb.port);
-    let mut remote = settings.to_vec();
-    remote.extend_from_slice(&["--server", &address, "--concurrency", "3"]);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bevtrack"))
-        .args(eval_args(&data, &fleet, &remote))
-        .env("BEVTRACK_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let killed = 'kill: loop {
-        for (i, s) in servers.iter().enumerate() {
-            if metric(
-                &s.get("/metrics").await,
-                "bevtrack_frames_total{outcome=\"ok\"}",
-            ) >= 5.0
-            {
-                break 'kill i;
-            }
-        }
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the evaluation ended before a server was killed"
-        );
-        assert!(
-            Instant::now() < deadline,
-            "no server tracked any frame:\n{}",
-            lb.log()
-        );
-        tokio::time::sleep(Duration::from_millis(2)).await;
-    };
-    servers[killed].kill();
-    let out = tokio::task::spawn_blocking(move || child.wait_with_output())
-        .await
-        .unwrap()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        lb.log()
-    );
-    let m = servers[1 - killed].get("/metrics").await;
-    assert!(
-        metric(&m, "bevtrack_sessions_taken_over_total") >= 1.0,
-        "{m}"
-    );
-    assert_eq!(
-        records(&local),
-        records(&fleet),
-        "records through the balancer"
-    );
-    assert_eq!(summary(&local), summary(&fleet));
+    let settings = ["--search", "kalman", "--candidates", "32"];
+    evaluate_through_a_kill(&mut servers, &address, &settings, &|| lb.log()).await;
 }
 
-/// A server stopped with SIGTERM drains: its open streams end UNAVAILABLE, the sessions'
-/// last snapshots are written before it exits, and another server resumes each session at
-/// its last answered frame.
 #[tokio::test]
 async fn a_drained_server_leaves_its_sessions_at_their_last_answered_frame() {
     let _cores = shared().await;
