@@ -78,7 +78,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                         seq: i as u64,
                         timestamp_us: i as i64 * 100_000,
                         points: Some(wire_points(frame)),
-                        oracle_box: None,
+                        ..Default::default()
                     }),
                     top_k: None,
                 },

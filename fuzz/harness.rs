@@ -21,6 +21,7 @@ use bevtrack::server::backend::{
 };
 use bevtrack::server::config::{
     DEFAULT_CANDIDATES, DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M,
+    DEFAULT_MAX_TARGETS_PER_SESSION,
 };
 use bevtrack::server::grpc::{create_from_proto, frame_from_proto, start_from_proto, unary_frame};
 use bevtrack::server::input::{InputLimits, validate_box, validate_session_id};
@@ -36,6 +37,7 @@ pub const LIMITS: InputLimits = InputLimits {
     max_points: 4096,
     max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
     max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
+    max_targets: DEFAULT_MAX_TARGETS_PER_SESSION,
 };
 
 /// Messages of one `track_request` input that are looked at.
@@ -81,32 +83,42 @@ fn assert_points(what: &str, cloud: &PointCloud, announced: Option<&proto::Point
     assert_points_within_limits(what, cloud);
 }
 
+/// Starts a valid start's first target (a multi-target start's targets are each checked the
+/// same way; the harness steps one).
 fn start_session(input: StartInput) -> Option<SessionState> {
-    let options = match input.tracker_options(SERVER_OPTIONS) {
-        Ok(options) => options.map(|o| TrackerOptions {
-            candidates: o.candidates.min(MAX_CANDIDATES),
-            ..o
-        }),
-        Err(e) => {
-            assert_client_error("start options", &e);
-            return None;
-        }
-    };
-    let start = SessionStart {
-        init_box: input.init_box,
-        points: input.points,
-        seed: input.seed.unwrap_or(0),
-        options,
-        class: input.class,
-        reacquire: input.reacquire,
-    };
-    match backend().start_session(&start) {
-        Ok(state) => Some(state),
-        Err(e) => {
-            assert_client_error("session start", &e);
-            None
+    let points = std::sync::Arc::new(input.points);
+    let mut first = None;
+    for target in &input.targets {
+        let settings = target.settings.over(&input.settings);
+        let options = match settings.tracker_options(SERVER_OPTIONS) {
+            Ok(options) => options.map(|o| TrackerOptions {
+                candidates: o.candidates.min(MAX_CANDIDATES),
+                ..o
+            }),
+            Err(e) => {
+                assert_client_error("start options", &e);
+                return None;
+            }
+        };
+        let start = SessionStart {
+            init_box: target.init_box,
+            points: points.clone(),
+            seed: settings.seed.unwrap_or(0),
+            options,
+            class: settings.class,
+            reacquire: settings.reacquire,
+        };
+        match backend().start_session(&start) {
+            Ok(state) => {
+                first.get_or_insert(state);
+            }
+            Err(e) => {
+                assert_client_error("session start", &e);
+                return None;
+            }
         }
     }
+    first
 }
 
 /// A Track stream's messages, each length-delimited (a varint length, then the encoded
@@ -193,7 +205,7 @@ fn fixed_session() -> SessionState {
         .collect();
     let start = SessionStart {
         init_box,
-        points: PointCloud { points },
+        points: std::sync::Arc::new(PointCloud { points }),
         seed: 7,
         options: None,
         class: None,
@@ -240,13 +252,7 @@ pub fn create_session_request(data: &[u8]) {
     if let Some(id) = &input.session_id {
         assert!(validate_session_id(id).is_ok(), "session id {id:?}");
     }
-    let frame = FrameInput {
-        seq: 1,
-        timestamp_us: 0,
-        points: input.points.clone(),
-        top_k: None,
-        oracle: None,
-    };
+    let frame = FrameInput::plain(1, 0, input.points.clone());
     let Some(mut state) = start_session(input) else {
         return;
     };
@@ -263,9 +269,16 @@ pub fn rest_body(data: &[u8]) {
             if let Some(id) = &start.session_id {
                 assert!(validate_session_id(id).is_ok(), "session id {id:?}");
             }
-            assert!(validate_box("init_box", start.init_box, LIMITS).is_ok());
-            if let Err(e) = start.tracker_options(SERVER_OPTIONS) {
-                assert_client_error("create body options", &e);
+            assert!(start.targets.len() <= LIMITS.max_targets);
+            for t in &start.targets {
+                assert!(validate_box("init_box", t.init_box, LIMITS).is_ok());
+                if let Err(e) = t
+                    .settings
+                    .over(&start.settings)
+                    .tracker_options(SERVER_OPTIONS)
+                {
+                    assert_client_error("create body options", &e);
+                }
             }
         }
         Err(e) => assert_client_error("create body", &e),
@@ -444,30 +457,33 @@ pub fn session_snapshot(data: &[u8]) {
             return;
         }
     };
-    let mut tracker = snap.tracker;
-    tracker.options.candidates = tracker.options.candidates.min(MAX_CANDIDATES);
-    let resume = SessionResume {
-        tracker,
-        class: snap.class,
-        reacquire: snap.reacquire,
-    };
-    let Ok(mut state) = backend().resume_session(resume) else {
-        return;
-    };
+    assert!(snap.targets.len() <= LIMITS.max_targets.max(1));
     let frame = PointCloud {
         points: (0..64)
             .map(|i| [i as f32 * 0.3 - 10.0, (i % 7) as f32 - 3.0, -1.0, 0.2])
             .collect(),
     };
     let mut worker = backend().new_worker(0).expect("a baseline worker");
-    let mut item = BatchItem {
-        session_id: "fuzz",
-        state: &mut state,
-        frame: &frame,
-        oracle: None,
-        alone: true,
-    };
-    if let Ok(step) = worker.step(&mut item) {
-        assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+    for target in snap.targets {
+        let mut tracker = target.tracker;
+        tracker.options.candidates = tracker.options.candidates.min(MAX_CANDIDATES);
+        let resume = SessionResume {
+            tracker,
+            class: target.class,
+            reacquire: target.reacquire,
+        };
+        let Ok(mut state) = backend().resume_session(resume) else {
+            continue;
+        };
+        let mut item = BatchItem {
+            session_id: "fuzz",
+            state: &mut state,
+            frame: &frame,
+            oracle: None,
+            alone: true,
+        };
+        if let Ok(step) = worker.step(&mut item) {
+            assert!(step.pred.is_finite(), "non-finite box {:?}", step.pred);
+        }
     }
 }

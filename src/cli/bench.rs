@@ -264,6 +264,7 @@ fn bench_learned(config: &Config, args: &LearnedArgs) -> anyhow::Result<()> {
 fn time_wire(work: &crate::bench::latency::Work) -> anyhow::Result<()> {
     use crate::server::config::{
         DEFAULT_MAX_BOX_POSITION_M, DEFAULT_MAX_BOX_SIZE_M, DEFAULT_MAX_POINTS,
+        DEFAULT_MAX_TARGETS_PER_SESSION,
     };
     use crate::server::input::{InputLimits, encode_packed};
     use crate::server::proto::{self, track_request};
@@ -273,6 +274,7 @@ fn time_wire(work: &crate::bench::latency::Work) -> anyhow::Result<()> {
         max_points: DEFAULT_MAX_POINTS,
         max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
         max_box_position_m: DEFAULT_MAX_BOX_POSITION_M,
+        max_targets: DEFAULT_MAX_TARGETS_PER_SESSION,
     };
     let (mut encode_ms, mut decode_ms, mut points) = (Vec::new(), Vec::new(), 0usize);
     for (_, clouds) in work {
@@ -287,7 +289,7 @@ fn time_wire(work: &crate::bench::latency::Work) -> anyhow::Result<()> {
                         num_points: cloud.points.len() as u32,
                         point_dim: 4,
                     }),
-                    oracle_box: None,
+                    ..Default::default()
                 })),
             }
             .encode_to_vec();

@@ -324,6 +324,7 @@ async fn track_one<S: PointSource + Send + 'static>(
         aggregation: Some(cli_name(&options.tracker.aggregation)),
         scorer: Some(cli_name(&options.tracker.scorer)),
         reacquire: options.reacquire.map(|m| cli_name(&m)),
+        ..Default::default()
     };
     let started = Instant::now();
     let (mut stream, _) = open_start(fleet, &routes, &mut at, start).await?;
@@ -348,6 +349,7 @@ async fn track_one<S: PointSource + Send + 'static>(
             timestamp_us: i64::from(gt.frame) * 100_000,
             points: Some(packed(&points)),
             oracle_box: run.oracle.then(|| box_to_proto(&gt.bbox)),
+            ..Default::default()
         };
         let (reply, latency_ms) = match send_frame(&mut stream, frame, tracklet, gt.frame).await {
             Ok(answered) => answered,
@@ -438,6 +440,7 @@ async fn replay<S: PointSource + Send + 'static>(
             timestamp_us: i64::from(frame_no) * 100_000,
             points: Some(packed(&points)),
             oracle_box: oracle.then(|| box_to_proto(&gt.bbox)),
+            ..Default::default()
         };
         send_frame(stream, frame, tracklet, frame_no)
             .await

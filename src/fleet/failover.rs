@@ -140,7 +140,7 @@ fn frame_request(n: usize, seq: &LoadSequence) -> proto::TrackRequest {
             seq: n as u64,
             timestamp_us: n as i64 * 100_000,
             points: Some(cloud(&seq.frames[n])),
-            oracle_box: None,
+            ..Default::default()
         })),
     }
 }

@@ -180,7 +180,7 @@ async fn session_loop(
                     seq,
                     timestamp_us: seq as i64 * 100_000,
                     points: Some(encoded.frames[next].clone()),
-                    oracle_box: None,
+                    ..Default::default()
                 })),
             };
             if tx.send(request).await.is_err() {

@@ -107,7 +107,8 @@ impl ClassicalParts {
 #[derive(Debug, Clone)]
 pub struct SessionStart {
     pub init_box: Box3,
-    pub points: PointCloud,
+    /// The frame it starts on, shared by the targets that join on it.
+    pub points: Arc<PointCloud>,
     pub seed: u64,
     /// The session's own tracker settings; None takes the backend's.
     pub options: Option<TrackerOptions>,

@@ -23,8 +23,8 @@ use super::backend::{BackendWorker, BatchItem, StepResult, TrackerBackend, step_
 use super::error::ServiceError;
 use super::inbox::{Inbox, InboxState, Refused};
 use super::metrics::Metrics;
-use super::session::Job;
 use super::share::Shares;
+use super::target::Job;
 
 #[derive(Debug, Clone, Copy)]
 pub struct EngineConfig {
@@ -92,22 +92,24 @@ impl Engine {
         })
     }
 
-    /// Queues a frame, or says why it was refused (the job is dropped, releasing its session).
-    pub fn submit(&self, job: Job) -> Result<(), ServiceError> {
-        // Count before queueing: the batcher may take the job (and decrement) at once.
-        self.metrics.queue_depth.inc();
-        let refused = match self.inbox.submit(job) {
+    /// Queues a frame's jobs, or says why they were refused and hands them back.
+    pub fn submit(&self, jobs: Vec<Job>) -> Result<(), (ServiceError, Vec<Job>)> {
+        let n = jobs.len() as i64;
+        // Count before queueing: the batcher may take the jobs (and decrement) at once.
+        self.metrics.queue_depth.add(n);
+        let (refused, jobs) = match self.inbox.submit(jobs) {
             Ok(()) => return Ok(()),
             Err(r) => r,
         };
-        self.metrics.queue_depth.dec();
-        Err(match refused {
+        self.metrics.queue_depth.sub(n);
+        let error = match refused {
             Refused::Full => ServiceError::overloaded(format!(
                 "the frame queue is full ({} frames); retry later",
                 self.inbox.capacity()
             )),
             Refused::Closed => ServiceError::Unavailable("the server is shutting down".to_string()),
-        })
+        };
+        Err((error, jobs))
     }
 
     /// Stops taking frames; queued frames are still stepped. Then waits up to `timeout` for the
@@ -219,12 +221,12 @@ impl Batcher {
     ) -> (Vec<Job>, MutexGuard<'a, InboxState>) {
         let max_batch = self.config.max_batch_size.max(1);
         let window_end = Instant::now() + self.config.max_queue_delay;
-        let mut in_batch: HashSet<Arc<str>> = HashSet::from([first.session.id.clone()]);
+        let mut in_batch: HashSet<(Arc<str>, u32)> = HashSet::from([first.key()]);
         let mut batch = Vec::with_capacity(max_batch);
         batch.push(first);
         while batch.len() < max_batch {
             if let Some(job) = state.waiting.pop(&in_batch, |t| !capped.contains(t)) {
-                in_batch.insert(job.session.id.clone());
+                in_batch.insert(job.key());
                 batch.push(job);
                 continue;
             }
@@ -261,7 +263,7 @@ impl Batcher {
         let now = Instant::now();
         let (live, stale): (Vec<Job>, Vec<Job>) = jobs.into_iter().partition(|j| j.deadline > now);
         for job in stale {
-            let waited = now.duration_since(job.received);
+            let waited = now.duration_since(job.enqueued);
             job.reject(ServiceError::DeadlineExceeded(format!(
                 "frame dropped after {} ms waiting in the queue (past its deadline)",
                 waited.as_millis()
@@ -314,7 +316,7 @@ fn run_batch(index: usize, worker: &mut dyn BackendWorker, batch: &mut Batch, me
             .iter_mut()
             .map(|job| BatchItem {
                 session_id: &job.session.id,
-                state: &mut job.slot.state,
+                state: &mut job.target.state,
                 frame: &job.frame,
                 oracle: job.oracle.as_ref(),
                 alone,
@@ -353,8 +355,6 @@ fn run_batch(index: usize, worker: &mut dyn BackendWorker, batch: &mut Batch, me
     for (job, result) in batch.drain(..).zip(results) {
         let queue = started.saturating_duration_since(job.enqueued);
         metrics.queue_seconds.observe_duration(queue);
-        if let Some((from, to)) = job.complete(result, queue, inference, n) {
-            metrics.transitions.record(from, to);
-        }
+        job.complete(result, queue, inference, n);
     }
 }

@@ -17,6 +17,9 @@ pub const DEFAULT_MAX_BATCH_SIZE: usize = 1;
 pub const DEFAULT_MAX_QUEUE_SIZE: usize = 64;
 pub const DEFAULT_FRAME_TIMEOUT_MS: u64 = 5_000;
 pub const DEFAULT_MAX_SESSIONS: usize = 1024;
+/// Enough for every object of a KITTI tracking scene (the busiest has 50 tracklets, not all
+/// in view at once).
+pub const DEFAULT_MAX_TARGETS_PER_SESSION: usize = 64;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_MS: u64 = 30_000;
 /// A full HDL-64E frame has about 120–130k points.
 pub const DEFAULT_MAX_POINTS: usize = 200_000;
@@ -89,6 +92,10 @@ pub struct ServiceSettings {
     /// Sessions held at once; more are refused (RESOURCE_EXHAUSTED).
     #[arg(long, default_value_t = DEFAULT_MAX_SESSIONS, env = "BEVTRACK_MAX_SESSIONS")]
     pub max_sessions: usize,
+    /// Targets one session may follow at once (a start's list and those added later); a
+    /// target holds its model point cloud (at most 8,192 points) and its generator's state.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_TARGETS_PER_SESSION, env = "BEVTRACK_MAX_TARGETS_PER_SESSION")]
+    pub max_targets_per_session: usize,
     /// A session without frames for this long is evicted.
     #[arg(long, default_value_t = DEFAULT_SESSION_IDLE_TIMEOUT_MS, env = "BEVTRACK_SESSION_IDLE_TIMEOUT_MS")]
     pub session_idle_timeout_ms: u64,
@@ -176,6 +183,7 @@ impl std::fmt::Debug for ServiceSettings {
             .field("max_queue_size", &self.max_queue_size)
             .field("frame_timeout_ms", &self.frame_timeout_ms)
             .field("max_sessions", &self.max_sessions)
+            .field("max_targets_per_session", &self.max_targets_per_session)
             .field("session_idle_timeout_ms", &self.session_idle_timeout_ms)
             .field("max_points_per_frame", &self.max_points_per_frame)
             .field("max_box_size_m", &self.max_box_size_m)
@@ -219,6 +227,7 @@ impl Default for ServiceSettings {
             max_queue_size: DEFAULT_MAX_QUEUE_SIZE,
             frame_timeout_ms: DEFAULT_FRAME_TIMEOUT_MS,
             max_sessions: DEFAULT_MAX_SESSIONS,
+            max_targets_per_session: DEFAULT_MAX_TARGETS_PER_SESSION,
             session_idle_timeout_ms: DEFAULT_SESSION_IDLE_TIMEOUT_MS,
             max_points_per_frame: DEFAULT_MAX_POINTS,
             max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
@@ -302,6 +311,7 @@ impl ServiceSettings {
             ("--max-batch-size", self.max_batch_size),
             ("--max-queue-size", self.max_queue_size),
             ("--max-sessions", self.max_sessions),
+            ("--max-targets-per-session", self.max_targets_per_session),
             ("--max-points-per-frame", self.max_points_per_frame),
             ("--max-message-bytes", self.max_message_bytes.unwrap_or(1)),
             ("--max-concurrent-decodes", self.max_concurrent_decodes),

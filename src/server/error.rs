@@ -42,6 +42,10 @@ pub enum ServiceError {
     /// closed (INTERNAL) and the stream ends; other sessions go on.
     #[error("{0}")]
     SessionFailed(String),
+    /// One target of a multi-target session failed (its step panicked): it leaves the session
+    /// (INTERNAL, in that target's line of the answer) and the other targets go on.
+    #[error("{0}")]
+    TargetFailed(String),
     /// The tracker failed on one frame (INTERNAL): the stream survives, as a local evaluation
     /// records the failure and goes on.
     #[error("{0}")]
@@ -67,6 +71,34 @@ impl ServiceError {
         }
     }
 
+    /// The same error with its message rewritten by `f` (to say which part it is about).
+    pub fn map_message(self, f: impl FnOnce(String) -> String) -> ServiceError {
+        use ServiceError as E;
+        match self {
+            E::InvalidArgument(m) => E::InvalidArgument(f(m)),
+            E::NotFound(m) => E::NotFound(f(m)),
+            E::AlreadyExists(m) => E::AlreadyExists(f(m)),
+            E::FailedPrecondition(m) => E::FailedPrecondition(f(m)),
+            E::Overloaded {
+                message,
+                retry_after,
+            } => E::Overloaded {
+                message: f(message),
+                retry_after,
+            },
+            E::Unavailable(m) => E::Unavailable(f(m)),
+            E::DeadlineExceeded(m) => E::DeadlineExceeded(f(m)),
+            E::Unauthenticated(m) => E::Unauthenticated(f(m)),
+            E::Internal(m) => E::Internal(f(m)),
+            E::PayloadTooLarge(m) => E::PayloadTooLarge(f(m)),
+            E::SessionFailed(m) => E::SessionFailed(f(m)),
+            E::TargetFailed(m) => E::TargetFailed(f(m)),
+            E::StepFailed(m) => E::StepFailed(f(m)),
+            E::Moved(m) => E::Moved(f(m)),
+            E::DataLoss(m) => E::DataLoss(f(m)),
+        }
+    }
+
     pub fn grpc_code(&self) -> tonic::Code {
         match self {
             ServiceError::InvalidArgument(_) => tonic::Code::InvalidArgument,
@@ -83,6 +115,7 @@ impl ServiceError {
             ServiceError::PayloadTooLarge(_) => tonic::Code::OutOfRange,
             ServiceError::Internal(_)
             | ServiceError::StepFailed(_)
+            | ServiceError::TargetFailed(_)
             | ServiceError::SessionFailed(_) => tonic::Code::Internal,
         }
     }
@@ -101,6 +134,7 @@ impl ServiceError {
             ServiceError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ServiceError::Internal(_)
             | ServiceError::StepFailed(_)
+            | ServiceError::TargetFailed(_)
             | ServiceError::SessionFailed(_)
             | ServiceError::DataLoss(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }

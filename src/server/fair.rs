@@ -6,7 +6,7 @@ use std::collections::{HashSet, VecDeque};
 use std::sync::Arc;
 
 use super::auth::Tenant;
-use super::session::Job;
+use super::target::Job;
 
 #[derive(Default)]
 pub struct FairQueue {
@@ -44,12 +44,12 @@ impl FairQueue {
         self.lanes.iter().map(|(t, _)| t)
     }
 
-    /// The oldest frame, of a session not in `busy`, of the first tenant in turn that
+    /// The oldest job, of a target (session id, place in its frame) not in `busy`, of the first tenant in turn that
     /// `may_take` allows; that tenant then goes to the back. Tenants passed over keep their
     /// turn, and frames of a busy session stay, in order, for a later batch.
     pub fn pop(
         &mut self,
-        busy: &HashSet<Arc<str>>,
+        busy: &HashSet<(Arc<str>, u32)>,
         may_take: impl Fn(&Tenant) -> bool,
     ) -> Option<Job> {
         for i in 0..self.lanes.len() {
@@ -57,7 +57,7 @@ impl FairQueue {
             if !may_take(tenant) {
                 continue;
             }
-            let Some(at) = lane.iter().position(|j| !busy.contains(&j.session.id)) else {
+            let Some(at) = lane.iter().position(|j| !busy.contains(&j.key())) else {
                 continue;
             };
             let job = lane.remove(at)?;
@@ -78,79 +78,29 @@ mod tests {
     use std::time::Instant;
 
     use super::*;
-    use crate::geometry::{Box3, PointCloud};
-    use crate::server::session::{Session, Timing, TrackReply};
-    use crate::tracker::TrackState;
+    use crate::geometry::PointCloud;
+    use crate::server::session::{Session, test_session};
+    use crate::server::target::test_target;
 
     fn session(id: &str, owner: Tenant) -> Arc<Session> {
-        let reply = TrackReply {
-            session_id: id.into(),
-            seq: 0,
-            timestamp_us: 0,
-            pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
-            score: 1.0,
-            candidates: Vec::new(),
-            num_candidates: 0,
-            timing: Timing::default(),
-            batch_size: 0,
-            confidence: None,
-            state: TrackState::Tracking,
-        };
-        let meta = crate::server::session::SessionMeta {
-            id: id.into(),
-            owner,
-            class: None,
-            seed: 1,
-            top_k: 0,
-            reacquire: None,
-            generation: 0,
-        };
-        Arc::new(Session::new(
-            meta,
-            crate::server::backend::test_state(),
-            0,
-            reply,
-        ))
+        test_session(id, owner)
     }
 
-    async fn job(session: &Arc<Session>, seq: u64) -> Job {
+    /// A job of `session`'s one target, marked `seq` (carried as the target's seed, which
+    /// the queue never reads).
+    fn job(session: &Arc<Session>, seq: u64) -> Job {
         let now = Instant::now();
+        let mut target = test_target();
+        target.seed = seq;
         Job {
             session: session.clone(),
-            // Not the session's lock discipline: the queue never looks at the slot.
-            slot: Arc::new(tokio::sync::Mutex::new(session_slot()))
-                .lock_owned()
-                .await,
-            frame: PointCloud::default(),
+            index: 0,
+            target,
+            frame: Arc::new(PointCloud::default()),
             oracle: None,
-            seq,
-            timestamp_us: 0,
-            top_k: 0,
-            received: now,
             enqueued: now,
             deadline: now,
-            keep_slot: false,
             reply: tokio::sync::oneshot::channel().0,
-        }
-    }
-
-    fn session_slot() -> crate::server::session::SessionSlot {
-        crate::server::session::SessionSlot {
-            state: crate::server::backend::test_state(),
-            last_seq: 0,
-            last_reply: TrackReply {
-                session_id: "x".into(),
-                seq: 0,
-                timestamp_us: 0,
-                pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
-                score: 1.0,
-                candidates: Vec::new(),
-                num_candidates: 0,
-                timing: Timing::default(),
-                batch_size: 0,
-                confidence: None,
-                state: TrackState::Tracking,
-            },
         }
     }
 
@@ -162,14 +112,14 @@ mod tests {
         let quiet = session("quiet", Tenant::internal());
         let mut q = FairQueue::default();
         for s in &flooder {
-            q.push(job(s, 1).await);
-            q.push(job(s, 2).await);
+            q.push(job(s, 1));
+            q.push(job(s, 2));
         }
-        q.push(job(&quiet, 1).await);
+        q.push(job(&quiet, 1));
         assert_eq!(q.len(), 7);
         let none = HashSet::new();
         let order: Vec<(String, u64)> = std::iter::from_fn(|| q.pop(&none, |_| true))
-            .map(|j| (j.session.id.to_string(), j.seq))
+            .map(|j| (j.session.id.to_string(), j.target.seed))
             .collect();
         // The quiet tenant's one frame goes second, not after the flood's six.
         assert_eq!(order[0], ("flood-0".to_string(), 1));
@@ -188,12 +138,12 @@ mod tests {
         let a = session("a", Tenant::anonymous());
         let b = session("b", Tenant::anonymous());
         let mut q = FairQueue::default();
-        q.extend([job(&a, 1).await, job(&a, 2).await, job(&b, 1).await]);
-        let busy: HashSet<Arc<str>> = HashSet::from(["a".into()]);
+        q.extend([job(&a, 1), job(&a, 2), job(&b, 1)]);
+        let busy: HashSet<(Arc<str>, u32)> = HashSet::from([("a".into(), 0)]);
         assert_eq!(&*q.pop(&busy, |_| true).unwrap().session.id, "b");
         assert!(q.pop(&busy, |_| true).is_none(), "only a's frames are left");
         let seqs: Vec<u64> = std::iter::from_fn(|| q.pop(&HashSet::new(), |_| true))
-            .map(|j| j.seq)
+            .map(|j| j.target.seed)
             .collect();
         assert_eq!(seqs, [1, 2]);
     }
@@ -203,8 +153,8 @@ mod tests {
         let flood = session("flood", Tenant::anonymous());
         let quiet = session("quiet", Tenant::internal());
         let mut q = FairQueue::default();
-        q.extend([job(&flood, 1).await, job(&flood, 2).await]);
-        q.push(job(&quiet, 1).await);
+        q.extend([job(&flood, 1), job(&flood, 2)]);
+        q.push(job(&quiet, 1));
         let none = HashSet::new();
         let not_flood = |t: &Tenant| t.is_internal();
         assert_eq!(&*q.pop(&none, not_flood).unwrap().session.id, "quiet");
@@ -213,6 +163,6 @@ mod tests {
             "only the flood's frames are left"
         );
         assert_eq!(q.tenants().count(), 1);
-        assert_eq!(q.pop(&none, |_| true).unwrap().seq, 1);
+        assert_eq!(q.pop(&none, |_| true).unwrap().target.seed, 1);
     }
 }

@@ -17,11 +17,12 @@ use super::auth::{Auth, Tenant};
 use super::error::ServiceError;
 use super::input::{
     InputLimits, decode_packed, parse_choice, session_candidates, validate_box,
-    validate_session_id, validate_top_k,
+    validate_session_id, validate_target_id, validate_top_k,
 };
 use super::proto::{self, track_request};
-use super::service::{FrameInput, FrameTicket, Service, StartInput};
-use super::session::{Session, TrackReply};
+use super::service::{FrameInput, FrameTicket, Service, StartInput, TargetInput, TargetSettings};
+use super::session::{ReplyBody, Session, Timing, TrackReply};
+use super::target::TargetReply;
 use super::until_true;
 
 pub struct TrackerService {
@@ -87,18 +88,80 @@ pub fn start_from_proto(s: proto::Start, limits: InputLimits) -> Result<StartInp
         validate_session_id(&s.session_id)?;
         Some(s.session_id)
     };
-    Ok(StartInput {
-        session_id,
+    let multi_target = s.multi_target || !s.targets.is_empty();
+    check_target_count("start.targets", s.targets.len(), limits)?;
+    let settings = TargetSettings {
         class: parse_class("start.object_class", &s.object_class)?,
-        init_box: box_from_proto("start.init_box", s.init_box, limits)?,
-        points: points_from_proto("start.init_points", s.init_points, limits)?,
         seed: s.seed,
-        top_k: validate_top_k("start.top_k", s.top_k)?,
+        top_k: Some(validate_top_k("start.top_k", s.top_k)?),
         search: parse_choice("start.search", s.search.as_deref())?,
         candidates: s.candidates.map(session_candidates).transpose()?,
         aggregation: parse_choice("start.aggregation", s.aggregation.as_deref())?,
         scorer: parse_choice("start.scorer", s.scorer.as_deref())?,
         reacquire: parse_choice("start.reacquire", s.reacquire.as_deref())?,
+    };
+    let targets = if multi_target {
+        if s.init_box.is_some() {
+            return Err(ServiceError::InvalidArgument(
+                "start.init_box is set beside start.targets: a multi-target session's boxes are its targets' init_box; leave start.init_box unset".to_string(),
+            ));
+        }
+        s.targets
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| target_from_proto(&format!("start.targets[{i}]"), t, limits))
+            .collect::<Result<Vec<_>, _>>()?
+    } else {
+        vec![TargetInput {
+            id: String::new(),
+            init_box: box_from_proto("start.init_box", s.init_box, limits)?,
+            settings: TargetSettings::default(),
+        }]
+    };
+    Ok(StartInput {
+        session_id,
+        points: points_from_proto("start.init_points", s.init_points, limits)?,
+        settings,
+        targets,
+        multi_target,
+    })
+}
+
+/// Refuses a list of more targets than a session may follow, before any is decoded.
+pub fn check_target_count(field: &str, n: usize, limits: InputLimits) -> Result<(), ServiceError> {
+    if n > limits.max_targets {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field} lists {n} targets; a session may follow at most {} (--max-targets-per-session)",
+            limits.max_targets
+        )));
+    }
+    Ok(())
+}
+
+/// A start's or an added target, decoded and validated.
+pub fn target_from_proto(
+    field: &str,
+    t: proto::Target,
+    limits: InputLimits,
+) -> Result<TargetInput, ServiceError> {
+    validate_target_id(&format!("{field}.target_id"), &t.target_id)?;
+    let f = |name: &str| format!("{field}.{name}");
+    Ok(TargetInput {
+        init_box: box_from_proto(&f("init_box"), t.init_box, limits)?,
+        settings: TargetSettings {
+            class: parse_class(&f("object_class"), &t.object_class)?,
+            seed: t.seed,
+            top_k: t
+                .top_k
+                .map(|k| validate_top_k(&f("top_k"), k))
+                .transpose()?,
+            search: parse_choice(&f("search"), t.search.as_deref())?,
+            candidates: t.candidates.map(session_candidates).transpose()?,
+            aggregation: parse_choice(&f("aggregation"), t.aggregation.as_deref())?,
+            scorer: parse_choice(&f("scorer"), t.scorer.as_deref())?,
+            reacquire: parse_choice(&f("reacquire"), t.reacquire.as_deref())?,
+        },
+        id: t.target_id,
     })
 }
 
@@ -108,6 +171,29 @@ pub fn frame_from_proto(
     top_k: Option<u32>,
     limits: InputLimits,
 ) -> Result<FrameInput, ServiceError> {
+    check_target_count("frame.add_targets", f.add_targets.len(), limits)?;
+    check_target_count("frame.drop_targets", f.drop_targets.len(), limits)?;
+    check_target_count("frame.target_oracles", f.target_oracles.len(), limits)?;
+    for id in &f.drop_targets {
+        validate_target_id("frame.drop_targets", id)?;
+    }
+    let add_targets = f
+        .add_targets
+        .into_iter()
+        .enumerate()
+        .map(|(i, t)| target_from_proto(&format!("frame.add_targets[{i}]"), t, limits))
+        .collect::<Result<Vec<_>, _>>()?;
+    let target_oracles = f
+        .target_oracles
+        .into_iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let field = format!("frame.target_oracles[{i}]");
+            validate_target_id(&format!("{field}.target_id"), &o.target_id)?;
+            let b = box_from_proto(&format!("{field}.oracle_box"), o.oracle_box, limits)?;
+            Ok((o.target_id, b))
+        })
+        .collect::<Result<Vec<_>, ServiceError>>()?;
     Ok(FrameInput {
         seq: f.seq,
         timestamp_us: f.timestamp_us,
@@ -117,6 +203,9 @@ pub fn frame_from_proto(
             .oracle_box
             .map(|b| box_from_proto("frame.oracle_box", Some(b), limits))
             .transpose()?,
+        drop_targets: f.drop_targets,
+        add_targets,
+        target_oracles,
     })
 }
 
@@ -160,33 +249,74 @@ fn duration_us(d: Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
 
+fn timing_to_proto(t: &Timing) -> proto::Timing {
+    proto::Timing {
+        queue_us: duration_us(t.queue),
+        inference_us: duration_us(t.inference),
+        total_us: duration_us(t.total),
+    }
+}
+
+fn candidates_to_proto(candidates: &[(Box3, f32, u32)]) -> Vec<proto::Candidate> {
+    candidates
+        .iter()
+        .map(|(b, s, i)| proto::Candidate {
+            r#box: Some(box_to_proto(b)),
+            score: *s,
+            index: *i,
+        })
+        .collect()
+}
+
+fn frame_error(e: &ServiceError) -> proto::FrameError {
+    proto::FrameError {
+        code: e.grpc_code() as i32,
+        message: e.to_string(),
+    }
+}
+
+fn target_to_proto(t: &TargetReply) -> proto::TargetResult {
+    let mut line = proto::TargetResult {
+        target_id: t.id.to_string(),
+        joined: t.joined,
+        ..Default::default()
+    };
+    match &t.result {
+        Ok(r) => {
+            line.r#box = Some(box_to_proto(&r.pred));
+            line.score = r.score;
+            line.candidates = candidates_to_proto(&r.candidates);
+            line.num_candidates = r.num_candidates;
+            line.confidence = r.confidence;
+            line.state = state_to_proto(r.state) as i32;
+            line.timing = Some(timing_to_proto(&r.timing));
+        }
+        Err(e) => line.error = Some(frame_error(e)),
+    }
+    line
+}
+
 pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
-    proto::TrackResponse {
+    let mut response = proto::TrackResponse {
         session_id: r.session_id.to_string(),
         seq: r.seq,
         timestamp_us: r.timestamp_us,
-        r#box: Some(box_to_proto(&r.pred)),
-        score: r.score,
-        candidates: r
-            .candidates
-            .iter()
-            .map(|(b, s, i)| proto::Candidate {
-                r#box: Some(box_to_proto(b)),
-                score: *s,
-                index: *i,
-            })
-            .collect(),
-        timing: Some(proto::Timing {
-            queue_us: duration_us(r.timing.queue),
-            inference_us: duration_us(r.timing.inference),
-            total_us: duration_us(r.timing.total),
-        }),
+        timing: Some(timing_to_proto(&r.timing)),
         batch_size: r.batch_size,
-        error: None,
-        num_candidates: r.num_candidates,
-        confidence: r.confidence,
-        state: state_to_proto(r.state) as i32,
+        ..Default::default()
+    };
+    match &r.body {
+        ReplyBody::Single(t) => {
+            response.r#box = Some(box_to_proto(&t.pred));
+            response.score = t.score;
+            response.candidates = candidates_to_proto(&t.candidates);
+            response.num_candidates = t.num_candidates;
+            response.confidence = t.confidence;
+            response.state = state_to_proto(t.state) as i32;
+        }
+        ReplyBody::Multi(lines) => response.targets = lines.iter().map(target_to_proto).collect(),
     }
+    response
 }
 
 pub fn state_to_proto(s: TrackState) -> proto::TrackState {
@@ -210,10 +340,7 @@ fn error_response(session_id: &str, seq: u64, e: &ServiceError) -> proto::TrackR
     proto::TrackResponse {
         session_id: session_id.to_string(),
         seq,
-        error: Some(proto::FrameError {
-            code: e.grpc_code() as i32,
-            message: e.to_string(),
-        }),
+        error: Some(frame_error(e)),
         ..Default::default()
     }
 }
@@ -232,6 +359,22 @@ pub fn session_info(s: &Session) -> proto::SessionInfo {
         top_k: s.top_k,
         last_confidence: summary.last_confidence,
         state: state_to_proto(summary.state) as i32,
+        targets: if s.multi_target {
+            summary
+                .targets
+                .iter()
+                .map(|t| proto::TargetInfo {
+                    target_id: t.id.to_string(),
+                    object_class: t.class.map(|c| c.as_str().to_string()).unwrap_or_default(),
+                    last_box: Some(box_to_proto(&t.last.pred)),
+                    last_score: t.last.score,
+                    last_confidence: t.last.confidence,
+                    state: state_to_proto(t.last.state) as i32,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        },
     }
 }
 

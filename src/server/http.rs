@@ -20,7 +20,8 @@ use super::error::ServiceError;
 use super::input::InputLimits;
 use super::json_body::{JsonBox, parse_create_body, parse_frame_body};
 use super::service::Service;
-use super::session::{Session, TrackReply};
+use super::session::{ReplyBody, Session, Timing, TrackReply};
+use super::target::TargetReply;
 use crate::tracker::TrackState;
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -38,6 +39,22 @@ pub struct JsonSession {
     pub seed: u64,
     pub top_k: u32,
     /// The last frame's confidence (null on seq 0 and without a calibration) and state.
+    #[serde(default)]
+    pub last_confidence: Option<f32>,
+    #[serde(default)]
+    pub state: TrackState,
+    /// A multi-target session's targets and their last results (the fields above show its
+    /// first target's); absent for a single-target session.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<JsonTargetInfo>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+pub struct JsonTargetInfo {
+    pub target_id: String,
+    pub object_class: Option<String>,
+    pub last_box: JsonBox,
+    pub last_score: f32,
     #[serde(default)]
     pub last_confidence: Option<f32>,
     #[serde(default)]
@@ -60,6 +77,19 @@ impl From<&Session> for JsonSession {
             top_k: s.top_k,
             last_confidence: summary.last_confidence,
             state: summary.state,
+            targets: summary
+                .targets
+                .iter()
+                .filter(|_| s.multi_target)
+                .map(|t| JsonTargetInfo {
+                    target_id: t.id.to_string(),
+                    object_class: t.class.map(|c| c.as_str().to_string()),
+                    last_box: JsonBox::from(&t.last.pred),
+                    last_score: t.last.score,
+                    last_confidence: t.last.confidence,
+                    state: t.last.state,
+                })
+                .collect(),
         }
     }
 }
@@ -83,9 +113,12 @@ pub struct JsonTrackResponse {
     pub session_id: String,
     pub seq: u64,
     pub timestamp_us: i64,
-    #[serde(rename = "box")]
-    pub bbox: JsonBox,
+    /// A single-target session's box (absent from a multi-target session's answer).
+    #[serde(rename = "box", default, skip_serializing_if = "Option::is_none")]
+    pub bbox: Option<JsonBox>,
+    #[serde(default)]
     pub score: f32,
+    #[serde(default)]
     pub candidates: Vec<JsonCandidate>,
     pub timing: JsonTiming,
     pub batch_size: u32,
@@ -96,37 +129,125 @@ pub struct JsonTrackResponse {
     /// TRACKING, LOST or REACQUIRED.
     #[serde(default)]
     pub state: TrackState,
+    /// A multi-target session's answer, one line per target (the gRPC `TargetResult`s).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<JsonTargetResult>,
+}
+
+/// One target's line in a multi-target answer: a result, or an error.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct JsonTargetResult {
+    pub target_id: String,
+    #[serde(default)]
+    pub joined: bool,
+    #[serde(rename = "box", default, skip_serializing_if = "Option::is_none")]
+    pub bbox: Option<JsonBox>,
+    #[serde(default)]
+    pub score: f32,
+    #[serde(default)]
+    pub candidates: Vec<JsonCandidate>,
+    #[serde(default)]
+    pub confidence: Option<f32>,
+    #[serde(default)]
+    pub state: TrackState,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<JsonTiming>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<JsonTargetError>,
+}
+
+/// Why a target has no result on a frame: the HTTP status its error maps to, and the message.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct JsonTargetError {
+    pub status: u16,
+    pub message: String,
 }
 
 fn micros(d: std::time::Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
 
+impl From<&Timing> for JsonTiming {
+    fn from(t: &Timing) -> JsonTiming {
+        JsonTiming {
+            queue_us: micros(t.queue),
+            inference_us: micros(t.inference),
+            total_us: micros(t.total),
+        }
+    }
+}
+
+fn json_candidates(candidates: &[(crate::geometry::Box3, f32, u32)]) -> Vec<JsonCandidate> {
+    candidates
+        .iter()
+        .map(|(b, s, _)| JsonCandidate {
+            bbox: JsonBox::from(b),
+            score: *s,
+        })
+        .collect()
+}
+
+impl From<&TargetReply> for JsonTargetResult {
+    fn from(t: &TargetReply) -> JsonTargetResult {
+        let mut line = JsonTargetResult {
+            target_id: t.id.to_string(),
+            joined: t.joined,
+            bbox: None,
+            score: 0.0,
+            candidates: Vec::new(),
+            confidence: None,
+            state: TrackState::Tracking,
+            timing: None,
+            error: None,
+        };
+        match &t.result {
+            Ok(r) => {
+                line.bbox = Some(JsonBox::from(&r.pred));
+                line.score = r.score;
+                line.candidates = json_candidates(&r.candidates);
+                line.confidence = r.confidence;
+                line.state = r.state;
+                line.timing = Some(JsonTiming::from(&r.timing));
+            }
+            Err(e) => {
+                line.error = Some(JsonTargetError {
+                    status: e.http_status().as_u16(),
+                    message: e.to_string(),
+                })
+            }
+        }
+        line
+    }
+}
+
 impl From<&TrackReply> for JsonTrackResponse {
     fn from(r: &TrackReply) -> JsonTrackResponse {
-        JsonTrackResponse {
+        let mut response = JsonTrackResponse {
             session_id: r.session_id.to_string(),
             seq: r.seq,
             timestamp_us: r.timestamp_us,
-            bbox: JsonBox::from(&r.pred),
-            score: r.score,
-            candidates: r
-                .candidates
-                .iter()
-                .map(|(b, s, _)| JsonCandidate {
-                    bbox: JsonBox::from(b),
-                    score: *s,
-                })
-                .collect(),
-            timing: JsonTiming {
-                queue_us: micros(r.timing.queue),
-                inference_us: micros(r.timing.inference),
-                total_us: micros(r.timing.total),
-            },
+            bbox: None,
+            score: 0.0,
+            candidates: Vec::new(),
+            timing: JsonTiming::from(&r.timing),
             batch_size: r.batch_size,
-            confidence: r.confidence,
-            state: r.state,
+            confidence: None,
+            state: TrackState::Tracking,
+            targets: Vec::new(),
+        };
+        match &r.body {
+            ReplyBody::Single(t) => {
+                response.bbox = Some(JsonBox::from(&t.pred));
+                response.score = t.score;
+                response.candidates = json_candidates(&t.candidates);
+                response.confidence = t.confidence;
+                response.state = t.state;
+            }
+            ReplyBody::Multi(lines) => {
+                response.targets = lines.iter().map(JsonTargetResult::from).collect();
+            }
         }
+        response
     }
 }
 
@@ -278,6 +399,7 @@ async fn models(State(svc): State<Arc<Service>>) -> Json<serde_json::Value> {
 }
 
 async fn metrics(State(svc): State<Arc<Service>>) -> Response {
+    svc.metrics.targets_active.set(svc.targets_active() as i64);
     (
         [(
             header::CONTENT_TYPE,

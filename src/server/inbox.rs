@@ -8,7 +8,7 @@ use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
 use super::fair::FairQueue;
-use super::session::Job;
+use super::target::Job;
 
 pub struct InboxState {
     /// Frames not yet batched, in their tenants' turns; at most the inbox's capacity.
@@ -19,7 +19,7 @@ pub struct InboxState {
     pub open: bool,
 }
 
-/// Why a frame was not queued (the job is dropped, releasing its session).
+/// Why a frame was not queued.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refused {
     Full,
@@ -49,23 +49,19 @@ impl Inbox {
         self.capacity
     }
 
-    /// Queues a frame unless the inbox is full or closed; never waits for room.
-    pub fn submit(&self, job: Job) -> Result<(), Refused> {
+    /// Queues a frame's jobs (one per target) unless the inbox is closed or full; never waits
+    /// for room. A frame goes in whole: with room for one more, all of its jobs are queued
+    /// (the inbox may then hold up to a session's targets more than its capacity). Refused
+    /// jobs come back, so their targets return to their session.
+    pub fn submit(&self, jobs: Vec<Job>) -> Result<(), (Refused, Vec<Job>)> {
         let mut state = self.lock();
-        let refused = if !state.open {
-            Some(Refused::Closed)
-        } else if state.waiting.len() >= self.capacity {
-            Some(Refused::Full)
-        } else {
-            None
-        };
-        if let Some(r) = refused {
-            // Dropped outside the lock: dropping a job answers its waiting caller.
-            drop(state);
-            drop(job);
-            return Err(r);
+        if !state.open {
+            return Err((Refused::Closed, jobs));
         }
-        state.waiting.push(job);
+        if state.waiting.len() >= self.capacity {
+            return Err((Refused::Full, jobs));
+        }
+        state.waiting.extend(jobs);
         drop(state);
         self.changed.notify_all();
         Ok(())

@@ -13,6 +13,8 @@ pub struct InputLimits {
     pub max_box_size_m: f64,
     /// Largest |x|, |y| or |z| (m) of a box centre.
     pub max_box_position_m: f64,
+    /// Most targets one session may follow (a start's list, a frame's additions).
+    pub max_targets: usize,
 }
 
 /// Smallest box side (m): thinner boxes hold no LIDAR points and make degenerate crops.
@@ -238,6 +240,16 @@ pub const MAX_SESSION_ID_BYTES: usize = 128;
 /// A client-chosen session id: non-empty printable ASCII without spaces or '/', at most
 /// [`MAX_SESSION_ID_BYTES`].
 pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
+    validate_id("session_id", id)
+}
+
+/// A multi-target session's target id (`field` names where it came from): the rules of a
+/// session id, since target ids travel in the same places.
+pub fn validate_target_id(field: &str, id: &str) -> Result<(), ServiceError> {
+    validate_id(field, id)
+}
+
+fn validate_id(field: &str, id: &str) -> Result<(), ServiceError> {
     let ok_char = |c: char| c.is_ascii_graphic() && c != '/';
     if id.is_empty() || id.len() > MAX_SESSION_ID_BYTES || !id.chars().all(ok_char) {
         // The id is echoed only in part: a megabyte id would make a megabyte error header.
@@ -248,7 +260,7 @@ pub fn validate_session_id(id: &str) -> Result<(), ServiceError> {
             String::new()
         };
         return Err(ServiceError::InvalidArgument(format!(
-            "session_id {shown:?}{more} must be 1 to {MAX_SESSION_ID_BYTES} printable ASCII characters without spaces or '/'"
+            "{field} {shown:?}{more} must be 1 to {MAX_SESSION_ID_BYTES} printable ASCII characters without spaces or '/'"
         )));
     }
     Ok(())
@@ -304,6 +316,7 @@ mod tests {
         max_points: 10,
         max_box_size_m: 30.0,
         max_box_position_m: 500.0,
+        max_targets: 8,
     };
 
     fn err(r: Result<PointCloud, ServiceError>) -> String {

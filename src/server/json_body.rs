@@ -14,12 +14,13 @@ use serde_json::value::RawValue;
 use crate::geometry::{Box3, PointCloud};
 
 use super::error::ServiceError;
-use super::grpc::parse_class;
+use super::grpc::{check_target_count, parse_class, target_from_proto};
 use super::input::{
     InputLimits, MAX_ROW_VALUES, RowsBuilder, decode_packed, packed_len, parse_choice,
-    session_candidates, validate_box, validate_session_id, validate_top_k,
+    session_candidates, validate_box, validate_session_id, validate_target_id, validate_top_k,
 };
-use super::service::{FrameInput, StartInput};
+use super::proto;
+use super::service::{FrameInput, StartInput, TargetInput, TargetSettings};
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -48,6 +49,18 @@ impl From<&Box3> for JsonBox {
 }
 
 impl JsonBox {
+    fn into_proto(self) -> proto::Box3D {
+        proto::Box3D {
+            x: self.x,
+            y: self.y,
+            z: self.z,
+            l: self.l,
+            w: self.w,
+            h: self.h,
+            yaw: self.yaw,
+        }
+    }
+
     fn validate(self, field: &str, limits: InputLimits) -> Result<Box3, ServiceError> {
         let b = Box3::new([self.x, self.y, self.z], [self.l, self.w, self.h], self.yaw);
         validate_box(field, b, limits)
@@ -60,7 +73,8 @@ impl JsonBox {
 struct CreateSessionBody<'a> {
     session_id: Option<String>,
     object_class: Option<String>,
-    init_box: JsonBox,
+    /// A single-target session's box; a multi-target session gives `targets` instead.
+    init_box: Option<JsonBox>,
     #[serde(borrow)]
     init_points: &'a RawValue,
     seed: Option<u64>,
@@ -72,6 +86,61 @@ struct CreateSessionBody<'a> {
     aggregation: Option<String>,
     scorer: Option<String>,
     reacquire: Option<String>,
+    /// A multi-target session's targets (the settings above become their defaults).
+    targets: Option<Vec<JsonTarget>>,
+    /// A multi-target session with no targets yet.
+    #[serde(default)]
+    multi_target: bool,
+}
+
+/// One target of a multi-target session as it joins (the gRPC `Target`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JsonTarget {
+    pub target_id: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_class: Option<String>,
+    pub init_box: JsonBox,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_k: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub search: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub candidates: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aggregation: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scorer: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reacquire: Option<String>,
+}
+
+impl JsonTarget {
+    /// The gRPC message of the same target, checked by the same code.
+    fn into_proto(self) -> proto::Target {
+        proto::Target {
+            target_id: self.target_id,
+            object_class: self.object_class.unwrap_or_default(),
+            init_box: Some(self.init_box.into_proto()),
+            seed: self.seed,
+            top_k: self.top_k,
+            search: self.search,
+            candidates: self.candidates,
+            aggregation: self.aggregation,
+            scorer: self.scorer,
+            reacquire: self.reacquire,
+        }
+    }
+}
+
+/// A multi-target frame's oracle box for one target.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JsonTargetOracle {
+    pub target_id: String,
+    pub oracle_box: JsonBox,
 }
 
 /// `POST /v1/sessions/{id}/frames`.
@@ -84,6 +153,13 @@ struct FrameBody<'a> {
     #[serde(borrow)]
     points: &'a RawValue,
     top_k: Option<u32>,
+    /// A multi-target session's changes on this frame.
+    #[serde(default)]
+    drop_targets: Vec<String>,
+    #[serde(default)]
+    add_targets: Vec<JsonTarget>,
+    #[serde(default)]
+    target_oracles: Vec<JsonTargetOracle>,
 }
 
 fn malformed(e: serde_json::Error) -> ServiceError {
@@ -96,17 +172,45 @@ pub fn parse_create_body(body: &[u8], limits: InputLimits) -> Result<StartInput,
     if let Some(id) = &b.session_id {
         validate_session_id(id)?;
     }
+    let targets = b.targets.unwrap_or_default();
+    let multi_target = b.multi_target || !targets.is_empty();
+    check_target_count("targets", targets.len(), limits)?;
+    let targets = match (multi_target, b.init_box) {
+        (true, Some(_)) => {
+            return Err(ServiceError::InvalidArgument(
+                "init_box is set beside targets: a multi-target session's boxes are its targets' init_box; leave init_box out".to_string(),
+            ));
+        }
+        (true, None) => targets
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| target_from_proto(&format!("targets[{i}]"), t.into_proto(), limits))
+            .collect::<Result<Vec<_>, _>>()?,
+        (false, Some(init_box)) => vec![TargetInput {
+            id: String::new(),
+            init_box: init_box.validate("init_box", limits)?,
+            settings: TargetSettings::default(),
+        }],
+        (false, None) => {
+            return Err(ServiceError::InvalidArgument(
+                "init_box is missing: give the object's box in the first frame, or `targets` for a multi-target session".to_string(),
+            ));
+        }
+    };
     Ok(StartInput {
-        class: parse_class("object_class", b.object_class.as_deref().unwrap_or(""))?,
-        init_box: b.init_box.validate("init_box", limits)?,
         points: parse_points("init_points", b.init_points, limits)?,
-        seed: b.seed,
-        top_k: validate_top_k("top_k", b.top_k)?,
-        search: parse_choice("search", b.search.as_deref())?,
-        candidates: b.candidates.map(session_candidates).transpose()?,
-        aggregation: parse_choice("aggregation", b.aggregation.as_deref())?,
-        scorer: parse_choice("scorer", b.scorer.as_deref())?,
-        reacquire: parse_choice("reacquire", b.reacquire.as_deref())?,
+        settings: TargetSettings {
+            class: parse_class("object_class", b.object_class.as_deref().unwrap_or(""))?,
+            seed: b.seed,
+            top_k: Some(validate_top_k("top_k", b.top_k)?),
+            search: parse_choice("search", b.search.as_deref())?,
+            candidates: b.candidates.map(session_candidates).transpose()?,
+            aggregation: parse_choice("aggregation", b.aggregation.as_deref())?,
+            scorer: parse_choice("scorer", b.scorer.as_deref())?,
+            reacquire: parse_choice("reacquire", b.reacquire.as_deref())?,
+        },
+        targets,
+        multi_target,
         session_id: b.session_id,
     })
 }
@@ -114,12 +218,37 @@ pub fn parse_create_body(body: &[u8], limits: InputLimits) -> Result<StartInput,
 /// A validated frame from a `POST /v1/sessions/{id}/frames` body.
 pub fn parse_frame_body(body: &[u8], limits: InputLimits) -> Result<FrameInput, ServiceError> {
     let b: FrameBody<'_> = serde_json::from_slice(body).map_err(malformed)?;
+    check_target_count("add_targets", b.add_targets.len(), limits)?;
+    check_target_count("drop_targets", b.drop_targets.len(), limits)?;
+    check_target_count("target_oracles", b.target_oracles.len(), limits)?;
+    for id in &b.drop_targets {
+        validate_target_id("drop_targets", id)?;
+    }
+    let add_targets = b
+        .add_targets
+        .into_iter()
+        .enumerate()
+        .map(|(i, t)| target_from_proto(&format!("add_targets[{i}]"), t.into_proto(), limits))
+        .collect::<Result<Vec<_>, _>>()?;
+    let target_oracles = b
+        .target_oracles
+        .into_iter()
+        .enumerate()
+        .map(|(i, o)| {
+            validate_target_id(&format!("target_oracles[{i}].target_id"), &o.target_id)?;
+            let field = format!("target_oracles[{i}].oracle_box");
+            Ok((o.target_id, o.oracle_box.validate(&field, limits)?))
+        })
+        .collect::<Result<Vec<_>, ServiceError>>()?;
     Ok(FrameInput {
         seq: b.seq,
         timestamp_us: b.timestamp_us,
         points: parse_points("points", b.points, limits)?,
         top_k: b.top_k.map(|k| validate_top_k("top_k", k)).transpose()?,
         oracle: None,
+        drop_targets: b.drop_targets,
+        add_targets,
+        target_oracles,
     })
 }
 
@@ -286,6 +415,7 @@ mod tests {
         max_points: 10,
         max_box_size_m: 30.0,
         max_box_position_m: 500.0,
+        max_targets: 8,
     };
 
     fn frame(points: &str) -> Result<FrameInput, ServiceError> {

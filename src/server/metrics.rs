@@ -38,6 +38,9 @@ impl Gauge {
     pub fn dec(&self) {
         self.0.fetch_sub(1, Ordering::Relaxed);
     }
+    pub fn add(&self, n: i64) {
+        self.0.fetch_add(n, Ordering::Relaxed);
+    }
     pub fn sub(&self, n: i64) {
         self.0.fetch_sub(n, Ordering::Relaxed);
     }
@@ -214,6 +217,7 @@ impl Outcome {
             E::Unauthenticated(_)
             | E::Internal(_)
             | E::StepFailed(_)
+            | E::TargetFailed(_)
             | E::SessionFailed(_)
             | E::DataLoss(_) => Outcome::Error,
         }
@@ -246,6 +250,9 @@ pub struct Metrics {
     pub queue_depth: Gauge,
     pub workers_busy: Gauge,
     pub sessions_active: Gauge,
+    /// Targets of the open sessions (a single-target session counts one); set from the
+    /// registry when the metrics are read.
+    pub targets_active: Gauge,
     pub sessions_started: Counter,
     pub sessions_closed: Counter,
     pub sessions_evicted_idle: Counter,
@@ -423,6 +430,7 @@ impl Metrics {
             queue_depth: Gauge::default(),
             workers_busy: Gauge::default(),
             sessions_active: Gauge::default(),
+            targets_active: Gauge::default(),
             sessions_started: Counter::default(),
             sessions_closed: Counter::default(),
             sessions_evicted_idle: Counter::default(),
@@ -541,6 +549,12 @@ impl Metrics {
             "bevtrack_sessions_active",
             "Open tracking sessions.",
             self.sessions_active.get(),
+        );
+        gauge(
+            &mut out,
+            "bevtrack_targets_active",
+            "Targets of the open sessions (a single-target session holds one).",
+            self.targets_active.get(),
         );
         counter(
             &mut out,

@@ -38,6 +38,7 @@ pub mod share;
 pub mod snapshot;
 pub mod store;
 pub mod synthetic;
+pub mod target;
 pub mod thumbnail;
 pub mod tls;
 

@@ -11,9 +11,7 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::{
-    Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackState, TrackerOptions,
-};
+use crate::tracker::{Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackerOptions};
 
 use super::auth::{Auth, Tenant};
 use super::backend::{ModelInfo, SessionResume, SessionStart, TrackerBackend};
@@ -24,37 +22,49 @@ use super::input::{InputLimits, MAX_SESSION_CANDIDATES, validate_session_id};
 use super::metrics::{Metrics, Outcome};
 use super::quota::Quotas;
 use super::session::{
-    Job, PendingFrame, Registry, Session, SessionMeta, SessionSlot, Timing, TrackReply,
+    PendingFrame, Registry, ReplyBody, Session, SessionMeta, SessionSlot, TrackReply,
     capacity_error, not_found,
 };
 use super::snapshot::{self, MAX_SNAPSHOT_BYTES};
 use super::store::{Claimed, Saved, StateStore};
+use super::target::{FrameContext, Job, Pending, Target, TargetReply, TargetResult, gather};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
 
-/// A validated start request.
-#[derive(Debug, Clone)]
-pub struct StartInput {
-    pub session_id: Option<String>,
+/// A target's settings as a request gives them: unset ones take the session's, then the
+/// server's.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TargetSettings {
     pub class: Option<ObjectClass>,
-    pub init_box: Box3,
-    pub points: PointCloud,
     pub seed: Option<u64>,
-    pub top_k: u32,
-    /// Per-session overrides of the server's tracker settings.
+    pub top_k: Option<u32>,
     pub search: Option<SearchKind>,
     pub candidates: Option<usize>,
     pub aggregation: Option<Aggregation>,
     pub scorer: Option<ScorerKind>,
-    /// The session's own re-acquisition mode; None takes the server's.
+    /// The target's own re-acquisition mode; None takes the server's.
     pub reacquire: Option<ReacquireMode>,
 }
 
-impl StartInput {
-    /// The session's own tracker settings: the server's with the start's overrides, or None
-    /// (the backend's) when the start overrides nothing; refused when the candidates are more
-    /// than the chosen scorer takes.
+impl TargetSettings {
+    /// These settings, with `defaults`' where these leave one unset.
+    pub fn over(&self, defaults: &TargetSettings) -> TargetSettings {
+        TargetSettings {
+            class: self.class.or(defaults.class),
+            seed: self.seed.or(defaults.seed),
+            top_k: self.top_k.or(defaults.top_k),
+            search: self.search.or(defaults.search),
+            candidates: self.candidates.or(defaults.candidates),
+            aggregation: self.aggregation.or(defaults.aggregation),
+            scorer: self.scorer.or(defaults.scorer),
+            reacquire: self.reacquire.or(defaults.reacquire),
+        }
+    }
+
+    /// The target's own tracker settings: the server's with these overrides, or None (the
+    /// backend's) when these override nothing; refused when the candidates are more than the
+    /// chosen scorer takes.
     pub fn tracker_options(
         &self,
         server: TrackerOptions,
@@ -76,16 +86,61 @@ impl StartInput {
     }
 }
 
+/// One target of a start or an added target: its id, its box in the frame it joins on, and
+/// its own settings.
+#[derive(Debug, Clone)]
+pub struct TargetInput {
+    /// Client-chosen, unique in its session; empty for a single-target session's one target.
+    pub id: String,
+    pub init_box: Box3,
+    pub settings: TargetSettings,
+}
+
+/// A validated start request.
+#[derive(Debug, Clone)]
+pub struct StartInput {
+    pub session_id: Option<String>,
+    pub points: PointCloud,
+    /// A single-target start's settings, or a multi-target session's defaults for its targets
+    /// (those it starts with and those added later).
+    pub settings: TargetSettings,
+    /// A single-target start's one target (empty id), or a multi-target start's targets.
+    pub targets: Vec<TargetInput>,
+    pub multi_target: bool,
+}
+
 /// A validated frame.
 #[derive(Debug, Clone)]
 pub struct FrameInput {
     pub seq: u64,
     pub timestamp_us: i64,
     pub points: PointCloud,
-    /// Overrides the session's top_k for this frame.
+    /// Overrides every target's top_k for this frame.
     pub top_k: Option<u32>,
-    /// Centre the search on this box (evaluation's oracle setting).
+    /// Centre the search on this box (evaluation's oracle setting): a single-target session's.
     pub oracle: Option<Box3>,
+    /// A multi-target session's changes, applied before its targets step: the targets that
+    /// leave, the targets that join on this frame (answered with their box), and per-target
+    /// oracle boxes.
+    pub drop_targets: Vec<String>,
+    pub add_targets: Vec<TargetInput>,
+    pub target_oracles: Vec<(String, Box3)>,
+}
+
+impl FrameInput {
+    /// A frame with no changes to its session's targets.
+    pub fn plain(seq: u64, timestamp_us: i64, points: PointCloud) -> FrameInput {
+        FrameInput {
+            seq,
+            timestamp_us,
+            points,
+            top_k: None,
+            oracle: None,
+            drop_targets: Vec::new(),
+            add_targets: Vec::new(),
+            target_oracles: Vec::new(),
+        }
+    }
 }
 
 /// Frames of one session admitted at once: the one being stepped and the next, so a client
@@ -224,6 +279,7 @@ impl Service {
             max_points: self.settings.max_points_per_frame,
             max_box_size_m: self.settings.max_box_size_m,
             max_box_position_m: self.settings.max_box_position_m,
+            max_targets: self.settings.max_targets_per_session,
         }
     }
 
@@ -263,31 +319,28 @@ impl Service {
         for i in 0..n {
             let init = Box3::new([8.0 + 3.0 * i as f64, -4.0, -0.9], [4.0, 1.7, 1.5], 0.0);
             let points = super::synthetic::object_frame(&init, 0.2, 12.0);
+            let settings = TargetSettings {
+                class: Some(ObjectClass::Car),
+                seed: Some(i as u64),
+                ..TargetSettings::default()
+            };
             let input = StartInput {
                 session_id: Some(format!("warm-up-{i}")),
-                class: Some(ObjectClass::Car),
-                init_box: init,
                 points,
-                seed: Some(i as u64),
-                top_k: 0,
-                search: None,
-                candidates: None,
-                aggregation: None,
-                scorer: None,
-                reacquire: None,
+                targets: vec![TargetInput {
+                    id: String::new(),
+                    init_box: init,
+                    settings: settings.clone(),
+                }],
+                settings,
+                multi_target: false,
             };
             // Never stored: every server warms up sessions of these ids.
             sessions.push(self.build_session(Tenant::internal(), input, false).await?);
         }
         let frames = sessions.iter().map(|s| {
             let moved = s.summary().last_box.offset(0.4, 0.0, 0.0, 0.0);
-            let input = FrameInput {
-                seq: 1,
-                timestamp_us: 0,
-                points: super::synthetic::object_frame(&moved, 0.2, 12.0),
-                top_k: None,
-                oracle: None,
-            };
+            let input = FrameInput::plain(1, 0, super::synthetic::object_frame(&moved, 0.2, 12.0));
             let now = Instant::now();
             self.step(s, input, now, self.frame_deadline(now, None))
         });
@@ -440,46 +493,113 @@ impl Service {
         input: StartInput,
         stored: bool,
     ) -> Result<Arc<Session>, ServiceError> {
-        let options = input.tracker_options(self.settings.tracker_options())?;
         let id: Arc<str> = input.session_id.unwrap_or_else(new_session_id).into();
-        let seed = input.seed.unwrap_or_else(|| fnv1a(&id));
-        let start = SessionStart {
-            init_box: input.init_box,
-            points: input.points,
-            seed,
-            options,
-            class: input.class,
-            reacquire: input.reacquire,
+        if input.multi_target {
+            self.check_target_room(0, input.targets.len())?;
+        }
+        check_unique_targets(&input.targets)?;
+        let points = Arc::new(input.points);
+        let base_seed = input.settings.seed.unwrap_or_else(|| fnv1a(&id));
+        let started = self
+            .start_targets(
+                base_seed,
+                &input.settings,
+                input.multi_target,
+                input.targets,
+                &points,
+            )
+            .await;
+        let targets = started.into_iter().collect::<Result<Vec<_>, _>>()?;
+        let body = if input.multi_target {
+            ReplyBody::Multi(targets.iter().map(Target::joined_reply).collect())
+        } else {
+            let only = targets.first().ok_or_else(|| {
+                ServiceError::Internal("a single-target start without its target".to_string())
+            })?;
+            ReplyBody::Single(only.last.clone())
         };
-        let backend = self.backend.clone();
-        let state = tokio::task::spawn_blocking(move || backend.start_session(&start))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("session start failed: {e}")))??;
-        let start_reply = TrackReply {
-            session_id: id.clone(),
-            seq: 0,
-            timestamp_us: 0,
-            pred: input.init_box,
-            score: 1.0,
-            candidates: Vec::new(),
-            num_candidates: 0,
-            timing: Timing::default(),
-            batch_size: 0,
-            confidence: None,
-            state: TrackState::Tracking,
+        let (class, seed) = match (input.multi_target, targets.first()) {
+            (false, Some(t)) => (t.class, t.seed),
+            _ => (input.settings.class, base_seed),
         };
         let meta = SessionMeta {
-            id,
+            id: id.clone(),
             owner,
-            class: input.class,
+            class,
             seed,
-            top_k: input.top_k,
-            reacquire: input.reacquire,
+            top_k: input.settings.top_k.unwrap_or(0),
+            reacquire: input.settings.reacquire,
             generation: u64::from(stored && self.store.is_some()),
+            multi_target: input.multi_target,
+            defaults: input.settings,
         };
-        let session = Arc::new(Session::new(meta, state, 0, start_reply));
+        let reply = TrackReply::started(id, body);
+        let session = Arc::new(Session::new(meta, targets, 0, reply));
         self.record_new(&session).await?;
         Ok(session)
+    }
+
+    /// Refuses `adding` more targets to a session of `holding` when that passes the limit.
+    fn check_target_room(&self, holding: usize, adding: usize) -> Result<(), ServiceError> {
+        let max = self.settings.max_targets_per_session;
+        if holding + adding > max {
+            return Err(ServiceError::InvalidArgument(format!(
+                "a session may follow at most {max} targets (--max-targets-per-session); it holds {holding} and {adding} more were asked for"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Builds targets from the frame they join on, in parallel on blocking threads (each
+    /// crops the frame and builds its model): one result per input, in order.
+    async fn start_targets(
+        &self,
+        base_seed: u64,
+        defaults: &TargetSettings,
+        multi_target: bool,
+        inputs: Vec<TargetInput>,
+        points: &Arc<PointCloud>,
+    ) -> Vec<Result<Target, ServiceError>> {
+        let server = self.settings.tracker_options();
+        let starts = inputs.into_iter().map(|t| {
+            let settings = t.settings.over(defaults);
+            let seed = match (multi_target, t.settings.seed) {
+                (_, Some(seed)) => seed,
+                (false, None) => base_seed,
+                // Each target draws its own numbers, reproducibly.
+                (true, None) => fnv1a(&format!("{base_seed}/{}", t.id)),
+            };
+            let backend = self.backend.clone();
+            let points = points.clone();
+            let id = t.id.clone();
+            async move {
+                let options = settings
+                    .tracker_options(server)
+                    .map_err(|e| in_target(&id, e))?;
+                let start = SessionStart {
+                    init_box: t.init_box,
+                    points,
+                    seed,
+                    options,
+                    class: settings.class,
+                    reacquire: settings.reacquire,
+                };
+                let state = tokio::task::spawn_blocking(move || backend.start_session(&start))
+                    .await
+                    .map_err(|e| ServiceError::Internal(format!("target start failed: {e}")))?
+                    .map_err(|e| in_target(&id, e))?;
+                Ok(Target {
+                    id: id.into(),
+                    class: settings.class,
+                    seed,
+                    top_k: settings.top_k.unwrap_or(0),
+                    reacquire: settings.reacquire,
+                    state,
+                    last: TargetResult::joined(t.init_box),
+                })
+            }
+        });
+        futures_util::future::join_all(starts).await
     }
 
     /// Writes a new stored session's first snapshot; refused when the store holds a session
@@ -491,7 +611,7 @@ impl Service {
         };
         let bytes = {
             let slot = session.lock_slot().await;
-            snapshot::encode(session, &slot, &self.fingerprint(session.class))
+            snapshot::encode(session, &slot, |c| self.fingerprint(c))
         };
         match store
             .create(&session.id, session.owner.name(), &bytes)
@@ -534,7 +654,7 @@ impl Service {
             return Err(self.moved(session, theirs));
         }
         let started = Instant::now();
-        let bytes = snapshot::encode(session, &slot, &self.fingerprint(session.class));
+        let bytes = snapshot::encode(session, &slot, |c| self.fingerprint(c));
         drop(slot);
         let (session, metrics) = (session.clone(), self.metrics.clone());
         tokio::spawn(async move {
@@ -670,20 +790,38 @@ impl Service {
             }
         };
         let snap = snapshot::decode(id, &bytes, self.backend.tracker_config(), self.limits())?;
-        let here = self.fingerprint(snap.class);
-        if *snap.fingerprint != *here {
-            return Err(ServiceError::FailedPrecondition(format!(
-                "session {id:?} was started under other tracker settings or models (fingerprint {} there, {} here), so its boxes would differ here; resume it on a server of the same release, settings and models",
-                short(&snap.fingerprint),
-                short(&here)
-            )));
+        let mut targets = Vec::with_capacity(snap.targets.len());
+        for t in snap.targets {
+            let here = self.fingerprint(t.class);
+            if *t.fingerprint != *here {
+                return Err(in_target(
+                    &t.id,
+                    ServiceError::FailedPrecondition(format!(
+                        "session {id:?} was started under other tracker settings or models (fingerprint {} there, {} here), so its boxes would differ here; resume it on a server of the same release, settings and models",
+                        short(&t.fingerprint),
+                        short(&here)
+                    )),
+                ));
+            }
+            check_session_candidates(&t.tracker.options).map_err(|e| in_target(&t.id, e))?;
+            let state = self
+                .backend
+                .resume_session(SessionResume {
+                    tracker: t.tracker,
+                    class: t.class,
+                    reacquire: t.reacquire,
+                })
+                .map_err(|e| in_target(&t.id, e))?;
+            targets.push(Target {
+                id: t.id.into(),
+                class: t.class,
+                seed: t.seed,
+                top_k: t.top_k,
+                reacquire: t.reacquire,
+                state,
+                last: t.last,
+            });
         }
-        check_session_candidates(&snap.tracker.options)?;
-        let state = self.backend.resume_session(SessionResume {
-            tracker: snap.tracker,
-            class: snap.class,
-            reacquire: snap.reacquire,
-        })?;
         let meta = SessionMeta {
             id: id.into(),
             owner: tenant.clone(),
@@ -692,8 +830,10 @@ impl Service {
             top_k: snap.top_k,
             reacquire: snap.reacquire,
             generation,
+            multi_target: snap.multi_target,
+            defaults: snap.defaults,
         };
-        let session = Arc::new(Session::new(meta, state, snap.last_seq, snap.last_reply));
+        let session = Arc::new(Session::new(meta, targets, snap.last_seq, snap.last_reply));
         // A stale copy of the session here (it moved away and back) gives way.
         if let Ok(old) = self.registry.get(id)
             && self.registry.remove_exact(&old).is_ok()
@@ -766,6 +906,15 @@ impl Service {
             return Err(not_found(id));
         }
         Ok(session)
+    }
+
+    /// Targets of every open session (a single-target session holds one).
+    pub fn targets_active(&self) -> usize {
+        self.registry
+            .list()
+            .iter()
+            .map(|s| s.summary().targets.len())
+            .sum()
     }
 
     /// The sessions of `tenant`, sorted by id.
@@ -889,30 +1038,202 @@ impl Service {
                 slot.last_seq + 1
             )));
         }
+        check_frame_changes(session, &input)?;
         session.touch();
-        let (reply_tx, reply_rx) = oneshot::channel();
-        let job = Job {
-            session: session.clone(),
-            slot,
-            frame: input.points,
-            oracle: input.oracle,
-            seq: input.seq,
-            timestamp_us: input.timestamp_us,
-            top_k: input.top_k.unwrap_or(session.top_k),
-            received,
-            enqueued: Instant::now(),
-            deadline,
-            keep_slot: self.store.is_some() && session.generation > 0,
-            reply: reply_tx,
+        let FrameInput {
+            seq,
+            timestamp_us,
+            points,
+            top_k,
+            oracle,
+            drop_targets,
+            add_targets,
+            target_oracles,
+        } = input;
+        let frame = Arc::new(points);
+        let mut slot = slot;
+        let (joined, leaving, refused) = if session.multi_target {
+            self.change_targets(session, &mut slot, &drop_targets, add_targets, &frame)
+                .await
+        } else {
+            Default::default()
         };
-        self.engine.submit(job)?;
-        let applied = reply_rx
-            .await
-            .map_err(|_| ServiceError::Internal("the worker dropped the frame".to_string()))??;
-        if let Some(slot) = applied.slot {
-            self.persist(session, slot).await?;
+        let oracle_of = |id: &str| {
+            target_oracles
+                .iter()
+                .find(|(t, _)| t == id)
+                .map(|(_, b)| *b)
+                .or(oracle)
+        };
+        let enqueued = Instant::now();
+        let mut receivers = Vec::with_capacity(slot.targets.len());
+        let jobs: Vec<Job> = slot
+            .targets
+            .drain(..)
+            .enumerate()
+            .map(|(index, target)| {
+                let (reply, rx) = oneshot::channel();
+                receivers.push(rx);
+                Job {
+                    session: session.clone(),
+                    index: index as u32,
+                    oracle: oracle_of(&target.id),
+                    target,
+                    frame: frame.clone(),
+                    enqueued,
+                    deadline,
+                    reply,
+                }
+            })
+            .collect();
+        if !jobs.is_empty()
+            && let Err((e, jobs)) = self.engine.submit(jobs)
+        {
+            // The frame is refused whole: the session is as it was before it.
+            slot.targets = jobs.into_iter().map(|j| j.target).collect();
+            restore_leaving(&mut slot.targets, leaving);
+            return Err(e);
         }
-        Ok((applied.reply, false))
+        let pending = receivers
+            .into_iter()
+            .map(Pending::Queued)
+            .chain(joined.into_iter().map(|t| Pending::Joined(Box::new(t))))
+            .collect();
+        let cx = FrameContext {
+            session: session.clone(),
+            seq,
+            timestamp_us,
+            top_k,
+            received,
+            frame,
+            metrics: self.metrics.clone(),
+            refused,
+        };
+        // Its own task: the targets return to the slot even if this request is dropped.
+        let (slot, answer) = tokio::spawn(gather(cx, slot, pending))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("the frame's gather failed: {e}")))?;
+        let reply = answer?;
+        self.persist(session, slot).await?;
+        Ok((reply, false))
+    }
+
+    /// A multi-target frame's changes to its session, before its targets step: the targets
+    /// it drops leave the slot (kept aside in case the frame is refused), and the ones it
+    /// adds are built on its points. Returns (joined, leaving, refused changes' answers).
+    async fn change_targets(
+        &self,
+        session: &Arc<Session>,
+        slot: &mut SessionSlot,
+        drop_targets: &[String],
+        add_targets: Vec<TargetInput>,
+        frame: &Arc<PointCloud>,
+    ) -> (Vec<Target>, Vec<(usize, Target)>, Vec<TargetReply>) {
+        let mut refused = Vec::new();
+        let mut leaving = Vec::new();
+        for id in drop_targets {
+            match slot.targets.iter().position(|t| *t.id == **id) {
+                Some(at) => leaving.push((at, slot.targets.remove(at))),
+                None => refused.push(TargetReply {
+                    id: id.as_str().into(),
+                    joined: false,
+                    result: Err(ServiceError::NotFound(format!(
+                        "frame.drop_targets: session {:?} has no target {id:?}",
+                        session.id
+                    ))),
+                }),
+            }
+        }
+        let mut adds = Vec::new();
+        for t in add_targets {
+            let taken = slot.targets.iter().any(|held| *held.id == *t.id)
+                || adds.iter().any(|a: &TargetInput| a.id == t.id);
+            let problem = if taken {
+                Some(ServiceError::AlreadyExists(format!(
+                    "frame.add_targets: session {:?} already follows a target {:?}; pick another id, or drop it first",
+                    session.id, t.id
+                )))
+            } else {
+                self.check_target_room(slot.targets.len() + adds.len(), 1)
+                    .err()
+            };
+            match problem {
+                Some(e) => refused.push(TargetReply {
+                    id: t.id.as_str().into(),
+                    joined: false,
+                    result: Err(e),
+                }),
+                None => adds.push(t),
+            }
+        }
+        if adds.is_empty() {
+            return (Vec::new(), leaving, refused);
+        }
+        let ids: Vec<String> = adds.iter().map(|t| t.id.clone()).collect();
+        let started = self
+            .start_targets(session.seed, &session.defaults, true, adds, frame)
+            .await;
+        let mut joined = Vec::new();
+        for (id, target) in ids.into_iter().zip(started) {
+            match target {
+                Ok(t) => joined.push(t),
+                Err(e) => refused.push(TargetReply {
+                    id: id.into(),
+                    joined: false,
+                    result: Err(e),
+                }),
+            }
+        }
+        (joined, leaving, refused)
+    }
+}
+
+/// A frame's target changes fit its session's kind.
+fn check_frame_changes(session: &Session, input: &FrameInput) -> Result<(), ServiceError> {
+    let changes = !(input.add_targets.is_empty()
+        && input.drop_targets.is_empty()
+        && input.target_oracles.is_empty());
+    if !session.multi_target && changes {
+        return Err(ServiceError::InvalidArgument(format!(
+            "frame.add_targets, drop_targets and target_oracles are for multi-target sessions, and session {:?} follows one object; start a session with `targets` (or `multi_target`) to follow several",
+            session.id
+        )));
+    }
+    if session.multi_target && input.oracle.is_some() {
+        return Err(ServiceError::InvalidArgument(
+            "frame.oracle_box is a single-target session's; give a multi-target session's per target, in frame.target_oracles".to_string(),
+        ));
+    }
+    Ok(())
+}
+
+/// Puts targets a refused frame would have dropped back where they were.
+fn restore_leaving(targets: &mut Vec<Target>, mut leaving: Vec<(usize, Target)>) {
+    // Removed front to back, each at its index then: reinserted back to front.
+    while let Some((at, t)) = leaving.pop() {
+        targets.insert(at.min(targets.len()), t);
+    }
+}
+
+/// A start's targets must have distinct ids.
+fn check_unique_targets(targets: &[TargetInput]) -> Result<(), ServiceError> {
+    for (i, t) in targets.iter().enumerate() {
+        if targets[..i].iter().any(|u| u.id == t.id) {
+            return Err(ServiceError::InvalidArgument(format!(
+                "start.targets[{i}].target_id {:?} is given twice; target ids are unique in a session",
+                t.id
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// `e` as the error of target `id` (unchanged for a single-target session's unnamed one).
+fn in_target(id: &str, e: ServiceError) -> ServiceError {
+    if id.is_empty() {
+        e
+    } else {
+        e.map_message(|m| format!("target {id:?}: {m}"))
     }
 }
 

@@ -11,15 +11,16 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{OwnedMutexGuard, oneshot};
+use tokio::sync::OwnedMutexGuard;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
 use crate::tracker::{ReacquireMode, TrackState};
 
 use super::auth::Tenant;
-use super::backend::{SessionState, StepResult};
 use super::error::ServiceError;
+use super::service::TargetSettings;
+use super::target::{Target, TargetReply, TargetResult, TargetSummary};
 use super::thumbnail::LastView;
 
 /// Where one frame's time went.
@@ -36,25 +37,49 @@ pub struct TrackReply {
     pub session_id: Arc<str>,
     pub seq: u64,
     pub timestamp_us: i64,
-    pub pred: Box3,
-    pub score: f32,
-    /// The best candidates, best first (at most the frame's top_k), each with its index in
-    /// proposal order.
-    pub candidates: Vec<(Box3, f32, u32)>,
-    /// How many candidates the tracker scored.
-    pub num_candidates: u32,
+    /// The frame's: a single target's own, or, over a multi-target frame, the longest queue
+    /// wait and the targets' summed step time.
     pub timing: Timing,
+    /// The largest batch a target of the frame was stepped in.
     pub batch_size: u32,
-    /// The calibrated probability that `pred` is on the target; None on seq 0 and without a
-    /// calibration for the session's class and settings.
-    pub confidence: Option<f32>,
-    /// The track's state after this frame.
-    pub state: TrackState,
+    pub body: ReplyBody,
+}
+
+/// A single-target session's one result, or a multi-target session's line per target.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReplyBody {
+    Single(TargetResult),
+    /// In join order: the targets stepped, then the ones this frame added, then refused
+    /// changes.
+    Multi(Vec<TargetReply>),
+}
+
+impl TrackReply {
+    /// The answer to a session's start.
+    pub fn started(session_id: Arc<str>, body: ReplyBody) -> TrackReply {
+        TrackReply {
+            session_id,
+            seq: 0,
+            timestamp_us: 0,
+            timing: Timing::default(),
+            batch_size: 0,
+            body,
+        }
+    }
+
+    /// The single-target result; None in a multi-target answer.
+    pub fn single(&self) -> Option<&TargetResult> {
+        match &self.body {
+            ReplyBody::Single(r) => Some(r),
+            ReplyBody::Multi(_) => None,
+        }
+    }
 }
 
 /// The part of a session only the frame holding the lock touches.
 pub struct SessionSlot {
-    pub state: SessionState,
+    /// In join order; a single-target session's one target has the empty id.
+    pub targets: Vec<Target>,
     pub last_seq: u64,
     /// Replayed when a client resends `last_seq`.
     pub last_reply: TrackReply,
@@ -74,6 +99,8 @@ pub struct Summary {
     pub first_frame_at: Option<Instant>,
     /// What the live page's thumbnail shows of the last frame.
     pub last_view: Arc<LastView>,
+    /// Every target's last result, in join order.
+    pub targets: Vec<TargetSummary>,
 }
 
 impl Summary {
@@ -107,6 +134,10 @@ pub struct SessionMeta {
     /// Under which generation of the state store's record this server holds the session (0
     /// without a store; a takeover's is one more than the previous owner's).
     pub generation: u64,
+    /// Started with a list of targets: answered per target, and targets may join and leave.
+    pub multi_target: bool,
+    /// The settings a multi-target session's targets take unless they set their own.
+    pub defaults: TargetSettings,
 }
 
 pub struct Session {
@@ -118,6 +149,8 @@ pub struct Session {
     pub top_k: u32,
     pub reacquire: Option<ReacquireMode>,
     pub generation: u64,
+    pub multi_target: bool,
+    pub defaults: TargetSettings,
     slot: Arc<tokio::sync::Mutex<SessionSlot>>,
     summary: Mutex<Summary>,
     closed: AtomicBool,
@@ -152,20 +185,24 @@ impl Session {
     /// A session whose last applied frame is `last_seq` (0 for a new one) with answer `reply`.
     pub fn new(
         meta: SessionMeta,
-        state: SessionState,
+        targets: Vec<Target>,
         last_seq: u64,
         reply: TrackReply,
     ) -> Session {
+        let first = targets.first().map(|t| &t.last);
+        let empty = TargetResult::joined(Box3::new([0.0; 3], [0.0; 3], 0.0));
+        let shown = first.unwrap_or(&empty);
         let summary = Summary {
             last_seq,
-            last_box: reply.pred,
-            last_score: reply.score,
-            last_confidence: reply.confidence,
-            state: reply.state,
+            last_box: shown.pred,
+            last_score: shown.score,
+            last_confidence: shown.confidence,
+            state: shown.state,
             frames: last_seq,
             last_active: Instant::now(),
             first_frame_at: None,
-            last_view: Arc::new(LastView::boxed(&reply.pred)),
+            last_view: Arc::new(LastView::boxed(&shown.pred)),
+            targets: targets.iter().map(Target::summary).collect(),
         };
         Session {
             id: meta.id,
@@ -175,8 +212,10 @@ impl Session {
             top_k: meta.top_k,
             reacquire: meta.reacquire,
             generation: meta.generation,
+            multi_target: meta.multi_target,
+            defaults: meta.defaults,
             slot: Arc::new(tokio::sync::Mutex::new(SessionSlot {
-                state,
+                targets,
                 last_seq,
                 last_reply: reply,
             })),
@@ -187,6 +226,30 @@ impl Session {
             moved_to: AtomicU64::new(0),
             write_lane: Arc::new(tokio::sync::Mutex::new(())),
         }
+    }
+
+    /// An applied frame's mark on the summary (the slot holds it already). The thumbnail is
+    /// captured before the summary lock: a readers' lock is never held over a frame's points.
+    pub fn record_frame(&self, slot: &SessionSlot, frame: &PointCloud) {
+        let first = slot.targets.first().map(|t| &t.last);
+        let view = first.map(|r| Arc::new(LastView::capture(frame, &r.pred, &r.candidates)));
+        let targets = slot.targets.iter().map(Target::summary).collect();
+        let mut s = lock(&self.summary);
+        s.last_seq = slot.last_seq;
+        if let Some(r) = first {
+            s.last_box = r.pred;
+            s.last_score = r.score;
+            s.last_confidence = r.confidence;
+            s.state = r.state;
+        }
+        if let Some(view) = view {
+            s.last_view = view;
+        }
+        s.targets = targets;
+        s.frames += 1;
+        let now = Instant::now();
+        s.last_active = now;
+        s.first_frame_at.get_or_insert(now);
     }
 
     /// Waits for the session's snapshot write in flight, and holds the lane for the next.
@@ -224,7 +287,7 @@ impl Session {
         self.failed.load(Ordering::Acquire)
     }
 
-    fn mark_failed(&self) {
+    pub(crate) fn mark_failed(&self) {
         self.failed.store(true, Ordering::Release);
         self.mark_closed();
     }
@@ -256,30 +319,6 @@ impl Session {
     }
 }
 
-/// One frame on its way through the queue, the batcher and a worker.
-pub struct Job {
-    pub session: Arc<Session>,
-    pub slot: OwnedMutexGuard<SessionSlot>,
-    pub frame: PointCloud,
-    pub oracle: Option<Box3>,
-    pub seq: u64,
-    pub timestamp_us: i64,
-    pub top_k: u32,
-    pub received: Instant,
-    pub enqueued: Instant,
-    pub deadline: Instant,
-    /// Hand the slot back with the answer instead of releasing it: the service writes the
-    /// session's snapshot to the state store before the next frame may step it.
-    pub keep_slot: bool,
-    pub reply: oneshot::Sender<Result<Applied, ServiceError>>,
-}
-
-/// An applied frame's answer, and the session's slot when the job was told to keep it.
-pub struct Applied {
-    pub reply: TrackReply,
-    pub slot: Option<OwnedMutexGuard<SessionSlot>>,
-}
-
 /// The best `k` candidates, best first, with their proposal-order indices.
 pub fn top_candidates(all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32, u32)> {
     if k == 0 {
@@ -293,77 +332,6 @@ pub fn top_candidates(all: Vec<(Box3, f32)>, k: usize) -> Vec<(Box3, f32, u32)> 
     all.sort_by(|a, b| b.1.total_cmp(&a.1));
     all.truncate(k);
     all
-}
-
-impl Job {
-    /// Applies a worker's result to the session and answers the waiting request. The state
-    /// is updated even if the client has gone: the lock guard is released only here.
-    /// Returns the track's state change, if the frame changed it.
-    pub fn complete(
-        mut self,
-        result: Result<StepResult, ServiceError>,
-        queue: Duration,
-        inference: Duration,
-        batch_size: usize,
-    ) -> Option<(TrackState, TrackState)> {
-        if matches!(result, Err(ServiceError::SessionFailed(_))) {
-            // Marked before the slot is released, so no later frame steps the state.
-            self.session.mark_failed();
-        }
-        let before = self.slot.last_reply.state;
-        let answer = result.map(|step| {
-            let reply = TrackReply {
-                session_id: self.session.id.clone(),
-                seq: self.seq,
-                timestamp_us: self.timestamp_us,
-                pred: step.pred,
-                score: step.score,
-                num_candidates: step.candidates.len() as u32,
-                candidates: top_candidates(step.candidates, self.top_k as usize),
-                timing: Timing {
-                    queue,
-                    inference,
-                    total: self.received.elapsed(),
-                },
-                batch_size: batch_size as u32,
-                confidence: step.confidence.map(|c| c as f32),
-                state: step.state,
-            };
-            self.slot.last_seq = self.seq;
-            self.slot.last_reply = reply.clone();
-            // Captured before the summary lock: a readers' lock is never held over a frame.
-            let view = Arc::new(LastView::capture(
-                &self.frame,
-                &reply.pred,
-                &reply.candidates,
-            ));
-            let mut s = lock(&self.session.summary);
-            s.last_seq = self.seq;
-            s.last_box = reply.pred;
-            s.last_score = reply.score;
-            s.last_confidence = reply.confidence;
-            s.state = reply.state;
-            s.frames += 1;
-            let now = Instant::now();
-            s.last_active = now;
-            s.first_frame_at.get_or_insert(now);
-            s.last_view = view;
-            reply
-        });
-        let change = answer
-            .as_ref()
-            .ok()
-            .map(|r| (before, r.state))
-            .filter(|(a, b)| a != b);
-        let slot = self.keep_slot.then_some(self.slot);
-        let _ = self.reply.send(answer.map(|reply| Applied { reply, slot }));
-        change
-    }
-
-    /// Answers without stepping (stale frame, shutdown); the state is unchanged.
-    pub fn reject(self, error: ServiceError) {
-        let _ = self.reply.send(Err(error));
-    }
 }
 
 pub struct Registry {
@@ -527,42 +495,35 @@ pub fn capacity_error(max: usize) -> ServiceError {
     ))
 }
 
+/// A single-target session for the unit tests of the serving machinery, which never step it.
+#[cfg(test)]
+pub(crate) fn test_session(id: &str, owner: Tenant) -> Arc<Session> {
+    let target = super::target::test_target();
+    let reply = TrackReply::started(id.into(), ReplyBody::Single(target.last.clone()));
+    let meta = SessionMeta {
+        id: id.into(),
+        owner,
+        class: None,
+        seed: 1,
+        top_k: 0,
+        reacquire: None,
+        generation: 0,
+        multi_target: false,
+        defaults: TargetSettings::default(),
+    };
+    Arc::new(Session::new(meta, vec![target], 0, reply))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn reply(id: &str) -> TrackReply {
-        TrackReply {
-            session_id: id.into(),
-            seq: 0,
-            timestamp_us: 0,
-            pred: Box3::new([0.0; 3], [1.0; 3], 0.0),
-            score: 1.0,
-            candidates: Vec::new(),
-            num_candidates: 0,
-            timing: Timing::default(),
-            batch_size: 0,
-            confidence: None,
-            state: TrackState::Tracking,
-        }
-    }
-
     fn session(id: &str) -> Arc<Session> {
-        owned(id, Tenant::anonymous())
+        test_session(id, Tenant::anonymous())
     }
 
     fn owned(id: &str, owner: Tenant) -> Arc<Session> {
-        let state = crate::server::backend::test_state();
-        let meta = SessionMeta {
-            id: id.into(),
-            owner,
-            class: None,
-            seed: 1,
-            top_k: 0,
-            reacquire: None,
-            generation: 0,
-        };
-        Arc::new(Session::new(meta, state, 0, reply(id)))
+        test_session(id, owner)
     }
 
     #[test]

@@ -53,7 +53,9 @@ fn fuzz_corpus_session_snapshot() {
 #[ignore = "writes fuzz seeds into the source tree"]
 async fn write_session_snapshot_seeds() {
     use bevtrack::server::backend::{BatchItem, SessionStart, TrackerBackend, start_state};
-    use bevtrack::server::session::{Session, SessionMeta, Timing, TrackReply};
+    use bevtrack::server::service::TargetSettings;
+    use bevtrack::server::session::{ReplyBody, Session, SessionMeta, Timing, TrackReply};
+    use bevtrack::server::target::{Target, TargetResult};
     use bevtrack::server::{BaselineBackend, auth::Tenant, snapshot};
     use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackState, TrackerOptions};
 
@@ -75,7 +77,7 @@ async fn write_session_snapshot_seeds() {
         let backend = BaselineBackend::new(config.clone(), options).unwrap();
         let start = SessionStart {
             init_box: seq.boxes[0],
-            points: seq.frames[0].clone(),
+            points: std::sync::Arc::new(seq.frames[0].clone()),
             seed: 9,
             options: Some(options),
             class: Some(bevtrack::kitti::ObjectClass::Car),
@@ -95,10 +97,7 @@ async fn write_session_snapshot_seeds() {
             last = Some(worker.step(&mut item).unwrap());
         }
         let step = last.unwrap();
-        let reply = TrackReply {
-            session_id: "fuzz".into(),
-            seq: 3,
-            timestamp_us: 300_000,
+        let result = TargetResult {
             pred: step.pred,
             score: step.score,
             candidates: vec![(step.pred, step.score, 0)],
@@ -108,7 +107,24 @@ async fn write_session_snapshot_seeds() {
             confidence: None,
             state: TrackState::Tracking,
         };
-        let meta = SessionMeta {
+        let target = |id: &str, state| Target {
+            id: id.into(),
+            class: Some(bevtrack::kitti::ObjectClass::Car),
+            seed: 9,
+            top_k: 1,
+            reacquire: None,
+            state,
+            last: result.clone(),
+        };
+        let reply = TrackReply {
+            session_id: "fuzz".into(),
+            seq: 3,
+            timestamp_us: 300_000,
+            timing: Timing::default(),
+            batch_size: 1,
+            body: ReplyBody::Single(result.clone()),
+        };
+        let meta = |multi_target| SessionMeta {
             id: "fuzz".into(),
             owner: Tenant::anonymous(),
             class: Some(bevtrack::kitti::ObjectClass::Car),
@@ -116,11 +132,30 @@ async fn write_session_snapshot_seeds() {
             top_k: 1,
             reacquire: None,
             generation: 1,
+            multi_target,
+            defaults: TargetSettings::default(),
         };
-        let session = Session::new(meta, state, 3, reply);
-        let slot = session.lock_slot().await;
-        let bytes = snapshot::encode(&session, &slot, &backend.fingerprint(None));
+        let fingerprint = |_| -> std::sync::Arc<str> { backend.fingerprint(None).into() };
+        let single = Session::new(
+            meta(false),
+            vec![target("", state.clone())],
+            3,
+            reply.clone(),
+        );
+        let slot = single.lock_slot().await;
+        let bytes = snapshot::encode(&single, &slot, fingerprint);
         let name = format!("seed-{}", format!("{search:?}").to_lowercase());
+        std::fs::write(dir.join(name), bytes).unwrap();
+        // The same track as two targets of a multi-target session (format version 2).
+        let multi = Session::new(
+            meta(true),
+            vec![target("a", state.clone()), target("b", state)],
+            3,
+            reply,
+        );
+        let slot = multi.lock_slot().await;
+        let bytes = snapshot::encode(&multi, &slot, fingerprint);
+        let name = format!("seed-multi-{}", format!("{search:?}").to_lowercase());
         std::fs::write(dir.join(name), bytes).unwrap();
     }
 }

@@ -85,7 +85,10 @@ async fn rest_tracks_like_grpc_and_manages_sessions() {
         let reference = stream.ok(frame_request(i as u64, frame)).await;
         let b = reference.r#box.unwrap();
         assert_eq!(
-            (r.bbox.x, r.bbox.y, r.bbox.yaw),
+            {
+                let b = r.bbox.expect("a single-target answer has a box");
+                (b.x, b.y, b.yaw)
+            },
             (b.x, b.y, b.yaw),
             "frame {i}: REST and gRPC disagree"
         );
