@@ -58,7 +58,7 @@ impl Tenant {
         }
     }
 
-    fn keyed(name: &str) -> Tenant {
+    pub(crate) fn keyed(name: &str) -> Tenant {
         Tenant {
             name: name.into(),
             kind: Kind::Keyed,

@@ -66,7 +66,8 @@ impl Shares {
     }
 
     /// `worker` finished its batch at `now`: its tenants hold one worker fewer and count as
-    /// active for `ACTIVE_WINDOW` more. Returns them.
+    /// active for `ACTIVE_WINDOW` more (the server's own internal tenant does not). Returns
+    /// them.
     pub fn release(&mut self, worker: usize, now: Instant) -> Vec<Tenant> {
         let tenants = self
             .held
@@ -80,7 +81,11 @@ impl Shares {
                     self.holding.remove(t);
                 }
             }
-            self.answered.insert(t.clone(), now);
+            // The server's own frames (its warm-up) make no room for it afterwards: the first
+            // client after a warm-up has the workers to itself.
+            if !t.is_internal() {
+                self.answered.insert(t.clone(), now);
+            }
         }
         self.answered
             .retain(|_, at| now.saturating_duration_since(*at) < ACTIVE_WINDOW);
@@ -133,7 +138,7 @@ mod tests {
     #[test]
     fn a_lone_tenant_gets_every_worker_and_two_share_them() {
         let flood = Tenant::anonymous();
-        let quiet = Tenant::internal();
+        let quiet = Tenant::keyed("quiet");
         let mut s = Shares::new(4);
         let t0 = Instant::now();
         assert_eq!(s.cap(s.active([&flood].into_iter(), t0).len()), 4);
@@ -158,6 +163,10 @@ mod tests {
         // Three tenants on four workers: ceil(4 / 3) = 2; five on four: 1.
         assert_eq!(s.cap(3), 2);
         assert_eq!(s.cap(5), 1);
+        // The server's warm-up leaves its internal tenant inactive once answered.
+        s.assign(3, vec![Tenant::internal()]);
+        s.release(3, after);
+        assert_eq!(s.active(std::iter::empty(), after).len(), 1);
     }
 
     #[test]

@@ -20,3 +20,4 @@ mod live_page;
 mod lost;
 mod security;
 mod share;
+mod targets;

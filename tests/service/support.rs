@@ -283,6 +283,9 @@ pub struct SlowBackend {
     gate: Arc<(Mutex<bool>, Condvar)>,
     pub max_batch_seen: Arc<AtomicUsize>,
     pub duplicate_batches: Arc<AtomicUsize>,
+    /// The most batches (besides the warm-up's) that were being stepped at once.
+    pub max_concurrent: Arc<AtomicUsize>,
+    in_flight: Arc<AtomicUsize>,
     config: bevtrack::tracker::TrackerConfig,
 }
 
@@ -293,6 +296,8 @@ impl SlowBackend {
             gate: Arc::new((Mutex::new(open), Condvar::new())),
             max_batch_seen: Arc::new(AtomicUsize::new(0)),
             duplicate_batches: Arc::new(AtomicUsize::new(0)),
+            max_concurrent: Arc::new(AtomicUsize::new(0)),
+            in_flight: Arc::new(AtomicUsize::new(0)),
             config: Config::load(None).unwrap().tracker,
         }
     }
@@ -356,6 +361,8 @@ impl TrackerBackend for SlowBackend {
             gate: self.gate.clone(),
             max_batch_seen: self.max_batch_seen.clone(),
             duplicate_batches: self.duplicate_batches.clone(),
+            max_concurrent: self.max_concurrent.clone(),
+            in_flight: self.in_flight.clone(),
         }))
     }
 }
@@ -365,6 +372,8 @@ struct SlowWorker {
     gate: Arc<(Mutex<bool>, Condvar)>,
     max_batch_seen: Arc<AtomicUsize>,
     duplicate_batches: Arc<AtomicUsize>,
+    max_concurrent: Arc<AtomicUsize>,
+    in_flight: Arc<AtomicUsize>,
 }
 
 impl BackendWorker for SlowWorker {
@@ -384,7 +393,10 @@ impl BackendWorker for SlowWorker {
         }
         // The server's own warm-up frames are not what the timing tests measure.
         if !batch.iter().all(|i| i.session_id.starts_with("warm-up-")) {
+            let now = self.in_flight.fetch_add(1, Ordering::SeqCst) + 1;
+            self.max_concurrent.fetch_max(now, Ordering::SeqCst);
             std::thread::sleep(self.delay);
+            self.in_flight.fetch_sub(1, Ordering::SeqCst);
         }
         bevtrack::server::backend::step_each(self, batch)
     }
@@ -394,7 +406,7 @@ impl BackendWorker for SlowWorker {
         // after it has moved the session's box.
         let b = &mut item.state.tracker.last_box;
         *b = b.offset(0.5, 0.0, 0.0, 0.0);
-        if item.frame.points.len() == PANICKING_FRAME_POINTS {
+        if item.frame.points.len() == PANICKING_FRAME_POINTS || b.z >= PANICKING_BOX_Z {
             panic!("a step that panics halfway");
         }
         Ok(StepResult {
@@ -409,6 +421,10 @@ impl BackendWorker for SlowWorker {
 
 /// The slow backend's step panics on a frame of exactly this many points.
 pub const PANICKING_FRAME_POINTS: usize = 4242;
+
+/// The slow backend's step also panics on a track whose box is this high (m): one target of
+/// a multi-target session can fail while the others step the same frame.
+pub const PANICKING_BOX_Z: f64 = 40.0;
 
 /// A bidi `Track` stream: the request sender and the response stream.
 pub struct TrackStream {
