@@ -424,6 +424,99 @@ async fn sessions_of_a_killed_server_continue_on_another_exactly() {
     eprintln!("takeover {takeover_ms:.1} ms mean over 2; snapshot {bytes:.0} bytes mean");
 }
 
+/// A multi-target session's targets: the server's default (learned) tracker, a particle filter
+/// with its own settings, and one that joins at frame 3.
+fn multi_targets(seq: &Sequence) -> Vec<proto::Target> {
+    let mut particle = crate::targets::target("particle", &seq.boxes[0], 6);
+    particle.search = Some("particle".into());
+    particle.scorer = Some("chamfer".into());
+    particle.candidates = Some(64);
+    vec![
+        crate::targets::target("learned", &seq.boxes[0], 5),
+        particle,
+    ]
+}
+
+/// Frames `from..to` of a multi-target session: each answer's (seq, target, box).
+async fn multi_frames(
+    s: &mut TrackStream,
+    seq: &Sequence,
+    from: usize,
+    to: usize,
+) -> Vec<(u64, String, [u64; 7])> {
+    let mut out = Vec::new();
+    for i in from..to {
+        let add = if i == 3 {
+            vec![crate::targets::target("late", &seq.boxes[3], 7)]
+        } else {
+            Vec::new()
+        };
+        let r = s
+            .ok(crate::targets::frame_with(
+                i as u64,
+                &seq.frames[i],
+                add,
+                &[],
+            ))
+            .await;
+        for t in &r.targets {
+            let b = crate::targets::line_box(&r, &t.target_id);
+            out.push((r.seq, t.target_id.clone(), bits(&b)));
+        }
+    }
+    out
+}
+
+#[tokio::test]
+async fn a_multi_target_session_of_a_killed_server_continues_on_another_exactly() {
+    let _cores = shared().await;
+    let redis = Redis::start();
+    let mut a = Serve::with_store(&redis).await;
+    let b = Serve::with_store(&redis).await;
+    let seq = scene();
+    let (n, cut) = (seq.frames.len(), 6);
+    let start = |id: &str| crate::targets::multi_start(id, &seq.frames[0], multi_targets(&seq));
+    let mut r = TrackStream::open(&mut b.client().await).await;
+    r.ok(start_request(start("ref"))).await;
+    let reference = multi_frames(&mut r, &seq, 1, n).await;
+    let mut on_a = TrackStream::open(&mut a.client().await).await;
+    on_a.ok(start_request(start("moved"))).await;
+    let before = multi_frames(&mut on_a, &seq, 1, cut + 1).await;
+    assert_eq!(before[..], reference[..before.len()], "A's first frames");
+    a.kill();
+    let mut s = TrackStream::open(&mut b.client().await).await;
+    let resumed = s.ok(resume("moved")).await;
+    let stored = resumed.seq;
+    assert!(
+        stored as usize == cut || stored as usize + 1 == cut,
+        "resumed at seq {stored}, A answered {cut}"
+    );
+    let replayed: Vec<(u64, String, [u64; 7])> = resumed
+        .targets
+        .iter()
+        .map(|t| {
+            let b = crate::targets::line_box(&resumed, &t.target_id);
+            (stored, t.target_id.clone(), bits(&b))
+        })
+        .collect();
+    let at = |q: u64| -> Vec<_> { reference.iter().filter(|r| r.0 == q).cloned().collect() };
+    assert_eq!(replayed, at(stored), "the replayed answer, every target");
+    let after = multi_frames(&mut s, &seq, stored as usize + 1, n).await;
+    let expected: Vec<_> = reference.iter().filter(|r| r.0 > stored).cloned().collect();
+    assert_eq!(after.len(), expected.len());
+    for (got, want) in after.iter().zip(&expected) {
+        assert_eq!(
+            got, want,
+            "frame {} target {} after the takeover",
+            want.0, want.1
+        );
+    }
+    let m = b.get("/metrics").await;
+    let bytes =
+        metric(&m, "bevtrack_snapshot_bytes_sum") / metric(&m, "bevtrack_snapshot_bytes_count");
+    eprintln!("multi-target snapshot {bytes:.0} bytes mean (three targets)");
+}
+
 #[tokio::test]
 async fn the_old_owner_stops_once_another_server_takes_the_session() {
     let _cores = shared().await;

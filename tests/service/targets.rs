@@ -39,7 +39,7 @@ fn two_cars() -> TwoCars {
     }
 }
 
-fn target(id: &str, b: &Box3, seed: u64) -> proto::Target {
+pub(crate) fn target(id: &str, b: &Box3, seed: u64) -> proto::Target {
     proto::Target {
         target_id: id.to_string(),
         object_class: "Car".to_string(),
@@ -49,7 +49,11 @@ fn target(id: &str, b: &Box3, seed: u64) -> proto::Target {
     }
 }
 
-fn multi_start(id: &str, cloud: &PointCloud, targets: Vec<proto::Target>) -> proto::Start {
+pub(crate) fn multi_start(
+    id: &str,
+    cloud: &PointCloud,
+    targets: Vec<proto::Target>,
+) -> proto::Start {
     proto::Start {
         session_id: id.to_string(),
         init_points: Some(packed(cloud, 4)),
@@ -58,7 +62,7 @@ fn multi_start(id: &str, cloud: &PointCloud, targets: Vec<proto::Target>) -> pro
     }
 }
 
-fn frame_with(
+pub(crate) fn frame_with(
     seq: u64,
     cloud: &PointCloud,
     add: Vec<proto::Target>,
@@ -97,11 +101,11 @@ async fn solo_boxes(
     boxes
 }
 
-fn line<'a>(r: &'a proto::TrackResponse, id: &str) -> Option<&'a proto::TargetResult> {
+pub(crate) fn line<'a>(r: &'a proto::TrackResponse, id: &str) -> Option<&'a proto::TargetResult> {
     r.targets.iter().find(|t| t.target_id == id)
 }
 
-fn line_box(r: &proto::TrackResponse, id: &str) -> Box3 {
+pub(crate) fn line_box(r: &proto::TrackResponse, id: &str) -> Box3 {
     let l = line(r, id).unwrap_or_else(|| panic!("seq {}: no line for {id}", r.seq));
     assert!(l.error.is_none(), "seq {}: {id}: {:?}", r.seq, l.error);
     from_proto_box(l.r#box.as_ref().unwrap())
