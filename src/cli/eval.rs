@@ -57,6 +57,11 @@ pub struct Args {
     /// With --server: sessions streaming at once, over all servers.
     #[arg(long, default_value_t = 8)]
     pub concurrency: usize,
+    /// With --server: one multi-target session per scene, streaming each frame once with
+    /// every tracklet of the scene as a target, instead of a session per tracklet (the same
+    /// records; --concurrency then counts scenes).
+    #[arg(long, requires = "server")]
+    pub group_by_scene: bool,
     /// With --server: the key and TLS trust to reach the servers.
     #[command(flatten)]
     pub access: super::common::AccessArgs,
@@ -345,11 +350,30 @@ fn fleet_records(
         tracing::info!(
             servers = fleet.servers.len(),
             concurrency = args.concurrency,
+            by_scene = args.group_by_scene,
             "fleet evaluation"
         );
-        crate::fleet::evaluate(&fleet, dataset, tracklets, &options)
-            .await
-            .context("fleet evaluation failed")
+        let started = std::time::Instant::now();
+        let records = if args.group_by_scene {
+            crate::fleet::evaluate_by_scene(&fleet, dataset, tracklets, &options).await
+        } else {
+            crate::fleet::evaluate(&fleet, dataset, tracklets, &options).await
+        }
+        .context("fleet evaluation failed")?;
+        let scenes: std::collections::BTreeSet<u32> = tracklets.iter().map(|t| t.scene).collect();
+        println!(
+            "fleet evaluation: {} tracklets of {} scenes, {} frames, in {:.1} s ({})",
+            tracklets.len(),
+            scenes.len(),
+            records.len(),
+            started.elapsed().as_secs_f64(),
+            if args.group_by_scene {
+                "one session per scene"
+            } else {
+                "one session per tracklet"
+            }
+        );
+        Ok(records)
     })
 }
 

@@ -52,7 +52,7 @@ const CODE_INTERNAL: i32 = 13;
 /// Overloaded or stale frames are retried this many times, backing off 50 ms more each time.
 const MAX_RETRIES: u32 = 40;
 
-fn packed(cloud: &PointCloud) -> proto::PointCloud {
+pub(super) fn packed(cloud: &PointCloud) -> proto::PointCloud {
     proto::PointCloud {
         data: encode_packed(&cloud.points, 4),
         num_points: cloud.points.len() as u32,
@@ -64,7 +64,7 @@ fn box_from_proto(b: &proto::Box3D) -> Box3 {
     Box3::new([b.x, b.y, b.z], [b.l, b.w, b.h], b.yaw)
 }
 
-fn elapsed_ms(since: Instant) -> f64 {
+pub(super) fn elapsed_ms(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1000.0
 }
 
@@ -78,17 +78,7 @@ pub async fn evaluate<S>(
 where
     S: PointSource + Send + 'static,
 {
-    if options.concurrency == 0 {
-        return Err(Error::InvalidArgument(
-            "--concurrency must be at least 1".into(),
-        ));
-    }
-    if options.tracker.candidates == 0 || options.tracker.candidates > u32::MAX as usize {
-        return Err(Error::InvalidArgument(format!(
-            "--candidates {} is out of range",
-            options.tracker.candidates
-        )));
-    }
+    check_options(options)?;
     let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     let progress =
         crate::eval::runner::progress_bar("fleet eval", total as u64, options.run.progress);
@@ -103,7 +93,23 @@ where
     Ok(records)
 }
 
-async fn load<S: PointSource + Send + 'static>(
+/// Refuses options no fleet run can use.
+pub(super) fn check_options(options: &FleetOptions) -> Result<()> {
+    if options.concurrency == 0 {
+        return Err(Error::InvalidArgument(
+            "--concurrency must be at least 1".into(),
+        ));
+    }
+    if options.tracker.candidates == 0 || options.tracker.candidates > u32::MAX as usize {
+        return Err(Error::InvalidArgument(format!(
+            "--candidates {} is out of range",
+            options.tracker.candidates
+        )));
+    }
+    Ok(())
+}
+
+pub(super) async fn load<S: PointSource + Send + 'static>(
     source: &Arc<S>,
     scene: u32,
     frame: u32,
@@ -141,6 +147,18 @@ impl Failure {
 }
 
 impl Stream {
+    /// Ends the session; best effort (the records are complete, and an unclosed session idles
+    /// out). Waiting for the server to end the stream keeps the process from exiting with the
+    /// `end` unsent.
+    pub(super) async fn close(&mut self) {
+        let end = proto::TrackRequest {
+            kind: Some(track_request::Kind::End(proto::End {})),
+        };
+        if self.tx.send(end).await.is_ok() {
+            let _ = tokio::time::timeout(Duration::from_secs(5), self.rx.message()).await;
+        }
+    }
+
     /// Sends one message and waits for its response; a stream-level failure is an error naming
     /// the server and the session.
     pub(super) async fn call(
@@ -258,7 +276,7 @@ pub(super) async fn open_start(
 }
 
 /// How often a tracklet's session may be resumed on another server before it fails.
-const MAX_FAILOVERS: usize = 4;
+pub(super) const MAX_FAILOVERS: usize = 4;
 
 /// A tracklet's session resumed on the servers after the one whose stream failed (through a
 /// load balancer, the same address reaches another replica): the new stream and the answer
@@ -351,7 +369,8 @@ async fn track_one<S: PointSource + Send + 'static>(
             oracle_box: run.oracle.then(|| box_to_proto(&gt.bbox)),
             ..Default::default()
         };
-        let (reply, latency_ms) = match send_frame(&mut stream, frame, tracklet, gt.frame).await {
+        let what = frame_of(tracklet, gt.frame);
+        let (reply, latency_ms) = match send_frame(&mut stream, frame, &what).await {
             Ok(answered) => answered,
             Err(Failure::Fatal(e) | Failure::Exists(e)) => return Err(e),
             // Resumed on the next server; with one address (a load balancer) the same one,
@@ -394,27 +413,13 @@ async fn track_one<S: PointSource + Send + 'static>(
                 // Applied by the server, even if the check below rejects it: the next frame
                 // moves on.
                 applied.push(gt.frame);
-                step_output(&reply, run.best_proposal)
-                    .and_then(|out| checked(out).map_err(|e| e.to_string()))
-                    .map(|out| (out, reply.num_candidates as usize))
+                step_result(Answer::from(&reply), run.best_proposal)
             }
         };
         records.frame(gt, &points, result, latency_ms);
         next += 1;
     }
-    // Closing is best effort: the records are complete, and an unclosed session idles out.
-    // The server ends the stream once the session is closed; waiting for that keeps the process
-    // from exiting with the `end` unsent.
-    if stream
-        .tx
-        .send(proto::TrackRequest {
-            kind: Some(track_request::Kind::End(proto::End {})),
-        })
-        .await
-        .is_ok()
-    {
-        let _ = tokio::time::timeout(Duration::from_secs(5), stream.rx.message()).await;
-    }
+    stream.close().await;
     Ok(records.finish())
 }
 
@@ -442,20 +447,27 @@ async fn replay<S: PointSource + Send + 'static>(
             oracle_box: oracle.then(|| box_to_proto(&gt.bbox)),
             ..Default::default()
         };
-        send_frame(stream, frame, tracklet, frame_no)
+        send_frame(stream, frame, &frame_of(tracklet, frame_no))
             .await
             .map_err(Failure::into_error)?;
     }
     Ok(())
 }
 
+/// Where a frame belongs, for error messages.
+fn frame_of(tracklet: &Tracklet, frame_no: u32) -> String {
+    format!(
+        "scene {} track {} frame {frame_no}",
+        tracklet.scene, tracklet.track_id
+    )
+}
+
 /// Sends a frame until it is answered with a result or a tracker failure: an overloaded or
 /// stale frame (not applied) is resent after a pause; any other in-band error is fatal.
-async fn send_frame(
+pub(super) async fn send_frame(
     stream: &mut Stream,
     frame: proto::Frame,
-    tracklet: &Tracklet,
-    frame_no: u32,
+    what: &str,
 ) -> Result<(proto::TrackResponse, f64), Failure> {
     let mut attempt = 0;
     loop {
@@ -478,28 +490,75 @@ async fn send_frame(
             }
             _ => {
                 return Err(Failure::Fatal(Error::Server(format!(
-                    "{}: session {:?} (scene {} track {} frame {frame_no}): {}",
-                    stream.url, stream.session_id, tracklet.scene, tracklet.track_id, e.message
+                    "{}: session {:?} ({what}): {}",
+                    stream.url, stream.session_id, e.message
                 ))));
             }
         }
     }
 }
 
-/// The reply as the tracker's own output: every candidate, in proposal order, when they were
-/// asked for.
+/// One target's answer as the evaluator reads it: a single-target response, or one line of a
+/// multi-target response.
+pub(super) struct Answer<'a> {
+    pub r#box: Option<&'a proto::Box3D>,
+    pub score: f32,
+    pub candidates: &'a [proto::Candidate],
+    pub num_candidates: u32,
+    pub confidence: Option<f32>,
+    pub state: i32,
+}
+
+impl<'a> From<&'a proto::TrackResponse> for Answer<'a> {
+    fn from(r: &'a proto::TrackResponse) -> Answer<'a> {
+        Answer {
+            r#box: r.r#box.as_ref(),
+            score: r.score,
+            candidates: &r.candidates,
+            num_candidates: r.num_candidates,
+            confidence: r.confidence,
+            state: r.state,
+        }
+    }
+}
+
+impl<'a> From<&'a proto::TargetResult> for Answer<'a> {
+    fn from(r: &'a proto::TargetResult) -> Answer<'a> {
+        Answer {
+            r#box: r.r#box.as_ref(),
+            score: r.score,
+            candidates: &r.candidates,
+            num_candidates: r.num_candidates,
+            confidence: r.confidence,
+            state: r.state,
+        }
+    }
+}
+
+/// The answer as the tracker's own output (checked as the local evaluator checks it), with
+/// how many candidates were scored: every candidate, in proposal order, when they were asked
+/// for.
+pub(super) fn step_result(
+    answer: Answer<'_>,
+    want_candidates: bool,
+) -> std::result::Result<(StepOutput, usize), String> {
+    let n = answer.num_candidates as usize;
+    step_output(answer, want_candidates)
+        .and_then(|out| checked(out).map_err(|e| e.to_string()))
+        .map(|out| (out, n))
+}
+
 fn step_output(
-    reply: &proto::TrackResponse,
+    reply: Answer<'_>,
     want_candidates: bool,
 ) -> std::result::Result<StepOutput, String> {
     let pred = reply
         .r#box
-        .as_ref()
         .map(box_from_proto)
         .ok_or_else(|| "the server's reply has no box".to_string())?;
     let mut candidates: Vec<(u32, Box3, f32)> = Vec::new();
     if want_candidates {
-        for c in &reply.candidates {
+        for c in reply.candidates {
             let b = c.r#box.as_ref().ok_or("a candidate without a box")?;
             candidates.push((c.index, box_from_proto(b), c.score));
         }

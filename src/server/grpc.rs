@@ -174,8 +174,12 @@ pub fn frame_from_proto(
     check_target_count("frame.add_targets", f.add_targets.len(), limits)?;
     check_target_count("frame.drop_targets", f.drop_targets.len(), limits)?;
     check_target_count("frame.target_oracles", f.target_oracles.len(), limits)?;
+    check_target_count("frame.hold_targets", f.hold_targets.len(), limits)?;
     for id in &f.drop_targets {
         validate_target_id("frame.drop_targets", id)?;
+    }
+    for id in &f.hold_targets {
+        validate_target_id("frame.hold_targets", id)?;
     }
     let add_targets = f
         .add_targets
@@ -206,6 +210,7 @@ pub fn frame_from_proto(
         drop_targets: f.drop_targets,
         add_targets,
         target_oracles,
+        hold_targets: f.hold_targets,
     })
 }
 

@@ -160,6 +160,8 @@ struct FrameBody<'a> {
     add_targets: Vec<JsonTarget>,
     #[serde(default)]
     target_oracles: Vec<JsonTargetOracle>,
+    #[serde(default)]
+    hold_targets: Vec<String>,
 }
 
 fn malformed(e: serde_json::Error) -> ServiceError {
@@ -221,8 +223,14 @@ pub fn parse_frame_body(body: &[u8], limits: InputLimits) -> Result<FrameInput, 
     check_target_count("add_targets", b.add_targets.len(), limits)?;
     check_target_count("drop_targets", b.drop_targets.len(), limits)?;
     check_target_count("target_oracles", b.target_oracles.len(), limits)?;
-    for id in &b.drop_targets {
-        validate_target_id("drop_targets", id)?;
+    check_target_count("hold_targets", b.hold_targets.len(), limits)?;
+    for (field, ids) in [
+        ("drop_targets", &b.drop_targets),
+        ("hold_targets", &b.hold_targets),
+    ] {
+        for id in ids {
+            validate_target_id(field, id)?;
+        }
     }
     let add_targets = b
         .add_targets
@@ -249,6 +257,7 @@ pub fn parse_frame_body(body: &[u8], limits: InputLimits) -> Result<FrameInput, 
         drop_targets: b.drop_targets,
         add_targets,
         target_oracles,
+        hold_targets: b.hold_targets,
     })
 }
 

@@ -125,6 +125,8 @@ pub struct FrameInput {
     pub drop_targets: Vec<String>,
     pub add_targets: Vec<TargetInput>,
     pub target_oracles: Vec<(String, Box3)>,
+    /// Targets not stepped on this frame (out of view): they keep their state.
+    pub hold_targets: Vec<String>,
 }
 
 impl FrameInput {
@@ -139,6 +141,7 @@ impl FrameInput {
             drop_targets: Vec::new(),
             add_targets: Vec::new(),
             target_oracles: Vec::new(),
+            hold_targets: Vec::new(),
         }
     }
 }
@@ -1049,6 +1052,7 @@ impl Service {
             drop_targets,
             add_targets,
             target_oracles,
+            hold_targets,
         } = input;
         let frame = Arc::new(points);
         let mut slot = slot;
@@ -1066,39 +1070,42 @@ impl Service {
                 .or(oracle)
         };
         let enqueued = Instant::now();
-        let mut receivers = Vec::with_capacity(slot.targets.len());
-        let jobs: Vec<Job> = slot
-            .targets
-            .drain(..)
-            .enumerate()
-            .map(|(index, target)| {
-                let (reply, rx) = oneshot::channel();
-                receivers.push(rx);
-                Job {
-                    session: session.clone(),
-                    index: index as u32,
-                    oracle: oracle_of(&target.id),
-                    target,
-                    frame: frame.clone(),
-                    enqueued,
-                    deadline,
-                    reply,
-                }
-            })
-            .collect();
+        let mut pending = Vec::with_capacity(slot.targets.len() + joined.len());
+        let mut jobs = Vec::with_capacity(slot.targets.len());
+        for (index, target) in slot.targets.drain(..).enumerate() {
+            if hold_targets.iter().any(|h| **h == *target.id) {
+                pending.push(Pending::Held(Box::new(target)));
+                continue;
+            }
+            let (reply, rx) = oneshot::channel();
+            pending.push(Pending::Queued(rx));
+            jobs.push(Job {
+                session: session.clone(),
+                index: index as u32,
+                oracle: oracle_of(&target.id),
+                target,
+                frame: frame.clone(),
+                enqueued,
+                deadline,
+                reply,
+            });
+        }
         if !jobs.is_empty()
             && let Err((e, jobs)) = self.engine.submit(jobs)
         {
             // The frame is refused whole: the session is as it was before it.
-            slot.targets = jobs.into_iter().map(|j| j.target).collect();
+            let mut stepping = jobs.into_iter().map(|j| j.target);
+            slot.targets = pending
+                .into_iter()
+                .filter_map(|p| match p {
+                    Pending::Held(t) => Some(*t),
+                    _ => stepping.next(),
+                })
+                .collect();
             restore_leaving(&mut slot.targets, leaving);
             return Err(e);
         }
-        let pending = receivers
-            .into_iter()
-            .map(Pending::Queued)
-            .chain(joined.into_iter().map(|t| Pending::Joined(Box::new(t))))
-            .collect();
+        pending.extend(joined.into_iter().map(|t| Pending::Joined(Box::new(t))));
         let cx = FrameContext {
             session: session.clone(),
             seq,
@@ -1195,7 +1202,7 @@ fn check_frame_changes(session: &Session, input: &FrameInput) -> Result<(), Serv
         && input.target_oracles.is_empty());
     if !session.multi_target && changes {
         return Err(ServiceError::InvalidArgument(format!(
-            "frame.add_targets, drop_targets and target_oracles are for multi-target sessions, and session {:?} follows one object; start a session with `targets` (or `multi_target`) to follow several",
+            "frame.add_targets, drop_targets, hold_targets and target_oracles are for multi-target sessions, and session {:?} follows one object; start a session with `targets` (or `multi_target`) to follow several",
             session.id
         )));
     }

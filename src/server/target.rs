@@ -158,11 +158,12 @@ impl Job {
     }
 }
 
-/// A target's job of the frame, or the target already answered (it joined on this frame, or
-/// a change refused).
+/// A target's part in a frame: its job, or the target itself when it joined on this frame or
+/// sits the frame out.
 pub enum Pending {
     Queued(oneshot::Receiver<Stepped>),
     Joined(Box<Target>),
+    Held(Box<Target>),
 }
 
 /// What a frame's gather needs besides the jobs.
@@ -183,6 +184,7 @@ pub struct FrameContext {
 enum Returned {
     Stepped(Stepped),
     Joined(Target),
+    Held(Target),
     /// Its job never came back: its state is gone with it.
     Lost,
 }
@@ -203,6 +205,7 @@ pub async fn gather(
         returned.push(match p {
             Pending::Queued(rx) => rx.await.map_or(Returned::Lost, Returned::Stepped),
             Pending::Joined(target) => Returned::Joined(*target),
+            Pending::Held(target) => Returned::Held(*target),
         });
     }
     let answer = if session.multi_target {
@@ -272,6 +275,10 @@ fn apply_multi(cx: &FrameContext, slot: &mut SessionSlot, returned: Vec<Returned
     for r in returned {
         let (target, reply) = match r {
             Returned::Lost => continue,
+            Returned::Held(target) => {
+                slot.targets.push(target);
+                continue;
+            }
             Returned::Joined(target) => {
                 let reply = target.joined_reply();
                 (target, reply)

@@ -24,9 +24,15 @@ fn write_dataset(root: &Path) {
 
 /// [`write_dataset`] with `frames` frames.
 pub(crate) fn write_dataset_of(root: &Path, frames: u32) {
+    write_scene(root, SCENE, frames, |_, _| true);
+}
+
+/// Scene `scene` of [`write_dataset`], with each car annotated only in the frames where
+/// `annotated(track_id, frame)` holds (its points stay in every frame).
+fn write_scene(root: &Path, scene: u32, frames: u32, annotated: impl Fn(i64, u32) -> bool) {
     let calib = Calib::kitti_default();
-    calib.write(&layout::calib_path(root, SCENE)).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    calib.write(&layout::calib_path(root, scene)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3 + u64::from(scene));
     let mut rows = Vec::new();
     for k in 0..frames {
         let t = f64::from(k);
@@ -60,6 +66,9 @@ pub(crate) fn write_dataset_of(root: &Path, frames: u32) {
                 let p = b.to_world(q);
                 points.push([p[0] as f32, p[1] as f32, p[2] as f32, 0.4]);
             }
+            if !annotated(track_id, k) {
+                continue;
+            }
             let (xyz, rotation_y) = calib.box_to_label_pose(&b, true);
             rows.push(LabelRow {
                 frame: k,
@@ -80,12 +89,12 @@ pub(crate) fn write_dataset_of(root: &Path, frames: u32) {
             });
         }
         write_velodyne(
-            &layout::velodyne_path(root, SCENE, k),
+            &layout::velodyne_path(root, scene, k),
             &PointCloud::new(points),
         )
         .unwrap();
     }
-    write_label_file(&layout::label_path(root, SCENE), &rows).unwrap();
+    write_label_file(&layout::label_path(root, scene), &rows).unwrap();
 }
 
 pub(crate) fn bevtrack(args: &[String]) -> Output {
@@ -239,6 +248,64 @@ async fn fleet_eval_over_two_servers_equals_the_local_evaluator() {
     assert!(started >= 6.0, "{started} sessions started");
     a.shutdown().await;
     b.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_eval_by_scene_streams_each_scene_once_and_equals_the_local_evaluator() {
+    let _cores = shared().await;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("kitti");
+    // Scene 19: car 1 throughout, car 2 from frame 2 with frame 4 unannotated (it sits that
+    // frame out), car 5 gone after frame 3. Scene 20 (also of the test split): all three.
+    write_scene(&data, SCENE, 8, |track, k| match track {
+        2 => k >= 2 && k != 4,
+        5 => k <= 3,
+        _ => true,
+    });
+    write_scene(&data, 20, 5, |_, _| true);
+    let server = TestServer::start(test_settings()).await;
+    server.wait_ready().await;
+    let url = format!("http://{}", server.grpc);
+    for extra in [
+        &[
+            "--search",
+            "kalman",
+            "--candidates",
+            "48",
+            "--best-proposal",
+        ][..],
+        &["--search", "particle", "--candidates", "32", "--oracle"][..],
+    ] {
+        let local = dir.path().join("local");
+        let by_scene = dir.path().join("by-scene");
+        assert_ok(&run(eval_args(&data, &local, extra)).await);
+        let mut remote = extra.to_vec();
+        remote.extend_from_slice(&["--server", &url, "--group-by-scene"]);
+        let out = run(eval_args(&data, &by_scene, &remote)).await;
+        assert_ok(&out);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            stdout.contains("6 tracklets of 2 scenes") && stdout.contains("one session per scene"),
+            "{stdout}"
+        );
+        let (l, f) = (records(&local), records(&by_scene));
+        // 8 + 5 (car 2, one frame unannotated) + 4 in scene 19; 3 × 5 in scene 20.
+        assert_eq!(l.len(), 8 + 5 + 4 + 15);
+        assert!(l.iter().all(|r| r.error.is_none()), "{l:?}");
+        assert_eq!(
+            l, f,
+            "settings {extra:?}: by-scene records differ from local ones"
+        );
+        assert_eq!(summary(&local), summary(&by_scene));
+    }
+    let text = server.metrics_text().await;
+    // One session per scene and run, all closed.
+    assert_eq!(
+        support::metric(&text, "bevtrack_sessions_started_total"),
+        4.0
+    );
+    assert_eq!(support::metric(&text, "bevtrack_sessions_active"), 0.0);
+    server.shutdown().await;
 }
 
 #[tokio::test]
