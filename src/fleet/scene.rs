@@ -131,12 +131,12 @@ struct FrameChanges {
 
 fn changes(plan: &Plan<'_>, frame: u32, live: &[bool]) -> FrameChanges {
     let mut c = FrameChanges::default();
-    for t in 0..plan.tracklets.len() {
+    for (t, &is_live) in live.iter().enumerate() {
         if plan.first(t) == frame {
             c.joins.push(t);
-        } else if live[t] && plan.last(t) < frame {
+        } else if is_live && plan.last(t) < frame {
             c.leaves.push(t);
-        } else if live[t] {
+        } else if is_live {
             match plan.gt(t, frame) {
                 Some(_) => c.steps.push(t),
                 None => c.holds.push(t),
