@@ -80,6 +80,10 @@ pub struct LoadArgs {
     /// Concurrent sessions; a comma-separated list runs each in turn.
     #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
     pub sessions: Vec<usize>,
+    /// Targets per session (a multi-target session follows them through one stream of frames);
+    /// a comma-separated list runs each with every --sessions count.
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub targets: Vec<usize>,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 10.0)]
     pub duration: f64,
@@ -704,7 +708,7 @@ impl ServerStages {
     }
 }
 
-fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
+fn print_report(label: &str, r: &crate::fleet::load::LoadReport, cpu_seconds: Option<f64>) {
     println!(
         "{label:<28} sessions {:>3}: {:>7.1} frames/s, round trip p50 {:>7.2} ms, p99 {:>7.2} ms, mean batch {:.2}, {} frames in {:.1} s, {} in-band errors",
         r.sessions,
@@ -716,6 +720,34 @@ fn print_report(label: &str, r: &crate::fleet::load::LoadReport) {
         r.seconds,
         r.errors
     );
+    if r.targets > 1 || cpu_seconds.is_some() {
+        let per_step = |v: f64| v / r.target_steps.max(1) as f64;
+        let cpu = cpu_seconds.map_or(String::new(), |c| {
+            format!(
+                "; CPU of this process (server and client) {:.2} ms a target step",
+                1e3 * per_step(c)
+            )
+        });
+        println!(
+            "{:<28} targets per session {}: {:.1} target steps/s; {:.0} point bytes sent a target step{cpu}",
+            "",
+            r.targets,
+            r.target_steps as f64 / r.seconds,
+            per_step(r.bytes_sent as f64),
+        );
+    }
+}
+
+/// CPU time (user + system) this process has used, in seconds; None where /proc is not there.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name, which is in parentheses and may hold spaces.
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf reads a constant of the running system.
+    let per_second = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    (per_second > 0.0).then(|| ticks / per_second)
 }
 
 fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
@@ -729,8 +761,8 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         "--duration must be a positive number of seconds"
     );
     anyhow::ensure!(
-        args.sessions.iter().all(|&n| n > 0),
-        "--sessions must be positive"
+        args.sessions.iter().chain(&args.targets).all(|&n| n > 0),
+        "--sessions and --targets must be positive"
     );
     let sequence = load_sequence(args)?;
     let duration = std::time::Duration::from_secs_f64(args.duration);
@@ -751,11 +783,13 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     runtime.block_on(async {
         if !args.spawn {
             let fleet = Fleet::connect(&args.server, args.access.access(), connect_timeout).await?;
-            for &n in &args.sessions {
-                let r = load::run(&fleet, &sequence, n, duration, &run_id).await?;
-                print_report("server", &r);
-                if n == 1 {
-                    one_session_p50 = Some(r.p50_ms);
+            for &t in &args.targets {
+                for &n in &args.sessions {
+                    let r = load::run(&fleet, &sequence, n, t, duration, &run_id).await?;
+                    print_report("server", &r, None);
+                    if n == 1 && t == 1 {
+                        one_session_p50 = Some(r.p50_ms);
+                    }
                 }
             }
             return anyhow::Ok(());
@@ -782,7 +816,11 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let server = spawn_server(settings, config).await?;
             let url = format!("http://{}", server.grpc);
             let fleet = Fleet::connect(&[url], Access::default(), connect_timeout).await?;
-            for &n in &args.sessions {
+            let runs = args
+                .targets
+                .iter()
+                .flat_map(|&t| args.sessions.iter().map(move |&n| (n, t)));
+            for (n, t) in runs {
                 let before = resident_mib();
                 // The spawned server lives in this process, so its memory is ours: sampled every
                 // tenth of the measurement, a leak shows as a climb, a warm-up as a plateau.
@@ -800,10 +838,12 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                     }
                 });
                 let stages_before = ServerStages::read(server.http).await?;
-                let r =
-                    load::run(&fleet, &sequence, n, duration, &format!("{run_id}-{on}")).await?;
+                let cpu_before = process_cpu_seconds();
+                let id = format!("{run_id}-{on}-{t}");
+                let r = load::run(&fleet, &sequence, n, t, duration, &id).await?;
+                let cpu = process_cpu_seconds().zip(cpu_before).map(|(a, b)| a - b);
                 sampler.abort();
-                print_report(&label, &r);
+                print_report(&label, &r, cpu);
                 ServerStages::read(server.http)
                     .await?
                     .since(&stages_before)
@@ -818,7 +858,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                         series.join(", ")
                     );
                 }
-                if n == 1 && one_session_p50.is_none() {
+                if n == 1 && t == 1 && one_session_p50.is_none() {
                     one_session_p50 = Some(r.p50_ms);
                 }
             }

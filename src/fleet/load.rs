@@ -49,7 +49,13 @@ impl Encoded {
 #[derive(Debug, Clone)]
 pub struct LoadReport {
     pub sessions: usize,
+    /// Targets per session (1: the single-target form).
+    pub targets: usize,
     pub frames: u64,
+    /// Targets stepped (a frame of a session of N targets steps N).
+    pub target_steps: u64,
+    /// Point bytes sent in frames (each frame once, whatever its targets).
+    pub bytes_sent: u64,
     /// In-band frame errors (overloaded, stale); such frames are resent.
     pub errors: u64,
     pub seconds: f64,
@@ -65,6 +71,8 @@ struct SessionStats {
     latencies_ms: Vec<f64>,
     inverse_batch_sum: f64,
     errors: u64,
+    target_steps: u64,
+    bytes_sent: u64,
 }
 
 /// The `q` quantile (nearest rank) of sorted values; NaN when empty.
@@ -75,18 +83,21 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Streams `sessions` concurrent sessions for `duration` (sessions restart at the end of the
-/// sequence) and measures every tracked frame.
+/// Streams `sessions` concurrent sessions of `targets` targets each for `duration` (sessions
+/// restart at the end of the sequence) and measures every tracked frame. A session of one
+/// target uses the single-target form; of more, every target follows the sequence's object
+/// with a seed of its own.
 pub async fn run(
     fleet: &Fleet,
     sequence: &LoadSequence,
     sessions: usize,
+    targets: usize,
     duration: Duration,
     run_id: &str,
 ) -> Result<LoadReport> {
-    if sessions == 0 {
+    if sessions == 0 || targets == 0 {
         return Err(Error::InvalidArgument(
-            "--sessions must be at least 1".into(),
+            "--sessions and --targets must be at least 1".into(),
         ));
     }
     if sequence.frames.len() < 2 {
@@ -101,7 +112,9 @@ pub async fn run(
         let encoded = encoded.clone();
         let fleet = fleet.clone();
         let prefix = format!("load-{run_id}-{i}");
-        tokio::spawn(async move { session_loop(&fleet, &encoded, &prefix, deadline).await })
+        tokio::spawn(
+            async move { session_loop(&fleet, &encoded, &prefix, targets, deadline).await },
+        )
     });
     let mut all = SessionStats::default();
     for joined in futures_util::future::join_all(workers).await {
@@ -110,13 +123,18 @@ pub async fn run(
         all.latencies_ms.extend(stats.latencies_ms);
         all.inverse_batch_sum += stats.inverse_batch_sum;
         all.errors += stats.errors;
+        all.target_steps += stats.target_steps;
+        all.bytes_sent += stats.bytes_sent;
     }
     let seconds = started.elapsed().as_secs_f64();
     all.latencies_ms.sort_by(f64::total_cmp);
     let frames = all.latencies_ms.len() as u64;
     Ok(LoadReport {
         sessions,
+        targets,
         frames,
+        target_steps: all.target_steps,
+        bytes_sent: all.bytes_sent,
         errors: all.errors,
         seconds,
         frames_per_second: frames as f64 / seconds,
@@ -130,10 +148,35 @@ pub async fn run(
     })
 }
 
+/// A load session's start: the single-target form, or `targets` targets on the same object.
+fn load_start(id: &str, encoded: &Encoded, round: u64, targets: usize) -> proto::Start {
+    let mut start = proto::Start {
+        session_id: id.to_string(),
+        object_class: "Car".into(),
+        init_points: Some(encoded.frames[0].clone()),
+        seed: Some(round),
+        ..Default::default()
+    };
+    if targets == 1 {
+        start.init_box = Some(encoded.first_box);
+    } else {
+        start.targets = (0..targets)
+            .map(|t| proto::Target {
+                target_id: format!("t{t}"),
+                init_box: Some(encoded.first_box),
+                seed: Some(round * 1000 + t as u64),
+                ..Default::default()
+            })
+            .collect();
+    }
+    start
+}
+
 async fn session_loop(
     fleet: &Fleet,
     encoded: &Encoded,
     prefix: &str,
+    targets: usize,
     deadline: Instant,
 ) -> Result<SessionStats> {
     let mut stats = SessionStats::default();
@@ -143,14 +186,7 @@ async fn session_loop(
         round += 1;
         let server = fleet.route(&id);
         let (tx, rx) = mpsc::channel(2);
-        let start = proto::Start {
-            session_id: id.clone(),
-            object_class: "Car".into(),
-            init_box: Some(encoded.first_box),
-            init_points: Some(encoded.frames[0].clone()),
-            seed: Some(round),
-            ..Default::default()
-        };
+        let start = load_start(&id, encoded, round, targets);
         let _ = tx
             .send(proto::TrackRequest {
                 kind: Some(track_request::Kind::Start(start)),
@@ -189,6 +225,7 @@ async fn session_loop(
                     server.url
                 )));
             }
+            stats.bytes_sent += encoded.frames[next].data.len() as u64;
             let reply = rx.message().await.map_err(status)?.ok_or_else(|| {
                 Error::Server(format!("{}: session {id:?} ended early", server.url))
             })?;
@@ -206,6 +243,11 @@ async fn session_loop(
                     stats
                         .latencies_ms
                         .push(sent.elapsed().as_secs_f64() * 1000.0);
+                    stats.target_steps += if targets == 1 {
+                        1
+                    } else {
+                        reply.targets.iter().filter(|t| t.error.is_none()).count() as u64
+                    };
                     stats.inverse_batch_sum += 1.0 / f64::from(reply.batch_size.max(1));
                     seq += 1;
                     next += 1;

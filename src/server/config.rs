@@ -96,6 +96,10 @@ pub struct ServiceSettings {
     /// target holds its model point cloud (at most 8,192 points) and its generator's state.
     #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_TARGETS_PER_SESSION, env = "BEVTRACK_MAX_TARGETS_PER_SESSION")]
     pub max_targets_per_session: usize,
+    /// Targets held over all sessions (a single-target session holds one): with the default,
+    /// the sessions' memory stays what --max-sessions single-target sessions take.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_SESSIONS, env = "BEVTRACK_MAX_TARGETS")]
+    pub max_targets: usize,
     /// A session without frames for this long is evicted.
     #[arg(long, default_value_t = DEFAULT_SESSION_IDLE_TIMEOUT_MS, env = "BEVTRACK_SESSION_IDLE_TIMEOUT_MS")]
     pub session_idle_timeout_ms: u64,
@@ -184,6 +188,7 @@ impl std::fmt::Debug for ServiceSettings {
             .field("frame_timeout_ms", &self.frame_timeout_ms)
             .field("max_sessions", &self.max_sessions)
             .field("max_targets_per_session", &self.max_targets_per_session)
+            .field("max_targets", &self.max_targets)
             .field("session_idle_timeout_ms", &self.session_idle_timeout_ms)
             .field("max_points_per_frame", &self.max_points_per_frame)
             .field("max_box_size_m", &self.max_box_size_m)
@@ -228,6 +233,7 @@ impl Default for ServiceSettings {
             frame_timeout_ms: DEFAULT_FRAME_TIMEOUT_MS,
             max_sessions: DEFAULT_MAX_SESSIONS,
             max_targets_per_session: DEFAULT_MAX_TARGETS_PER_SESSION,
+            max_targets: DEFAULT_MAX_SESSIONS,
             session_idle_timeout_ms: DEFAULT_SESSION_IDLE_TIMEOUT_MS,
             max_points_per_frame: DEFAULT_MAX_POINTS,
             max_box_size_m: DEFAULT_MAX_BOX_SIZE_M,
@@ -312,6 +318,7 @@ impl ServiceSettings {
             ("--max-queue-size", self.max_queue_size),
             ("--max-sessions", self.max_sessions),
             ("--max-targets-per-session", self.max_targets_per_session),
+            ("--max-targets", self.max_targets),
             ("--max-points-per-frame", self.max_points_per_frame),
             ("--max-message-bytes", self.max_message_bytes.unwrap_or(1)),
             ("--max-concurrent-decodes", self.max_concurrent_decodes),

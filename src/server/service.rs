@@ -27,7 +27,9 @@ use super::session::{
 };
 use super::snapshot::{self, MAX_SNAPSHOT_BYTES};
 use super::store::{Claimed, Saved, StateStore};
-use super::target::{FrameContext, Job, Pending, Target, TargetReply, TargetResult, gather};
+use super::target::{
+    FrameContext, Job, Pending, Target, TargetPool, TargetReply, TargetResult, gather,
+};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
@@ -192,6 +194,8 @@ pub struct Service {
     health: HealthReporter,
     /// Where sessions outlive this server (`--state-store`); None: memory only.
     store: Option<Arc<StateStore>>,
+    /// Every target of every session holds a permit from here (`--max-targets`).
+    targets: TargetPool,
     /// `TrackerBackend::fingerprint` per class, computed once.
     fingerprints: std::sync::Mutex<std::collections::HashMap<Option<ObjectClass>, Arc<str>>>,
 }
@@ -231,6 +235,7 @@ impl Service {
         let (drain, _) = watch::channel(false);
         Ok(Service {
             registry: Registry::new(settings.max_sessions),
+            targets: TargetPool::new(settings.max_targets),
             decodes: Arc::new(Semaphore::new(settings.max_concurrent_decodes)),
             frames_in_flight: Arc::new(Semaphore::new(settings.max_frames_in_flight())),
             settings,
@@ -575,7 +580,9 @@ impl Service {
             let backend = self.backend.clone();
             let points = points.clone();
             let id = t.id.clone();
+            let permit = self.targets.reserve();
             async move {
+                let permit = permit.map_err(|e| in_target(&id, e))?;
                 let options = settings
                     .tracker_options(server)
                     .map_err(|e| in_target(&id, e))?;
@@ -599,6 +606,7 @@ impl Service {
                     reacquire: settings.reacquire,
                     state,
                     last: TargetResult::joined(t.init_box),
+                    permit,
                 })
             }
         });
@@ -823,6 +831,7 @@ impl Service {
                 reacquire: t.reacquire,
                 state,
                 last: t.last,
+                permit: self.targets.reserve()?,
             });
         }
         let meta = SessionMeta {
@@ -913,11 +922,7 @@ impl Service {
 
     /// Targets of every open session (a single-target session holds one).
     pub fn targets_active(&self) -> usize {
-        self.registry
-            .list()
-            .iter()
-            .map(|s| s.summary().targets.len())
-            .sum()
+        self.targets.held()
     }
 
     /// The sessions of `tenant`, sorted by id.

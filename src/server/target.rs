@@ -8,6 +8,7 @@
 //! order, before the slot is released: each target still sees its frames strictly in order.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedMutexGuard, oneshot};
@@ -21,6 +22,58 @@ use super::error::ServiceError;
 use super::metrics::Metrics;
 use super::session::{ReplyBody, Session, SessionSlot, Timing, TrackReply, top_candidates};
 
+/// How many targets the server's sessions hold, against `--max-targets`: each target holds a
+/// [`TargetPermit`] from here, returned when the target is dropped (whichever way its session
+/// or the target itself goes), so the count needs no bookkeeping on the removal paths.
+#[derive(Debug)]
+pub struct TargetPool {
+    held: Arc<AtomicUsize>,
+    max: usize,
+}
+
+impl TargetPool {
+    pub fn new(max: usize) -> TargetPool {
+        TargetPool {
+            held: Arc::new(AtomicUsize::new(0)),
+            max,
+        }
+    }
+
+    /// Targets held now.
+    pub fn held(&self) -> usize {
+        self.held.load(Ordering::Acquire)
+    }
+
+    pub fn max(&self) -> usize {
+        self.max
+    }
+
+    /// A permit for one more target, unless the server holds its maximum.
+    pub fn reserve(&self) -> Result<TargetPermit, ServiceError> {
+        self.held
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < self.max).then_some(n + 1)
+            })
+            .map(|_| TargetPermit(self.held.clone()))
+            .map_err(|_| {
+                ServiceError::overloaded(format!(
+                    "the server holds its maximum of {} targets over all sessions (--max-targets); close a session or drop a target, or retry later",
+                    self.max
+                ))
+            })
+    }
+}
+
+/// One target's place in its server's [`TargetPool`].
+#[derive(Debug)]
+pub struct TargetPermit(Arc<AtomicUsize>);
+
+impl Drop for TargetPermit {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 /// One object of a session: its settings, its track, and its last result.
 pub struct Target {
     /// Client-chosen; empty in a single-target session.
@@ -32,6 +85,7 @@ pub struct Target {
     pub reacquire: Option<ReacquireMode>,
     pub state: SessionState,
     pub last: TargetResult,
+    pub permit: TargetPermit,
 }
 
 /// A target's answer to one frame.
@@ -381,5 +435,8 @@ pub(crate) fn test_target() -> Target {
         reacquire: None,
         state: super::backend::test_state(),
         last: TargetResult::joined(Box3::new([0.0; 3], [1.0; 3], 0.0)),
+        permit: TargetPool::new(1)
+            .reserve()
+            .expect("an empty pool has room"),
     }
 }

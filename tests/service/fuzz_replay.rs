@@ -55,7 +55,7 @@ async fn write_session_snapshot_seeds() {
     use bevtrack::server::backend::{BatchItem, SessionStart, TrackerBackend, start_state};
     use bevtrack::server::service::TargetSettings;
     use bevtrack::server::session::{ReplyBody, Session, SessionMeta, Timing, TrackReply};
-    use bevtrack::server::target::{Target, TargetResult};
+    use bevtrack::server::target::{Target, TargetPool, TargetResult};
     use bevtrack::server::{BaselineBackend, auth::Tenant, snapshot};
     use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackState, TrackerOptions};
 
@@ -107,6 +107,7 @@ async fn write_session_snapshot_seeds() {
             confidence: None,
             state: TrackState::Tracking,
         };
+        let pool = TargetPool::new(4);
         let target = |id: &str, state| Target {
             id: id.into(),
             class: Some(bevtrack::kitti::ObjectClass::Car),
@@ -115,6 +116,7 @@ async fn write_session_snapshot_seeds() {
             reacquire: None,
             state,
             last: result.clone(),
+            permit: pool.reserve().unwrap(),
         };
         let reply = TrackReply {
             session_id: "fuzz".into(),

@@ -255,6 +255,7 @@ async fn target_changes_are_bounded_and_belong_to_multi_target_sessions() {
     let _cores = shared().await;
     let settings = ServiceSettings {
         max_targets_per_session: 2,
+        max_targets: 3,
         ..test_settings()
     };
     let server = TestServer::start(settings).await;
