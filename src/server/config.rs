@@ -17,8 +17,8 @@ pub const DEFAULT_MAX_BATCH_SIZE: usize = 1;
 pub const DEFAULT_MAX_QUEUE_SIZE: usize = 64;
 pub const DEFAULT_FRAME_TIMEOUT_MS: u64 = 5_000;
 pub const DEFAULT_MAX_SESSIONS: usize = 1024;
-/// Enough for every object of a KITTI tracking scene (the busiest has 50 tracklets, not all
-/// in view at once).
+/// Room for every object in view: the busiest frame of KITTI's tracking labels holds 21
+/// labelled objects (scene 16), and a scene's evaluation holds only the tracklets in view.
 pub const DEFAULT_MAX_TARGETS_PER_SESSION: usize = 64;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_MS: u64 = 30_000;
 /// A full HDL-64E frame has about 120–130k points.

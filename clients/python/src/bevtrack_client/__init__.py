@@ -7,10 +7,23 @@ with Client("localhost:50051") as client, client.session(box, points0, "Car") as
     for points in frames:
         result = session.track(points)   # result.box, result.score, result.candidates, ...
 ```
+
+Several objects through one stream of frames (each frame sent once):
+
+```python
+from bevtrack_client import Client, Target
+
+with Client("localhost:50051") as client, client.multi_session(
+    points0, [Target("car-1", box1, "Car"), Target("ped-4", box4, "Pedestrian")]
+) as session:
+    r = session.track(points1, add=[Target("car-7", box7, "Car")], drop=["ped-4"])
+    r["car-1"].box, r.boxes()
+```
 """
 
-from .aio import AsyncClient, AsyncSession
-from .client import Client, Session
+from ._requests import Settings, Target
+from .aio import AsyncClient, AsyncMultiSession, AsyncSession
+from .client import Client, MultiSession, Session
 from .errors import (
     AlreadyExistsError,
     BevtrackError,
@@ -25,11 +38,19 @@ from .errors import (
     UnavailableError,
 )
 from .points import Box, Points, pack_points
-from .results import Candidate, SessionInfo, Timing, TrackResult
+from .results import (
+    Candidate,
+    MultiTrackResult,
+    SessionInfo,
+    TargetResult,
+    Timing,
+    TrackResult,
+)
 
 __all__ = [
     "AlreadyExistsError",
     "AsyncClient",
+    "AsyncMultiSession",
     "AsyncSession",
     "BevtrackError",
     "Box",
@@ -39,12 +60,17 @@ __all__ = [
     "FailedPreconditionError",
     "InternalError",
     "InvalidArgumentError",
+    "MultiSession",
+    "MultiTrackResult",
     "NotFoundError",
     "OutOfRangeError",
     "Points",
     "ResourceExhaustedError",
     "Session",
     "SessionInfo",
+    "Settings",
+    "Target",
+    "TargetResult",
     "Timing",
     "TrackResult",
     "UnauthenticatedError",

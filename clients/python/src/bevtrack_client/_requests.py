@@ -11,7 +11,7 @@ import grpc
 from ._proto import tracker_pb2 as pb
 from .errors import from_frame_error
 from .points import Box, BoxLike, Points, pack_points
-from .results import TrackResult
+from .results import MultiTrackResult, TrackResult
 
 SEARCHES = ("exhaustive", "kalman", "particle", "rpn")
 AGGREGATIONS = ("previous", "first", "first-and-previous", "all")
@@ -66,6 +66,82 @@ def start_request(
     return pb.TrackRequest(start=start)
 
 
+@dataclass(frozen=True)
+class Target:
+    """One object of a multi-target session as it joins: its id (unique in the session), its
+    box in the frame it joins on, and settings of its own (`None` takes the session's)."""
+
+    target_id: str
+    init_box: BoxLike
+    object_class: str | None = None
+    seed: int | None = None
+    top_k: int | None = None
+    settings: Settings = Settings()
+
+    def to_proto(self) -> pb.Target:
+        s = self.settings
+        _check_choice("search", s.search, SEARCHES)
+        _check_choice("aggregation", s.aggregation, AGGREGATIONS)
+        _check_choice("scorer", s.scorer, SCORERS)
+        t = pb.Target(
+            target_id=self.target_id,
+            object_class=self.object_class or "",
+            init_box=Box.of(self.init_box).to_proto(),
+        )
+        for name, value in (
+            ("seed", self.seed),
+            ("top_k", self.top_k),
+            ("search", s.search),
+            ("candidates", s.candidates),
+            ("aggregation", s.aggregation),
+            ("scorer", s.scorer),
+        ):
+            if value is not None:
+                setattr(t, name, value)
+        return t
+
+
+def multi_start_request(
+    points: Points,
+    targets: tuple[Target, ...],
+    object_class: str,
+    session_id: str | None,
+    seed: int | None,
+    top_k: int,
+    settings: Settings,
+) -> pb.TrackRequest:
+    """The `start` of a multi-target session; the settings are its targets' defaults."""
+    request = start_request(
+        (0, 0, 0, 1, 1, 1, 0), points, object_class, session_id, seed, top_k, settings
+    )
+    request.start.ClearField("init_box")
+    request.start.multi_target = True
+    request.start.targets.extend(t.to_proto() for t in targets)
+    return request
+
+
+def multi_frame_request(
+    seq: int,
+    points: Points,
+    timestamp_us: int,
+    add: tuple[Target, ...],
+    drop: tuple[str, ...],
+    hold: tuple[str, ...],
+    oracles: dict[str, BoxLike],
+) -> pb.TrackRequest:
+    """A frame of a multi-target session with its changes."""
+    request = frame_request(seq, points, timestamp_us, None)
+    frame = request.frame
+    frame.add_targets.extend(t.to_proto() for t in add)
+    frame.drop_targets.extend(drop)
+    frame.hold_targets.extend(hold)
+    for target_id, box in oracles.items():
+        frame.target_oracles.append(
+            pb.TargetOracle(target_id=target_id, oracle_box=Box.of(box).to_proto())
+        )
+    return request
+
+
 def resume_request(session_id: str) -> pb.TrackRequest:
     if not session_id:
         raise ValueError("resume needs the id of the session to re-attach to")
@@ -100,6 +176,14 @@ def result_of(response: pb.TrackResponse) -> TrackResult:
     if response.HasField("error"):
         raise from_frame_error(response.error.code, response.error.message)
     return TrackResult.from_proto(response)
+
+
+def multi_result_of(response: pb.TrackResponse) -> MultiTrackResult:
+    """A multi-target response as a result (each target's error on its own line), or the
+    frame's in-band error raised."""
+    if response.HasField("error"):
+        raise from_frame_error(response.error.code, response.error.message)
+    return MultiTrackResult.from_proto(response)
 
 
 def metadata(api_key: str | None, session_id: str | None = None) -> tuple[tuple[str, str], ...]:

@@ -6,7 +6,7 @@ import asyncio
 import time
 from collections.abc import Awaitable, Callable
 from types import TracebackType
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 import grpc
 import grpc.aio
@@ -18,10 +18,14 @@ from ._requests import (
     END,
     RESUME_TIMEOUT_S,
     Settings,
+    Target,
     backoff,
     channel_credentials,
     frame_request,
     metadata,
+    multi_frame_request,
+    multi_result_of,
+    multi_start_request,
     result_of,
     resume_request,
     start_request,
@@ -36,9 +40,11 @@ from .errors import (
     retry_after_of,
 )
 from .points import BoxLike, Points
-from .results import SessionInfo, TrackResult
+from .results import MultiTrackResult, SessionInfo, TrackResult
 
 R = TypeVar("R")
+T = TypeVar("T", TrackResult, MultiTrackResult)
+S = TypeVar("S", bound="_AsyncStreamSession")  # type: ignore[type-arg]
 
 
 class _AsyncStream:
@@ -123,43 +129,34 @@ class _AsyncStream:
         self._call.cancel()
 
 
-class AsyncSession:
-    """One tracking session on its own `Track` stream (see `bevtrack_client.Session`)."""
+class _AsyncStreamSession(Generic[T]):
+    """What the asyncio single- and multi-target sessions share (see `client._StreamSession`)."""
 
-    def __init__(self, client: AsyncClient, stream: _AsyncStream, first: TrackResult) -> None:
+    _parse: Callable[[pb.TrackResponse], T]
+
+    def __init__(self, client: AsyncClient, stream: _AsyncStream, first: T) -> None:
         self._client = client
         self._stream = stream
         self.start = first
         self.last = first
-        self.id = first.session_id
+        self.id: str = first.session_id  # type: ignore[attr-defined]
         self._closed = False
 
     @property
     def next_seq(self) -> int:
-        return self.last.seq + 1
+        return self.last.seq + 1  # type: ignore[attr-defined]
 
-    async def track(
-        self,
-        points: Points,
-        *,
-        timestamp_us: int = 0,
-        oracle_box: BoxLike | None = None,
-        seq: int | None = None,
-    ) -> TrackResult:
-        """Tracks the object into `points`; see `Session.track`."""
-        request = frame_request(
-            self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
-        )
-        result = result_of(await self._stream.exchange(request))
+    async def _exchange(self, request: pb.TrackRequest) -> T:
+        result = type(self)._parse(await self._stream.exchange(request))
         self.last = result
         return result
 
-    async def resume(self, timeout: float = RESUME_TIMEOUT_S) -> TrackResult:
+    async def resume(self, timeout: float = RESUME_TIMEOUT_S) -> T:
         """After the stream failed, re-attaches on a new stream and returns the last applied
         frame's result again; on a live stream returns `last` (see `Session.resume`)."""
         if not self._stream.broken:
             return self.last
-        self._stream, self.last = await self._client._reattach(self.id, timeout)
+        self._stream, self.last = await self._client._reattach(self.id, timeout, type(self)._parse)
         return self.last
 
     async def close(self) -> None:
@@ -176,7 +173,7 @@ class AsyncSession:
         except NotFoundError:
             pass
 
-    async def __aenter__(self) -> AsyncSession:
+    async def __aenter__(self: S) -> S:
         return self
 
     async def __aexit__(
@@ -192,6 +189,55 @@ class AsyncSession:
             # After a failed stream closing is a courtesy; never mask the block's own error.
             if exc is None and not broken:
                 raise
+
+
+class AsyncSession(_AsyncStreamSession[TrackResult]):
+    """One tracking session on its own `Track` stream (see `bevtrack_client.Session`)."""
+
+    _parse = staticmethod(result_of)
+
+    async def track(
+        self,
+        points: Points,
+        *,
+        timestamp_us: int = 0,
+        oracle_box: BoxLike | None = None,
+        seq: int | None = None,
+    ) -> TrackResult:
+        """Tracks the object into `points`; see `Session.track`."""
+        request = frame_request(
+            self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
+        )
+        return await self._exchange(request)
+
+
+class AsyncMultiSession(_AsyncStreamSession[MultiTrackResult]):
+    """A multi-target session on its own `Track` stream (see `bevtrack_client.MultiSession`)."""
+
+    _parse = staticmethod(multi_result_of)
+
+    async def track(
+        self,
+        points: Points,
+        *,
+        add: tuple[Target, ...] | list[Target] = (),
+        drop: tuple[str, ...] | list[str] = (),
+        hold: tuple[str, ...] | list[str] = (),
+        oracles: dict[str, BoxLike] | None = None,
+        timestamp_us: int = 0,
+        seq: int | None = None,
+    ) -> MultiTrackResult:
+        """Steps every target into `points`; see `MultiSession.track`."""
+        request = multi_frame_request(
+            self.next_seq if seq is None else seq,
+            points,
+            timestamp_us,
+            tuple(add),
+            tuple(drop),
+            tuple(hold),
+            oracles or {},
+        )
+        return await self._exchange(request)
 
 
 class AsyncClient:
@@ -217,11 +263,14 @@ class AsyncClient:
         self.timeout = timeout
 
     async def _open(
-        self, start: pb.TrackRequest, session_id: str | None
-    ) -> tuple[_AsyncStream, TrackResult]:
+        self,
+        start: pb.TrackRequest,
+        session_id: str | None,
+        parse: Callable[[pb.TrackResponse], R] = result_of,  # type: ignore[assignment]
+    ) -> tuple[_AsyncStream, R]:
         stream = _AsyncStream(self._stub, metadata(self._api_key, session_id))
         try:
-            return stream, result_of(await stream.exchange(start))
+            return stream, parse(await stream.exchange(start))
         except BaseException:
             stream.cancel()
             raise
@@ -246,16 +295,43 @@ class AsyncClient:
         stream, first = await self._open(request, session_id)
         return AsyncSession(self, stream, first)
 
+    async def multi_session(
+        self,
+        points: Points,
+        targets: tuple[Target, ...] | list[Target] = (),
+        *,
+        object_class: str = "",
+        session_id: str | None = None,
+        seed: int | None = None,
+        top_k: int = 0,
+        search: str | None = None,
+        candidates: int | None = None,
+        aggregation: str | None = None,
+        scorer: str | None = None,
+    ) -> AsyncMultiSession:
+        """Starts a multi-target session; see `Client.multi_session`."""
+        settings = Settings(search, candidates, aggregation, scorer)
+        request = multi_start_request(
+            points, tuple(targets), object_class, session_id, seed, top_k, settings
+        )
+        stream, first = await self._open(request, session_id, multi_result_of)
+        return AsyncMultiSession(self, stream, first)
+
     async def resume(self, session_id: str, timeout: float = RESUME_TIMEOUT_S) -> AsyncSession:
         """Re-attaches to a live session by id; `last` is its last applied frame's result."""
         stream, last = await self._reattach(session_id, timeout)
         return AsyncSession(self, stream, last)
 
-    async def _reattach(self, session_id: str, timeout: float) -> tuple[_AsyncStream, TrackResult]:
+    async def _reattach(
+        self,
+        session_id: str,
+        timeout: float,
+        parse: Callable[[pb.TrackResponse], R] = result_of,  # type: ignore[assignment]
+    ) -> tuple[_AsyncStream, R]:
         deadline = time.monotonic() + timeout
         for pause in backoff():
             try:
-                return await self._open(resume_request(session_id), session_id)
+                return await self._open(resume_request(session_id), session_id, parse)
             except UnavailableError:
                 if time.monotonic() + pause > deadline:
                     raise

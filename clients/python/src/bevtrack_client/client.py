@@ -6,7 +6,7 @@ import queue
 import time
 from collections.abc import Callable, Iterator
 from types import TracebackType
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 import grpc
 
@@ -17,10 +17,14 @@ from ._requests import (
     END,
     RESUME_TIMEOUT_S,
     Settings,
+    Target,
     backoff,
     channel_credentials,
     frame_request,
     metadata,
+    multi_frame_request,
+    multi_result_of,
+    multi_start_request,
     result_of,
     resume_request,
     start_request,
@@ -28,10 +32,12 @@ from ._requests import (
 )
 from .errors import BevtrackError, NotFoundError, UnavailableError, from_rpc_error
 from .points import BoxLike, Points
-from .results import SessionInfo, TrackResult
+from .results import MultiTrackResult, SessionInfo, TrackResult
 
 _CLOSE = None  # ends the request iterator: a half-close
 R = TypeVar("R")
+T = TypeVar("T", TrackResult, MultiTrackResult)
+S = TypeVar("S", bound="_StreamSession")  # type: ignore[type-arg]
 
 
 class _Stream:
@@ -95,24 +101,80 @@ class _Stream:
         self._finish()
 
 
-class Session:
-    """One tracking session on its own `Track` stream. Not safe to share between threads.
+class _StreamSession(Generic[T]):
+    """What a single- and a multi-target session share: the stream, `start` and `last`, resume
+    and close."""
 
-    `start` is the seq-0 result (the initial box, score 1); `last` the latest result.
-    """
+    #: Reads a response of this kind of session (its in-band error raised).
+    _parse: Callable[[pb.TrackResponse], T]
 
-    def __init__(self, client: Client, stream: _Stream, first: TrackResult) -> None:
+    def __init__(self, client: Client, stream: _Stream, first: T) -> None:
         self._client = client
         self._stream = stream
         self.start = first
         self.last = first
-        self.id = first.session_id
+        self.id: str = first.session_id  # type: ignore[attr-defined]
         self._closed = False
 
     @property
     def next_seq(self) -> int:
         """The seq the next frame gets: one more than the last applied frame's."""
-        return self.last.seq + 1
+        return self.last.seq + 1  # type: ignore[attr-defined]
+
+    def _exchange(self, request: pb.TrackRequest) -> T:
+        result = type(self)._parse(self._stream.exchange(request))
+        self.last = result
+        return result
+
+    def resume(self, timeout: float = RESUME_TIMEOUT_S) -> T:
+        """After the stream failed (a dropped connection, a draining server), re-attaches to the
+        session on a new stream and returns the last applied frame's result again; tracking
+        goes on from `next_seq`. On a live stream there is nothing to resume: returns `last`.
+        """
+        if not self._stream.broken:
+            return self.last
+        self._stream, self.last = self._client._reattach(self.id, timeout, type(self)._parse)
+        return self.last
+
+    def close(self) -> None:
+        """Ends the session: `end` on a live stream, else `CloseSession` by id (a session
+        already gone is fine)."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._stream.broken:
+            self._stream.end()
+            return
+        try:
+            self._client.close_session(self.id)
+        except NotFoundError:
+            pass
+
+    def __enter__(self: S) -> S:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        broken = self._stream.broken
+        try:
+            self.close()
+        except BevtrackError:
+            # After a failed stream closing is a courtesy; never mask the block's own error.
+            if exc is None and not broken:
+                raise
+
+
+class Session(_StreamSession[TrackResult]):
+    """One tracking session on its own `Track` stream. Not safe to share between threads.
+
+    `start` is the seq-0 result (the initial box, score 1); `last` the latest result.
+    """
+
+    _parse = staticmethod(result_of)
 
     def track(
         self,
@@ -131,50 +193,43 @@ class Session:
         request = frame_request(
             self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
         )
-        result = result_of(self._stream.exchange(request))
-        self.last = result
-        return result
+        return self._exchange(request)
 
-    def resume(self, timeout: float = RESUME_TIMEOUT_S) -> TrackResult:
-        """After the stream failed (a dropped connection, a draining server), re-attaches to the
-        session on a new stream and returns the last applied frame's result again; tracking
-        goes on from `next_seq`. On a live stream there is nothing to resume: returns `last`.
-        """
-        if not self._stream.broken:
-            return self.last
-        self._stream, self.last = self._client._reattach(self.id, timeout)
-        return self.last
 
-    def close(self) -> None:
-        """Ends the session: `end` on a live stream, else `CloseSession` by id (a session
-        already gone is fine)."""
-        if self._closed:
-            return
-        self._closed = True
-        if not self._stream.broken:
-            self._stream.end()
-            return
-        try:
-            self._client.close_session(self.id)
-        except NotFoundError:
-            pass
+class MultiSession(_StreamSession[MultiTrackResult]):
+    """A multi-target session on its own `Track` stream: several objects followed through one
+    stream of frames, each frame sent once. Not safe to share between threads.
 
-    def __enter__(self) -> Session:
-        return self
+    `start` is the seq-0 result (a line per starting target, each `joined`); `last` the latest.
+    """
 
-    def __exit__(
+    _parse = staticmethod(multi_result_of)
+
+    def track(
         self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        broken = self._stream.broken
-        try:
-            self.close()
-        except BevtrackError:
-            # After a failed stream closing is a courtesy; never mask the block's own error.
-            if exc is None and not broken:
-                raise
+        points: Points,
+        *,
+        add: tuple[Target, ...] | list[Target] = (),
+        drop: tuple[str, ...] | list[str] = (),
+        hold: tuple[str, ...] | list[str] = (),
+        oracles: dict[str, BoxLike] | None = None,
+        timestamp_us: int = 0,
+        seq: int | None = None,
+    ) -> MultiTrackResult:
+        """Steps every target into `points`, after dropping `drop` and adding `add` (they join
+        on this frame, at their boxes); the targets in `hold` sit this frame out. A refused
+        frame raises and leaves the session as it was; a target's own problem is its line's
+        `error`."""
+        request = multi_frame_request(
+            self.next_seq if seq is None else seq,
+            points,
+            timestamp_us,
+            tuple(add),
+            tuple(drop),
+            tuple(hold),
+            oracles or {},
+        )
+        return self._exchange(request)
 
 
 class Client:
@@ -205,10 +260,15 @@ class Client:
         self._api_key = api_key
         self.timeout = timeout
 
-    def _open(self, start: pb.TrackRequest, session_id: str | None) -> tuple[_Stream, TrackResult]:
+    def _open(
+        self,
+        start: pb.TrackRequest,
+        session_id: str | None,
+        parse: Callable[[pb.TrackResponse], R] = result_of,  # type: ignore[assignment]
+    ) -> tuple[_Stream, R]:
         stream = _Stream(self._stub, metadata(self._api_key, session_id))
         try:
-            return stream, result_of(stream.exchange(start))
+            return stream, parse(stream.exchange(start))
         except BaseException:
             stream.cancel()
             raise
@@ -235,6 +295,30 @@ class Client:
         stream, first = self._open(request, session_id)
         return Session(self, stream, first)
 
+    def multi_session(
+        self,
+        points: Points,
+        targets: tuple[Target, ...] | list[Target] = (),
+        *,
+        object_class: str = "",
+        session_id: str | None = None,
+        seed: int | None = None,
+        top_k: int = 0,
+        search: str | None = None,
+        candidates: int | None = None,
+        aggregation: str | None = None,
+        scorer: str | None = None,
+    ) -> MultiSession:
+        """Starts a multi-target session on the first frame's `points` with `targets` (none is
+        fine: they may join with frames). The settings here are every target's defaults, for
+        those it starts with and those added later."""
+        settings = Settings(search, candidates, aggregation, scorer)
+        request = multi_start_request(
+            points, tuple(targets), object_class, session_id, seed, top_k, settings
+        )
+        stream, first = self._open(request, session_id, multi_result_of)
+        return MultiSession(self, stream, first)
+
     def resume(self, session_id: str, timeout: float = RESUME_TIMEOUT_S) -> Session:
         """Re-attaches to a live session by id (after a dropped stream); `Session.last` is
         the last applied frame's result. A server that cannot be reached yet is tried again
@@ -242,12 +326,17 @@ class Client:
         stream, last = self._reattach(session_id, timeout)
         return Session(self, stream, last)
 
-    def _reattach(self, session_id: str, timeout: float) -> tuple[_Stream, TrackResult]:
+    def _reattach(
+        self,
+        session_id: str,
+        timeout: float,
+        parse: Callable[[pb.TrackResponse], R] = result_of,  # type: ignore[assignment]
+    ) -> tuple[_Stream, R]:
         # Right after a connection broke the channel may still try the dead transport once.
         deadline = time.monotonic() + timeout
         for pause in backoff():
             try:
-                return self._open(resume_request(session_id), session_id)
+                return self._open(resume_request(session_id), session_id, parse)
             except UnavailableError:
                 if time.monotonic() + pause > deadline:
                     raise

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ._proto import tracker_pb2 as pb
+from .errors import BevtrackError, from_frame_error
 from .points import Box
 
 
@@ -102,4 +103,88 @@ class SessionInfo:
             top_k=s.top_k,
             last_confidence=s.last_confidence if s.HasField("last_confidence") else None,
             state=_state(s.state),
+        )
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """One target's answer to a frame of a multi-target session.
+
+    `error` is set (and `box` None) when the target has no result on this frame: a refused
+    change (an unknown drop, a duplicate or failing add), or a failed step. After an
+    `InternalError` the target has left the session; after any other it steps on the next
+    frame. `joined` marks the frame it joined on (`box` is then the box it was added with).
+    """
+
+    target_id: str
+    box: Box | None
+    score: float
+    candidates: tuple[Candidate, ...]
+    num_candidates: int
+    confidence: float | None
+    state: str
+    joined: bool
+    timing: Timing | None
+    error: BevtrackError | None = None
+
+    @classmethod
+    def from_proto(cls, t: pb.TargetResult) -> TargetResult:
+        error = from_frame_error(t.error.code, t.error.message) if t.HasField("error") else None
+        return cls(
+            target_id=t.target_id,
+            box=Box.from_proto(t.box) if t.HasField("box") else None,
+            score=t.score,
+            candidates=tuple(
+                Candidate(Box.from_proto(c.box), c.score, c.index) for c in t.candidates
+            ),
+            num_candidates=t.num_candidates,
+            confidence=t.confidence if t.HasField("confidence") else None,
+            state=_state(t.state),
+            joined=t.joined,
+            timing=(
+                Timing(t.timing.queue_us, t.timing.inference_us, t.timing.total_us)
+                if t.HasField("timing")
+                else None
+            ),
+            error=error,
+        )
+
+
+@dataclass(frozen=True)
+class MultiTrackResult:
+    """The answer to one frame of a multi-target session: a line per target, in join order
+    (the targets that stepped, then those the frame added), then one per refused change."""
+
+    session_id: str
+    seq: int
+    timestamp_us: int
+    targets: tuple[TargetResult, ...]
+    timing: Timing
+    batch_size: int
+
+    def __getitem__(self, target_id: str) -> TargetResult:
+        """The first line of `target_id`: its result, or its error (a refused add of an id the
+        session holds already is a second line of that id; see `errors`)."""
+        for t in self.targets:
+            if t.target_id == target_id:
+                return t
+        raise KeyError(f"no line for target {target_id!r} at seq {self.seq}")
+
+    def errors(self) -> list[tuple[str, BevtrackError]]:
+        """Every line that has no result on this frame: (target id, why), in order."""
+        return [(t.target_id, t.error) for t in self.targets if t.error is not None]
+
+    def boxes(self) -> dict[str, Box]:
+        """The box of every target with a result on this frame."""
+        return {t.target_id: t.box for t in self.targets if t.box is not None}
+
+    @classmethod
+    def from_proto(cls, r: pb.TrackResponse) -> MultiTrackResult:
+        return cls(
+            session_id=r.session_id,
+            seq=r.seq,
+            timestamp_us=r.timestamp_us,
+            targets=tuple(TargetResult.from_proto(t) for t in r.targets),
+            timing=Timing(r.timing.queue_us, r.timing.inference_us, r.timing.total_us),
+            batch_size=r.batch_size,
         )
