@@ -113,15 +113,24 @@ pub struct JsonTrackResponse {
     pub session_id: String,
     pub seq: u64,
     pub timestamp_us: i64,
-    /// A single-target session's box (absent from a multi-target session's answer).
-    #[serde(rename = "box", default, skip_serializing_if = "Option::is_none")]
-    pub bbox: Option<JsonBox>,
-    #[serde(default)]
-    pub score: f32,
-    #[serde(default)]
-    pub candidates: Vec<JsonCandidate>,
+    /// A single-target session's result (its fields at the top level); absent from a
+    /// multi-target session's answer, which has `targets`.
+    #[serde(flatten, default, skip_serializing_if = "Option::is_none")]
+    pub single: Option<JsonSingleResult>,
     pub timing: JsonTiming,
     pub batch_size: u32,
+    /// A multi-target session's answer, one line per target (the gRPC `TargetResult`s).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<JsonTargetResult>,
+}
+
+/// A single-target session's result in its answer.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct JsonSingleResult {
+    #[serde(rename = "box")]
+    pub bbox: JsonBox,
+    pub score: f32,
+    pub candidates: Vec<JsonCandidate>,
     /// The calibrated probability that `box` is on the target; null on seq 0 and without a
     /// calibration for the session's class and settings.
     #[serde(default)]
@@ -129,9 +138,6 @@ pub struct JsonTrackResponse {
     /// TRACKING, LOST or REACQUIRED.
     #[serde(default)]
     pub state: TrackState,
-    /// A multi-target session's answer, one line per target (the gRPC `TargetResult`s).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub targets: Vec<JsonTargetResult>,
 }
 
 /// One target's line in a multi-target answer: a result, or an error.
@@ -222,32 +228,28 @@ impl From<&TargetReply> for JsonTargetResult {
 
 impl From<&TrackReply> for JsonTrackResponse {
     fn from(r: &TrackReply) -> JsonTrackResponse {
-        let mut response = JsonTrackResponse {
+        let (single, targets) = match &r.body {
+            ReplyBody::Single(t) => (
+                Some(JsonSingleResult {
+                    bbox: JsonBox::from(&t.pred),
+                    score: t.score,
+                    candidates: json_candidates(&t.candidates),
+                    confidence: t.confidence,
+                    state: t.state,
+                }),
+                Vec::new(),
+            ),
+            ReplyBody::Multi(lines) => (None, lines.iter().map(JsonTargetResult::from).collect()),
+        };
+        JsonTrackResponse {
             session_id: r.session_id.to_string(),
             seq: r.seq,
             timestamp_us: r.timestamp_us,
-            bbox: None,
-            score: 0.0,
-            candidates: Vec::new(),
+            single,
             timing: JsonTiming::from(&r.timing),
             batch_size: r.batch_size,
-            confidence: None,
-            state: TrackState::Tracking,
-            targets: Vec::new(),
-        };
-        match &r.body {
-            ReplyBody::Single(t) => {
-                response.bbox = Some(JsonBox::from(&t.pred));
-                response.score = t.score;
-                response.candidates = json_candidates(&t.candidates);
-                response.confidence = t.confidence;
-                response.state = t.state;
-            }
-            ReplyBody::Multi(lines) => {
-                response.targets = lines.iter().map(JsonTargetResult::from).collect();
-            }
+            targets,
         }
-        response
     }
 }
 

@@ -86,14 +86,14 @@ async fn rest_tracks_like_grpc_and_manages_sessions() {
         let b = reference.r#box.unwrap();
         assert_eq!(
             {
-                let b = r.bbox.expect("a single-target answer has a box");
+                let b = r.single.as_ref().expect("a single-target answer").bbox;
                 (b.x, b.y, b.yaw)
             },
             (b.x, b.y, b.yaw),
             "frame {i}: REST and gRPC disagree"
         );
         assert_eq!((r.seq, r.timestamp_us), (i as u64, 42));
-        assert_eq!(r.candidates.len(), 3);
+        assert_eq!(r.single.as_ref().unwrap().candidates.len(), 3);
     }
 
     let got: JsonSession = http

@@ -119,7 +119,7 @@ async fn a_lost_car_is_reported_lost_then_reacquired_and_counted() {
             assert_eq!(r.status(), 200);
             last = Some(r.json().await.unwrap());
         }
-        let last = last.unwrap();
+        let last = last.unwrap().single.expect("a single-target answer");
         let session: JsonSession = http
             .get(server.url(&format!("/v1/sessions/{id}")))
             .send()

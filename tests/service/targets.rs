@@ -233,7 +233,10 @@ async fn every_target_tracks_exactly_like_its_own_session_as_targets_join_and_le
             .unwrap();
         assert_eq!(r.status(), 200);
         let r: JsonTrackResponse = r.json().await.unwrap();
-        assert!(r.bbox.is_none());
+        assert!(
+            r.single.is_none(),
+            "no single-target fields in a multi-target answer"
+        );
         for (id, solo) in [("a", &solo_a), ("b", &solo_b)] {
             let t = r.targets.iter().find(|t| t.target_id == id).unwrap();
             let b = t.bbox.unwrap();
