@@ -83,6 +83,34 @@ def frame(seq, points, dim, oracle=None) -> bytes:
     return f_bytes(2, m)
 
 
+def target(target_id, box, object_class="Car", seed=None, search=None) -> bytes:
+    """A multi-target session's Target: id (1), class (2), box (3), seed (4), search (6)."""
+    m = f_bytes(1, target_id.encode()) + f_bytes(2, object_class.encode())
+    m += f_bytes(3, box3d(*box))
+    if seed is not None:
+        m += f_varint(4, seed)
+    if search is not None:
+        m += f_bytes(6, search.encode())
+    return m
+
+
+def multi_start(points, dim, targets, session_id="street") -> bytes:
+    """A Start with targets (13) and multi_target (14)."""
+    m = f_bytes(1, session_id.encode()) + f_bytes(4, cloud(points, dim))
+    m += b"".join(f_bytes(13, t) for t in targets) + f_varint(14, 1)
+    return f_bytes(1, m)
+
+
+def multi_frame(seq, points, dim, add=(), drop=(), hold=(), oracles=()) -> bytes:
+    """A Frame with drop (5), add (6), oracles (7: id, box) and hold (8)."""
+    m = f_varint(1, seq) + f_varint(2, seq * 100_000) + f_bytes(3, cloud(points, dim))
+    m += b"".join(f_bytes(5, d.encode()) for d in drop)
+    m += b"".join(f_bytes(6, t) for t in add)
+    m += b"".join(f_bytes(7, f_bytes(1, i.encode()) + f_bytes(2, box3d(*b))) for i, b in oracles)
+    m += b"".join(f_bytes(8, h.encode()) for h in hold)
+    return f_bytes(2, m)
+
+
 def end() -> bytes:
     return f_bytes(3, b"")
 
@@ -134,6 +162,13 @@ def track_streams():
         [start(car, frames[0], 4, search="rpn", scorer="siamese")] + [frame(1, frames[1], 4)]
     )
     yield "frame-without-start", delimited([frame(1, frames[1], 4), end()])
+    yield "multi-target-changes", delimited(
+        [multi_start(frames[0], 4, [target("a", car, seed=1), target("p", ped, "Pedestrian")])]
+        + [multi_frame(1, frames[1], 4, add=[target("b", moved[1], search="particle")],
+                       drop=["p"], oracles=[("a", moved[1])]),
+           multi_frame(2, frames[2], 4, hold=["b"], drop=["nobody"]),
+           frame(3, frames[3], 4, oracle=moved[3]), end()]
+    )
 
 
 def create_requests():
@@ -151,6 +186,8 @@ def create_requests():
     yield "learned-needs-models", start(car, car_points(car, 16, rng), 4, search="rpn",
                                         scorer="siamese")
     yield "no-start", b""
+    yield "multi-target", multi_start(car_points(car, 48, rng), 4,
+                                      [target("a", car, seed=2), target("b", ped, "Pedestrian")])
 
 
 def track_frame_requests():
@@ -193,6 +230,16 @@ def rest_bodies():
         "scorer": "siamese", "candidates": 2000,
     })
     yield "frame-rows", json.dumps({"seq": 1, "timestamp_us": 100000, "points": rows})
+    yield "create-multi-target", json.dumps({
+        "session_id": "street", "init_points": rows, "top_k": 2,
+        "targets": [{"target_id": "a", "object_class": "Car", "init_box": box, "seed": 3},
+                    {"target_id": "b", "init_box": box, "search": "particle"}],
+    })
+    yield "frame-target-changes", json.dumps({
+        "seq": 3, "points": rows, "drop_targets": ["a"], "hold_targets": ["b"],
+        "add_targets": [{"target_id": "c", "init_box": box}],
+        "target_oracles": [{"target_id": "b", "oracle_box": box}],
+    })
     yield "frame-packed3", json.dumps({
         "seq": 2, "points": {"data": packed3, "num_points": len(pts), "point_dim": 3},
         "top_k": 2,
@@ -292,7 +339,9 @@ def main() -> None:
     for name, data in velodyne_files():
         write("kitti_velodyne", name, data)
     models = FUZZ.parent / "models"
-    write("model_manifest", "models", manifest_seed(models / "manifest.json"))
+    # One model set per class (models/<Class>/).
+    for m in sorted(models.glob("*/manifest.json")):
+        write("model_manifest", f"models-{m.parent.name}", manifest_seed(m))
     for m in sorted((models / "ablation").glob("*/manifest.json")):
         write("model_manifest", f"ablation-{m.parent.name}", manifest_seed(m))
     shutil.rmtree(FUZZ / "__pycache__", ignore_errors=True)

@@ -79,16 +79,36 @@ where
     S: PointSource + Send + 'static,
 {
     check_options(options)?;
+    all_records(tracklets.iter(), tracklets, options, |t, progress| {
+        let source = source.clone();
+        async move { track_one(fleet, source, t, options, &progress).await }
+    })
+    .await
+}
+
+/// Runs `units` (tracklets, scenes) `options.concurrency` at a time under one progress bar over
+/// the frames of `tracklets`, and returns their records sorted as the local evaluator sorts
+/// them.
+pub(super) async fn all_records<U, F, Fut>(
+    units: impl IntoIterator<Item = U>,
+    tracklets: &[Tracklet],
+    options: &FleetOptions,
+    run: F,
+) -> Result<Vec<FrameRecord>>
+where
+    F: Fn(U, ProgressBar) -> Fut,
+    Fut: std::future::Future<Output = Result<Vec<FrameRecord>>>,
+{
     let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
     let progress =
         crate::eval::runner::progress_bar("fleet eval", total as u64, options.run.progress);
-    let per_tracklet: Vec<Vec<FrameRecord>> = futures_util::stream::iter(tracklets)
-        .map(|t| track_one(fleet, source.clone(), t, options, &progress))
+    let per_unit: Vec<Vec<FrameRecord>> = futures_util::stream::iter(units)
+        .map(|u| run(u, progress.clone()))
         .buffer_unordered(options.concurrency)
         .try_collect()
         .await?;
     progress.finish_and_clear();
-    let mut records: Vec<FrameRecord> = per_tracklet.into_iter().flatten().collect();
+    let mut records: Vec<FrameRecord> = per_unit.into_iter().flatten().collect();
     records.sort_by_key(record_order);
     Ok(records)
 }
@@ -509,31 +529,26 @@ pub(super) struct Answer<'a> {
     pub state: i32,
 }
 
-impl<'a> From<&'a proto::TrackResponse> for Answer<'a> {
-    fn from(r: &'a proto::TrackResponse) -> Answer<'a> {
-        Answer {
-            r#box: r.r#box.as_ref(),
-            score: r.score,
-            candidates: &r.candidates,
-            num_candidates: r.num_candidates,
-            confidence: r.confidence,
-            state: r.state,
+/// An answer read from a message that names its fields alike.
+macro_rules! answer_from {
+    ($message:ty) => {
+        impl<'a> From<&'a $message> for Answer<'a> {
+            fn from(r: &'a $message) -> Answer<'a> {
+                Answer {
+                    r#box: r.r#box.as_ref(),
+                    score: r.score,
+                    candidates: &r.candidates,
+                    num_candidates: r.num_candidates,
+                    confidence: r.confidence,
+                    state: r.state,
+                }
+            }
         }
-    }
+    };
 }
 
-impl<'a> From<&'a proto::TargetResult> for Answer<'a> {
-    fn from(r: &'a proto::TargetResult) -> Answer<'a> {
-        Answer {
-            r#box: r.r#box.as_ref(),
-            score: r.score,
-            candidates: &r.candidates,
-            num_candidates: r.num_candidates,
-            confidence: r.confidence,
-            state: r.state,
-        }
-    }
-}
+answer_from!(proto::TrackResponse);
+answer_from!(proto::TargetResult);
 
 /// The answer as the tracker's own output (checked as the local evaluator checks it), with
 /// how many candidates were scored: every candidate, in proposal order, when they were asked

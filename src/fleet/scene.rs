@@ -9,7 +9,6 @@ use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 use std::time::Instant;
 
-use futures_util::{StreamExt, TryStreamExt};
 use indicatif::ProgressBar;
 
 use super::connect::Fleet;
@@ -19,7 +18,6 @@ use super::eval::{
 };
 use crate::config::cli_name;
 use crate::error::{Error, Result};
-use crate::eval::record::record_order;
 use crate::eval::runner::TrackletRecords;
 use crate::eval::{FrameRecord, PointSource, tracklet_seed};
 use crate::kitti::{Tracklet, TrackletFrame};
@@ -47,18 +45,11 @@ where
         });
         scenes[i].push(t);
     }
-    let total: usize = tracklets.iter().map(|t| t.frames.len()).sum();
-    let progress =
-        crate::eval::runner::progress_bar("fleet eval", total as u64, options.run.progress);
-    let per_scene: Vec<Vec<FrameRecord>> = futures_util::stream::iter(scenes)
-        .map(|scene| track_scene(fleet, source.clone(), scene, options, &progress))
-        .buffer_unordered(options.concurrency)
-        .try_collect()
-        .await?;
-    progress.finish_and_clear();
-    let mut records: Vec<FrameRecord> = per_scene.into_iter().flatten().collect();
-    records.sort_by_key(record_order);
-    Ok(records)
+    super::eval::all_records(scenes, tracklets, options, |scene, progress| {
+        let source = source.clone();
+        async move { track_scene(fleet, source, scene, options, &progress).await }
+    })
+    .await
 }
 
 /// A scene's tracklets and the frames any of them is annotated in.

@@ -280,6 +280,20 @@ fn frame_error(e: &ServiceError) -> proto::FrameError {
     }
 }
 
+/// Sets a result's fields on a message that names them alike (a single-target
+/// `TrackResponse`, a multi-target `TargetResult` line).
+macro_rules! set_result {
+    ($message:expr, $result:expr) => {{
+        let (m, r) = (&mut $message, $result);
+        m.r#box = Some(box_to_proto(&r.pred));
+        m.score = r.score;
+        m.candidates = candidates_to_proto(&r.candidates);
+        m.num_candidates = r.num_candidates;
+        m.confidence = r.confidence;
+        m.state = state_to_proto(r.state) as i32;
+    }};
+}
+
 fn target_to_proto(t: &TargetReply) -> proto::TargetResult {
     let mut line = proto::TargetResult {
         target_id: t.id.to_string(),
@@ -288,12 +302,7 @@ fn target_to_proto(t: &TargetReply) -> proto::TargetResult {
     };
     match &t.result {
         Ok(r) => {
-            line.r#box = Some(box_to_proto(&r.pred));
-            line.score = r.score;
-            line.candidates = candidates_to_proto(&r.candidates);
-            line.num_candidates = r.num_candidates;
-            line.confidence = r.confidence;
-            line.state = state_to_proto(r.state) as i32;
+            set_result!(line, r);
             line.timing = Some(timing_to_proto(&r.timing));
         }
         Err(e) => line.error = Some(frame_error(e)),
@@ -311,14 +320,7 @@ pub fn reply_to_proto(r: &TrackReply) -> proto::TrackResponse {
         ..Default::default()
     };
     match &r.body {
-        ReplyBody::Single(t) => {
-            response.r#box = Some(box_to_proto(&t.pred));
-            response.score = t.score;
-            response.candidates = candidates_to_proto(&t.candidates);
-            response.num_candidates = t.num_candidates;
-            response.confidence = t.confidence;
-            response.state = state_to_proto(t.state) as i32;
-        }
+        ReplyBody::Single(t) => set_result!(response, t),
         ReplyBody::Multi(lines) => response.targets = lines.iter().map(target_to_proto).collect(),
     }
     response

@@ -27,6 +27,20 @@ class Settings:
     aggregation: str | None = None
     scorer: str | None = None
 
+    def check(self) -> None:
+        """Refuses a spelling the server does not know (it checks the ranges itself)."""
+        _check_choice("search", self.search, SEARCHES)
+        _check_choice("aggregation", self.aggregation, AGGREGATIONS)
+        _check_choice("scorer", self.scorer, SCORERS)
+
+    def apply(self, message: pb.Start | pb.Target) -> None:
+        """Sets the settings that are not `None` on a start or a target."""
+        self.check()
+        for name in ("search", "candidates", "aggregation", "scorer"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(message, name, value)
+
 
 def _check_choice(name: str, value: str | None, allowed: tuple[str, ...]) -> None:
     if value is not None and value not in allowed:
@@ -43,9 +57,7 @@ def start_request(
     settings: Settings,
 ) -> pb.TrackRequest:
     """The `start` of a new session (the server validates the values' ranges)."""
-    _check_choice("search", settings.search, SEARCHES)
-    _check_choice("aggregation", settings.aggregation, AGGREGATIONS)
-    _check_choice("scorer", settings.scorer, SCORERS)
+    settings.check()
     start = pb.Start(
         session_id=session_id or "",
         object_class=object_class,
@@ -55,14 +67,7 @@ def start_request(
     )
     if seed is not None:
         start.seed = seed
-    if settings.search is not None:
-        start.search = settings.search
-    if settings.candidates is not None:
-        start.candidates = settings.candidates
-    if settings.aggregation is not None:
-        start.aggregation = settings.aggregation
-    if settings.scorer is not None:
-        start.scorer = settings.scorer
+    settings.apply(start)
     return pb.TrackRequest(start=start)
 
 
@@ -79,25 +84,16 @@ class Target:
     settings: Settings = Settings()
 
     def to_proto(self) -> pb.Target:
-        s = self.settings
-        _check_choice("search", s.search, SEARCHES)
-        _check_choice("aggregation", s.aggregation, AGGREGATIONS)
-        _check_choice("scorer", s.scorer, SCORERS)
         t = pb.Target(
             target_id=self.target_id,
             object_class=self.object_class or "",
             init_box=Box.of(self.init_box).to_proto(),
         )
-        for name, value in (
-            ("seed", self.seed),
-            ("top_k", self.top_k),
-            ("search", s.search),
-            ("candidates", s.candidates),
-            ("aggregation", s.aggregation),
-            ("scorer", s.scorer),
-        ):
-            if value is not None:
-                setattr(t, name, value)
+        if self.seed is not None:
+            t.seed = self.seed
+        if self.top_k is not None:
+            t.top_k = self.top_k
+        self.settings.apply(t)
         return t
 
 

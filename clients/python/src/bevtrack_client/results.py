@@ -34,6 +34,14 @@ def _state(value: int) -> str:
     return pb.TrackState.Name(value).removeprefix("TRACK_STATE_")
 
 
+def _candidates(message: pb.TrackResponse | pb.TargetResult) -> tuple[Candidate, ...]:
+    return tuple(Candidate(Box.from_proto(c.box), c.score, c.index) for c in message.candidates)
+
+
+def _timing(t: pb.Timing) -> Timing:
+    return Timing(t.queue_us, t.inference_us, t.total_us)
+
+
 @dataclass(frozen=True)
 class TrackResult:
     """The answer to one frame (seq 0: the session's start, the initial box with score 1)."""
@@ -61,10 +69,8 @@ class TrackResult:
             timestamp_us=r.timestamp_us,
             box=Box.from_proto(r.box),
             score=r.score,
-            candidates=tuple(
-                Candidate(Box.from_proto(c.box), c.score, c.index) for c in r.candidates
-            ),
-            timing=Timing(r.timing.queue_us, r.timing.inference_us, r.timing.total_us),
+            candidates=_candidates(r),
+            timing=_timing(r.timing),
             batch_size=r.batch_size,
             num_candidates=r.num_candidates,
             confidence=r.confidence if r.HasField("confidence") else None,
@@ -134,18 +140,12 @@ class TargetResult:
             target_id=t.target_id,
             box=Box.from_proto(t.box) if t.HasField("box") else None,
             score=t.score,
-            candidates=tuple(
-                Candidate(Box.from_proto(c.box), c.score, c.index) for c in t.candidates
-            ),
+            candidates=_candidates(t),
             num_candidates=t.num_candidates,
             confidence=t.confidence if t.HasField("confidence") else None,
             state=_state(t.state),
             joined=t.joined,
-            timing=(
-                Timing(t.timing.queue_us, t.timing.inference_us, t.timing.total_us)
-                if t.HasField("timing")
-                else None
-            ),
+            timing=_timing(t.timing) if t.HasField("timing") else None,
             error=error,
         )
 
@@ -185,6 +185,6 @@ class MultiTrackResult:
             seq=r.seq,
             timestamp_us=r.timestamp_us,
             targets=tuple(TargetResult.from_proto(t) for t in r.targets),
-            timing=Timing(r.timing.queue_us, r.timing.inference_us, r.timing.total_us),
+            timing=_timing(r.timing),
             batch_size=r.batch_size,
         )
