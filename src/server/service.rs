@@ -1061,12 +1061,28 @@ impl Service {
         } = input;
         let frame = Arc::new(points);
         let mut slot = slot;
-        let (joined, leaving, refused) = if session.multi_target {
+        let (joined, leaving, mut refused) = if session.multi_target {
             self.change_targets(session, &mut slot, &drop_targets, add_targets, &frame)
                 .await
         } else {
             Default::default()
         };
+        let named = hold_targets
+            .iter()
+            .map(|id| ("hold_targets", id))
+            .chain(target_oracles.iter().map(|(id, _)| ("target_oracles", id)));
+        for (field, id) in named {
+            if !slot.targets.iter().any(|t| *t.id == **id) {
+                refused.push(TargetReply {
+                    id: id.as_str().into(),
+                    joined: false,
+                    result: Err(ServiceError::NotFound(format!(
+                        "frame.{field}: session {:?} has no target {id:?} to step",
+                        session.id
+                    ))),
+                });
+            }
+        }
         let oracle_of = |id: &str| {
             target_oracles
                 .iter()

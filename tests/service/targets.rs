@@ -382,10 +382,21 @@ async fn target_changes_are_bounded_and_belong_to_multi_target_sessions() {
     let e = r.error.expect("refused in band");
     assert_eq!(e.code, Code::InvalidArgument as i32);
     assert!(e.message.contains("target_oracles"), "{}", e.message);
-    let r = stream
-        .ok(frame_with(3, &scene.frames[3], Vec::new(), &["a"]))
-        .await;
-    assert_eq!(r.targets.len(), 1, "a left, b stepped: {:?}", r.targets);
+    let mut unknown_hold = frame_with(3, &scene.frames[3], Vec::new(), &["a"]);
+    if let Some(track_request::Kind::Frame(f)) = &mut unknown_hold.kind {
+        f.hold_targets = vec!["ghost".into()];
+    }
+    let r = stream.ok(unknown_hold).await;
+    let lines: Vec<(&str, Option<i32>)> = r
+        .targets
+        .iter()
+        .map(|t| (t.target_id.as_str(), t.error.as_ref().map(|e| e.code)))
+        .collect();
+    assert_eq!(
+        lines,
+        [("b", None), ("ghost", Some(Code::NotFound as i32))],
+        "a left, b stepped, the unknown hold answered on its own line"
+    );
 
     // A single-target session takes no target changes.
     let mut single = TrackStream::open(&mut client).await;
