@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: simulate a small KITTI-format data set, start the tracking
 # service on loopback with the bundled learned models (models/: BEV Siamese RPN top-16 + 3D
-# Siamese PointNet through ONNX Runtime), stream every test-split tracklet through it with the
-# fleet-evaluation client, and print the Success/Precision table. No external services.
+# Siamese PointNet through ONNX Runtime), stream every test-split scene through it once with the
+# fleet-evaluation client (one multi-target session per scene, every tracklet a target), and
+# print the Success/Precision table. No external services.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -26,6 +27,6 @@ for _ in $(seq 1 100); do
     sleep 0.2
 done
 
-"$bin" eval --server "http://127.0.0.1:$grpc_port" --concurrency 4 --data "$out/data" --split test \
+"$bin" eval --server "http://127.0.0.1:$grpc_port" --group-by-scene --data "$out/data" --split test \
     --class All --search rpn --candidates 16 --scorer siamese --best-proposal --out "$out/eval-learned"
 cat "$out/eval-learned/summary.md"
