@@ -20,6 +20,7 @@ use crate::config::cli_name;
 use crate::error::{Error, Result};
 use crate::eval::runner::TrackletRecords;
 use crate::eval::{FrameRecord, PointSource, tracklet_seed};
+use crate::geometry::PointCloud;
 use crate::kitti::{Tracklet, TrackletFrame};
 use crate::server::grpc::box_to_proto;
 use crate::server::proto;
@@ -149,33 +150,16 @@ async fn track_scene<S: PointSource + Send + 'static>(
     let session_id = format!("{}{key}", options.session_prefix);
     let routes = fleet.routes(&key);
     let mut at = 0;
-    let by_id: HashMap<String, usize> = plan
-        .tracklets
-        .iter()
-        .enumerate()
-        .map(|(i, t)| (target_id(t), i))
-        .collect();
-    let mut live = vec![false; plan.tracklets.len()];
-    // Why a tracklet's target left the session before its last frame (its step failed).
-    let mut left: Vec<Option<String>> = vec![None; plan.tracklets.len()];
-    let mut records: Vec<Option<TrackletRecords<'_>>> =
-        (0..plan.tracklets.len()).map(|_| None).collect();
+    let mut ledger = Ledger::new(&plan);
     // Every frame sent after the start, by seq - 1, without its points: what a session
     // resumed behind the client needs again.
     let mut sent: Vec<(u32, proto::Frame)> = Vec::with_capacity(plan.frames.len());
     let mut stream: Option<Stream> = None;
     let mut failovers = 0;
     for &frame_no in &plan.frames {
-        let c = changes(&plan, frame_no, &live);
+        let c = changes(&plan, frame_no, &ledger.live);
         let points = load(&source, plan.scene, frame_no).await?;
-        // A target that left after a failed step fails its later frames alike.
-        for (t, why) in left.iter().enumerate() {
-            if let (Some(why), Some(gt), Some(rec)) =
-                (why, plan.gt(t, frame_no), records[t].as_mut())
-            {
-                rec.frame(gt, &points, Err(why.clone()), 0.0);
-            }
-        }
+        ledger.fail_departed(&plan, frame_no, &points);
         let joins: Vec<proto::Target> = c
             .joins
             .iter()
@@ -196,41 +180,24 @@ async fn track_scene<S: PointSource + Send + 'static>(
                 reply
             }
             Some(open) => {
-                let frame = proto::Frame {
-                    seq: sent.len() as u64 + 1,
-                    timestamp_us: i64::from(frame_no) * 100_000,
-                    points: None,
-                    add_targets: joins,
-                    drop_targets: c
-                        .leaves
-                        .iter()
-                        .map(|&t| target_id(plan.tracklets[t]))
-                        .collect(),
-                    hold_targets: c
-                        .holds
-                        .iter()
-                        .map(|&t| target_id(plan.tracklets[t]))
-                        .collect(),
-                    target_oracles: oracles(&plan, &c.steps, frame_no, options.run.oracle),
-                    ..Default::default()
-                };
+                let frame = scene_frame(&plan, &c, joins, sent.len() as u64 + 1, frame_no, options);
                 sent.push((frame_no, frame.clone()));
                 let frame = proto::Frame {
                     points: Some(packed(&points)),
                     ..frame
-                };
-                let ctx = Resume {
-                    fleet,
-                    source: &source,
-                    plan: &plan,
-                    session_id: &session_id,
-                    sent: &sent,
                 };
                 let what = format!("scene {} frame {frame_no}", plan.scene);
                 match send_frame(open, frame, &what).await {
                     Ok((reply, _)) => reply,
                     Err(Failure::Stream(e)) if failovers < MAX_FAILOVERS => {
                         failovers += 1;
+                        let ctx = Resume {
+                            fleet,
+                            source: &source,
+                            plan: &plan,
+                            session_id: &session_id,
+                            sent: &sent,
+                        };
                         let (resumed, reply) = ctx.resume(&routes, &mut at, e).await?;
                         stream = Some(resumed);
                         reply
@@ -241,62 +208,153 @@ async fn track_scene<S: PointSource + Send + 'static>(
         };
         let latency_ms = elapsed_ms(started);
         for &t in &c.leaves {
-            live[t] = false;
+            ledger.live[t] = false;
         }
-        for line in &reply.targets {
-            let Some(&t) = by_id.get(&line.target_id) else {
-                continue;
-            };
-            let tracklet = plan.tracklets[t];
-            if line.joined {
-                live[t] = true;
-                records[t] = Some(TrackletRecords::start(
-                    tracklet,
-                    &tracklet.frames[0],
-                    &points,
-                    latency_ms,
-                    options.run.best_proposal,
-                    progress,
-                ));
-                continue;
-            }
-            let (Some(gt), Some(rec)) = (plan.gt(t, frame_no), records[t].as_mut()) else {
-                continue;
-            };
-            let result = match &line.error {
-                Some(e) => {
-                    if e.code == tonic::Code::Internal as i32 {
-                        // The target has left the session: its later frames fail alike.
-                        live[t] = false;
-                        left[t] = Some(e.message.clone());
-                    }
-                    Err(e.message.clone())
-                }
-                None => step_result(Answer::from(line), options.run.best_proposal),
-            };
-            rec.frame(gt, &points, result, latency_ms);
-        }
-        if let Some(refused) = c.joins.iter().find(|&&t| !live[t]) {
+        let answer = Answered {
+            frame_no,
+            points: &points,
+            reply: &reply,
+            latency_ms,
+        };
+        ledger.record(&plan, &answer, options, progress);
+        if let Some(&refused) = c.joins.iter().find(|&&t| !ledger.live[t]) {
             let why = reply
                 .targets
                 .iter()
-                .find(|l| l.target_id == target_id(plan.tracklets[*refused]))
+                .find(|l| l.target_id == target_id(plan.tracklets[refused]))
                 .and_then(|l| l.error.as_ref())
                 .map_or("no answer for it".to_string(), |e| e.message.clone());
             return Err(Error::Server(format!(
                 "session {session_id:?} refused tracklet {} of scene {}: {why}",
-                plan.tracklets[*refused].track_id, plan.scene
+                plan.tracklets[refused].track_id, plan.scene
             )));
         }
     }
     if let Some(mut open) = stream {
         open.close().await;
     }
-    Ok(records
-        .into_iter()
-        .flatten()
-        .flat_map(TrackletRecords::finish)
-        .collect())
+    Ok(ledger.finish())
+}
+
+/// A scene's frame after the start (its points added when sent): the seq, the targets that
+/// join, leave and sit it out, and their oracle boxes.
+fn scene_frame(
+    plan: &Plan<'_>,
+    c: &FrameChanges,
+    joins: Vec<proto::Target>,
+    seq: u64,
+    frame_no: u32,
+    options: &FleetOptions,
+) -> proto::Frame {
+    let ids = |ts: &[usize]| ts.iter().map(|&t| target_id(plan.tracklets[t])).collect();
+    proto::Frame {
+        seq,
+        timestamp_us: i64::from(frame_no) * 100_000,
+        points: None,
+        add_targets: joins,
+        drop_targets: ids(&c.leaves),
+        hold_targets: ids(&c.holds),
+        target_oracles: oracles(plan, &c.steps, frame_no, options.run.oracle),
+        ..Default::default()
+    }
+}
+
+/// One frame's answer, as the ledger records it.
+struct Answered<'r> {
+    frame_no: u32,
+    points: &'r PointCloud,
+    reply: &'r proto::TrackResponse,
+    latency_ms: f64,
+}
+
+/// Each tracklet's records and where its target stands in the session.
+struct Ledger<'a> {
+    by_id: HashMap<String, usize>,
+    live: Vec<bool>,
+    /// Why a tracklet's target left the session before its last frame (its step failed).
+    left: Vec<Option<String>>,
+    records: Vec<Option<TrackletRecords<'a>>>,
+}
+
+impl<'a> Ledger<'a> {
+    fn new(plan: &Plan<'a>) -> Ledger<'a> {
+        let n = plan.tracklets.len();
+        Ledger {
+            by_id: plan
+                .tracklets
+                .iter()
+                .enumerate()
+                .map(|(i, t)| (target_id(t), i))
+                .collect(),
+            live: vec![false; n],
+            left: vec![None; n],
+            records: (0..n).map(|_| None).collect(),
+        }
+    }
+
+    /// A target that left after a failed step fails its later frames alike.
+    fn fail_departed(&mut self, plan: &Plan<'a>, frame_no: u32, points: &PointCloud) {
+        for (t, why) in self.left.iter().enumerate() {
+            if let (Some(why), Some(gt), Some(rec)) =
+                (why, plan.gt(t, frame_no), self.records[t].as_mut())
+            {
+                rec.frame(gt, points, Err(why.clone()), 0.0);
+            }
+        }
+    }
+
+    /// Each line of the answer: a target that joined starts its tracklet's records, one that
+    /// stepped adds its frame (a failed step is a failed frame, as locally).
+    fn record(
+        &mut self,
+        plan: &Plan<'a>,
+        answer: &Answered<'_>,
+        options: &FleetOptions,
+        progress: &'a ProgressBar,
+    ) {
+        for line in &answer.reply.targets {
+            let Some(&t) = self.by_id.get(&line.target_id) else {
+                continue;
+            };
+            let tracklet = plan.tracklets[t];
+            if line.joined {
+                self.live[t] = true;
+                self.records[t] = Some(TrackletRecords::start(
+                    tracklet,
+                    &tracklet.frames[0],
+                    answer.points,
+                    answer.latency_ms,
+                    options.run.best_proposal,
+                    progress,
+                ));
+                continue;
+            }
+            let (Some(gt), Some(rec)) = (plan.gt(t, answer.frame_no), self.records[t].as_mut())
+            else {
+                continue;
+            };
+            let result = match &line.error {
+                Some(e) => {
+                    if e.code == tonic::Code::Internal as i32 {
+                        // The target has left the session: its later frames fail alike.
+                        self.live[t] = false;
+                        self.left[t] = Some(e.message.clone());
+                    }
+                    Err(e.message.clone())
+                }
+                None => step_result(Answer::from(line), options.run.best_proposal),
+            };
+            rec.frame(gt, answer.points, result, answer.latency_ms);
+        }
+    }
+
+    fn finish(self) -> Vec<FrameRecord> {
+        self.records
+            .into_iter()
+            .flatten()
+            .flat_map(TrackletRecords::finish)
+            .collect()
+    }
 }
 
 /// The oracle boxes of the targets that step on `frame`, when the run asks for them.

@@ -20,9 +20,10 @@ use super::input::{
     validate_session_id, validate_target_id, validate_top_k,
 };
 use super::proto::{self, track_request};
-use super::service::{FrameInput, FrameTicket, Service, StartInput, TargetInput, TargetSettings};
+use super::service::{FrameInput, FrameTicket, Service, StartInput};
 use super::session::{ReplyBody, Session, Timing, TrackReply};
 use super::target::TargetReply;
+use super::target_input::{TargetInput, TargetSettings};
 use super::until_true;
 
 pub struct TrackerService {

@@ -20,7 +20,8 @@ use super::input::{
     session_candidates, validate_box, validate_session_id, validate_target_id, validate_top_k,
 };
 use super::proto;
-use super::service::{FrameInput, StartInput, TargetInput, TargetSettings};
+use super::service::{FrameInput, StartInput};
+use super::target_input::{TargetInput, TargetSettings};
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

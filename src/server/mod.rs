@@ -39,6 +39,7 @@ pub mod snapshot;
 pub mod store;
 pub mod synthetic;
 pub mod target;
+pub mod target_input;
 pub mod thumbnail;
 pub mod tls;
 

@@ -11,14 +11,13 @@ use tonic_health::server::HealthReporter;
 
 use crate::geometry::{Box3, PointCloud};
 use crate::kitti::ObjectClass;
-use crate::tracker::{Aggregation, ReacquireMode, ScorerKind, SearchKind, TrackerOptions};
 
 use super::auth::{Auth, Tenant};
-use super::backend::{ModelInfo, SessionResume, SessionStart, TrackerBackend};
+use super::backend::{ModelInfo, SessionResume, TrackerBackend};
 use super::batcher::{Engine, EngineConfig};
 use super::config::ServiceSettings;
 use super::error::ServiceError;
-use super::input::{InputLimits, MAX_SESSION_CANDIDATES, validate_session_id};
+use super::input::{InputLimits, validate_session_id};
 use super::metrics::{Metrics, Outcome};
 use super::quota::Quotas;
 use super::session::{
@@ -27,76 +26,16 @@ use super::session::{
 };
 use super::snapshot::{self, MAX_SNAPSHOT_BYTES};
 use super::store::{Claimed, Saved, StateStore};
-use super::target::{
-    FrameContext, Job, Pending, Target, TargetPool, TargetReply, TargetResult, gather,
+use super::target::{FrameContext, Job, Pending, Target, TargetPool, TargetReply, gather};
+use super::target_input::{
+    TargetInput, TargetSettings, check_session_candidates, check_unique_targets, in_target,
 };
+
+mod targets;
+use targets::{check_frame_changes, restore_leaving};
 
 /// The gRPC service name, also reported through grpc.health.v1.
 pub const TRACKER_SERVICE: &str = "bevtrack.v1.Tracker";
-
-/// A target's settings as a request gives them: unset ones take the session's, then the
-/// server's.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct TargetSettings {
-    pub class: Option<ObjectClass>,
-    pub seed: Option<u64>,
-    pub top_k: Option<u32>,
-    pub search: Option<SearchKind>,
-    pub candidates: Option<usize>,
-    pub aggregation: Option<Aggregation>,
-    pub scorer: Option<ScorerKind>,
-    /// The target's own re-acquisition mode; None takes the server's.
-    pub reacquire: Option<ReacquireMode>,
-}
-
-impl TargetSettings {
-    /// These settings, with `defaults`' where these leave one unset.
-    pub fn over(&self, defaults: &TargetSettings) -> TargetSettings {
-        TargetSettings {
-            class: self.class.or(defaults.class),
-            seed: self.seed.or(defaults.seed),
-            top_k: self.top_k.or(defaults.top_k),
-            search: self.search.or(defaults.search),
-            candidates: self.candidates.or(defaults.candidates),
-            aggregation: self.aggregation.or(defaults.aggregation),
-            scorer: self.scorer.or(defaults.scorer),
-            reacquire: self.reacquire.or(defaults.reacquire),
-        }
-    }
-
-    /// The target's own tracker settings: the server's with these overrides, or None (the
-    /// backend's) when these override nothing; refused when the candidates are more than the
-    /// chosen scorer takes.
-    pub fn tracker_options(
-        &self,
-        server: TrackerOptions,
-    ) -> Result<Option<TrackerOptions>, ServiceError> {
-        let overridden = self.search.is_some()
-            || self.candidates.is_some()
-            || self.aggregation.is_some()
-            || self.scorer.is_some();
-        let options = overridden.then(|| TrackerOptions {
-            search: self.search.unwrap_or(server.search),
-            candidates: self.candidates.unwrap_or(server.candidates),
-            aggregation: self.aggregation.unwrap_or(server.aggregation),
-            scorer: self.scorer.unwrap_or(server.scorer),
-        });
-        if let Some(o) = &options {
-            check_session_candidates(o)?;
-        }
-        Ok(options)
-    }
-}
-
-/// One target of a start or an added target: its id, its box in the frame it joins on, and
-/// its own settings.
-#[derive(Debug, Clone)]
-pub struct TargetInput {
-    /// Client-chosen, unique in its session; empty for a single-target session's one target.
-    pub id: String,
-    pub init_box: Box3,
-    pub settings: TargetSettings,
-}
 
 /// A validated start request.
 #[derive(Debug, Clone)]
@@ -151,11 +90,6 @@ impl FrameInput {
 /// Frames of one session admitted at once: the one being stepped and the next, so a client
 /// may send frame n + 1 while n is in flight; more would only pile up decoded points.
 pub const MAX_PENDING_FRAMES_PER_SESSION: usize = 2;
-
-/// The most candidates a session may give the learned scorer: the PointNet embeds every
-/// candidate, about 0.35 ms each on one core, so 1,024 already take a worker for a third of a
-/// second per frame.
-pub const MAX_SIAMESE_CANDIDATES: usize = 1024;
 
 /// The right to read and decode one body or message (see `--max-concurrent-decodes`).
 pub struct DecodePermit {
@@ -545,72 +479,6 @@ impl Service {
         let session = Arc::new(Session::new(meta, targets, 0, reply));
         self.record_new(&session).await?;
         Ok(session)
-    }
-
-    /// Refuses `adding` more targets to a session of `holding` when that passes the limit.
-    fn check_target_room(&self, holding: usize, adding: usize) -> Result<(), ServiceError> {
-        let max = self.settings.max_targets_per_session;
-        if holding + adding > max {
-            return Err(ServiceError::InvalidArgument(format!(
-                "a session may follow at most {max} targets (--max-targets-per-session); it holds {holding} and {adding} more were asked for"
-            )));
-        }
-        Ok(())
-    }
-
-    /// Builds targets from the frame they join on, in parallel on blocking threads (each
-    /// crops the frame and builds its model): one result per input, in order.
-    async fn start_targets(
-        &self,
-        base_seed: u64,
-        defaults: &TargetSettings,
-        multi_target: bool,
-        inputs: Vec<TargetInput>,
-        points: &Arc<PointCloud>,
-    ) -> Vec<Result<Target, ServiceError>> {
-        let server = self.settings.tracker_options();
-        let starts = inputs.into_iter().map(|t| {
-            let settings = t.settings.over(defaults);
-            let seed = match (multi_target, t.settings.seed) {
-                (_, Some(seed)) => seed,
-                (false, None) => base_seed,
-                // Each target draws its own numbers, reproducibly.
-                (true, None) => fnv1a(&format!("{base_seed}/{}", t.id)),
-            };
-            let backend = self.backend.clone();
-            let points = points.clone();
-            let id = t.id.clone();
-            let permit = self.targets.reserve();
-            async move {
-                let permit = permit.map_err(|e| in_target(&id, e))?;
-                let options = settings
-                    .tracker_options(server)
-                    .map_err(|e| in_target(&id, e))?;
-                let start = SessionStart {
-                    init_box: t.init_box,
-                    points,
-                    seed,
-                    options,
-                    class: settings.class,
-                    reacquire: settings.reacquire,
-                };
-                let state = tokio::task::spawn_blocking(move || backend.start_session(&start))
-                    .await
-                    .map_err(|e| ServiceError::Internal(format!("target start failed: {e}")))?
-                    .map_err(|e| in_target(&id, e))?;
-                Ok(Target {
-                    id: id.into(),
-                    class: settings.class,
-                    seed,
-                    top_k: settings.top_k.unwrap_or(0),
-                    reacquire: settings.reacquire,
-                    state,
-                    last: TargetResult::joined(t.init_box),
-                    permit,
-                })
-            }
-        });
-        futures_util::future::join_all(starts).await
     }
 
     /// Writes a new stored session's first snapshot; refused when the store holds a session
@@ -1145,143 +1013,9 @@ impl Service {
         self.persist(session, slot).await?;
         Ok((reply, false))
     }
-
-    /// A multi-target frame's changes to its session, before its targets step: the targets
-    /// it drops leave the slot (kept aside in case the frame is refused), and the ones it
-    /// adds are built on its points. Returns (joined, leaving, refused changes' answers).
-    async fn change_targets(
-        &self,
-        session: &Arc<Session>,
-        slot: &mut SessionSlot,
-        drop_targets: &[String],
-        add_targets: Vec<TargetInput>,
-        frame: &Arc<PointCloud>,
-    ) -> (Vec<Target>, Vec<(usize, Target)>, Vec<TargetReply>) {
-        let mut refused = Vec::new();
-        let mut leaving = Vec::new();
-        for id in drop_targets {
-            match slot.targets.iter().position(|t| *t.id == **id) {
-                Some(at) => leaving.push((at, slot.targets.remove(at))),
-                None => refused.push(TargetReply {
-                    id: id.as_str().into(),
-                    joined: false,
-                    result: Err(ServiceError::NotFound(format!(
-                        "frame.drop_targets: session {:?} has no target {id:?}",
-                        session.id
-                    ))),
-                }),
-            }
-        }
-        let mut adds = Vec::new();
-        for t in add_targets {
-            let taken = slot.targets.iter().any(|held| *held.id == *t.id)
-                || adds.iter().any(|a: &TargetInput| a.id == t.id);
-            let problem = if taken {
-                Some(ServiceError::AlreadyExists(format!(
-                    "frame.add_targets: session {:?} already follows a target {:?}; pick another id, or drop it first",
-                    session.id, t.id
-                )))
-            } else {
-                self.check_target_room(slot.targets.len() + adds.len(), 1)
-                    .err()
-            };
-            match problem {
-                Some(e) => refused.push(TargetReply {
-                    id: t.id.as_str().into(),
-                    joined: false,
-                    result: Err(e),
-                }),
-                None => adds.push(t),
-            }
-        }
-        if adds.is_empty() {
-            return (Vec::new(), leaving, refused);
-        }
-        let ids: Vec<String> = adds.iter().map(|t| t.id.clone()).collect();
-        let started = self
-            .start_targets(session.seed, &session.defaults, true, adds, frame)
-            .await;
-        let mut joined = Vec::new();
-        for (id, target) in ids.into_iter().zip(started) {
-            match target {
-                Ok(t) => joined.push(t),
-                Err(e) => refused.push(TargetReply {
-                    id: id.into(),
-                    joined: false,
-                    result: Err(e),
-                }),
-            }
-        }
-        (joined, leaving, refused)
-    }
-}
-
-/// A frame's target changes fit its session's kind.
-fn check_frame_changes(session: &Session, input: &FrameInput) -> Result<(), ServiceError> {
-    let changes = !(input.add_targets.is_empty()
-        && input.drop_targets.is_empty()
-        && input.target_oracles.is_empty());
-    if !session.multi_target && changes {
-        return Err(ServiceError::InvalidArgument(format!(
-            "frame.add_targets, drop_targets, hold_targets and target_oracles are for multi-target sessions, and session {:?} follows one object; start a session with `targets` (or `multi_target`) to follow several",
-            session.id
-        )));
-    }
-    if session.multi_target && input.oracle.is_some() {
-        return Err(ServiceError::InvalidArgument(
-            "frame.oracle_box is a single-target session's; give a multi-target session's per target, in frame.target_oracles".to_string(),
-        ));
-    }
-    Ok(())
-}
-
-/// Puts targets a refused frame would have dropped back where they were.
-fn restore_leaving(targets: &mut Vec<Target>, mut leaving: Vec<(usize, Target)>) {
-    // Removed front to back, each at its index then: reinserted back to front.
-    while let Some((at, t)) = leaving.pop() {
-        targets.insert(at.min(targets.len()), t);
-    }
-}
-
-/// A start's targets must have distinct ids.
-fn check_unique_targets(targets: &[TargetInput]) -> Result<(), ServiceError> {
-    for (i, t) in targets.iter().enumerate() {
-        if targets[..i].iter().any(|u| u.id == t.id) {
-            return Err(ServiceError::InvalidArgument(format!(
-                "start.targets[{i}].target_id {:?} is given twice; target ids are unique in a session",
-                t.id
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// `e` as the error of target `id` (unchanged for a single-target session's unnamed one).
-fn in_target(id: &str, e: ServiceError) -> ServiceError {
-    if id.is_empty() {
-        e
-    } else {
-        e.map_message(|m| format!("target {id:?}: {m}"))
-    }
 }
 
 /// The first 12 hex digits of a fingerprint, enough to tell two apart in a message.
 fn short(fingerprint: &str) -> &str {
     fingerprint.get(..12).unwrap_or(fingerprint)
-}
-
-/// The per-scorer bound on a session's candidates.
-fn check_session_candidates(o: &TrackerOptions) -> Result<(), ServiceError> {
-    let max = match o.scorer {
-        ScorerKind::Siamese => MAX_SIAMESE_CANDIDATES,
-        ScorerKind::Chamfer => MAX_SESSION_CANDIDATES as usize,
-    };
-    if o.candidates > max {
-        return Err(ServiceError::InvalidArgument(format!(
-            "start.candidates = {} is more than the {} scorer takes per frame (at most {max})",
-            o.candidates,
-            format!("{:?}", o.scorer).to_lowercase()
-        )));
-    }
-    Ok(())
 }

@@ -19,8 +19,8 @@ use crate::tracker::{ReacquireMode, TrackState};
 
 use super::auth::Tenant;
 use super::error::ServiceError;
-use super::service::TargetSettings;
 use super::target::{Target, TargetReply, TargetResult, TargetSummary};
+use super::target_input::TargetSettings;
 use super::thumbnail::LastView;
 
 /// Where one frame's time went.

@@ -12,9 +12,9 @@ use prost::Message;
 
 use super::error::ServiceError;
 use super::input::{InputLimits, validate_box};
-use super::service::TargetSettings;
 use super::session::{ReplyBody, Session, SessionSlot, Timing, TrackReply};
 use super::target::{TargetReply, TargetResult};
+use super::target_input::TargetSettings;
 use crate::config::cli_name;
 use crate::geometry::Box3;
 use crate::kitti::ObjectClass;

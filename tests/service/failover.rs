@@ -742,8 +742,14 @@ async fn evaluate_through_a_kill(
     let data = dir.path().join("kitti");
     write_dataset_of(&data, 40);
     let local = dir.path().join("local");
+    // How the fleet groups its sessions is the fleet run's alone.
+    let local_settings: Vec<&str> = settings
+        .iter()
+        .filter(|s| **s != "--group-by-scene")
+        .copied()
+        .collect();
     let out = tokio::task::spawn_blocking({
-        let args = eval_args(&data, &local, settings);
+        let args = eval_args(&data, &local, &local_settings);
         move || bevtrack(&args)
     })
     .await
@@ -827,6 +833,32 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
         "--candidates",
         "32",
         "--best-proposal",
+    ];
+    evaluate_through_a_kill(&mut servers, &urls, &settings, &String::new).await;
+}
+
+/// `eval --server A,B --group-by-scene`: the scene's multi-target session resumes on the
+/// other server and the records are still the local evaluator's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_eval_by_scene_resumes_a_killed_servers_scene_and_equals_the_local_evaluator() {
+    let _cores = shared().await;
+    let redis = Redis::start();
+    let mut servers = [
+        Serve::with_store(&redis).await,
+        Serve::with_store(&redis).await,
+    ];
+    let urls = servers
+        .iter()
+        .map(|s| format!("http://127.0.0.1:{}", s.grpc))
+        .collect::<Vec<_>>()
+        .join(",");
+    let settings = [
+        "--search",
+        "kalman",
+        "--candidates",
+        "32",
+        "--best-proposal",
+        "--group-by-scene",
     ];
     evaluate_through_a_kill(&mut servers, &urls, &settings, &String::new).await;
 }

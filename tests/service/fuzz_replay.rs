@@ -53,9 +53,9 @@ fn fuzz_corpus_session_snapshot() {
 #[ignore = "writes fuzz seeds into the source tree"]
 async fn write_session_snapshot_seeds() {
     use bevtrack::server::backend::{BatchItem, SessionStart, TrackerBackend, start_state};
-    use bevtrack::server::service::TargetSettings;
     use bevtrack::server::session::{ReplyBody, Session, SessionMeta, Timing, TrackReply};
     use bevtrack::server::target::{Target, TargetPool, TargetResult};
+    use bevtrack::server::target_input::TargetSettings;
     use bevtrack::server::{BaselineBackend, auth::Tenant, snapshot};
     use bevtrack::tracker::{Aggregation, ScorerKind, SearchKind, TrackState, TrackerOptions};
 
