@@ -967,7 +967,7 @@ impl Service {
                 continue;
             }
             let (reply, rx) = oneshot::channel();
-            pending.push(Pending::Queued(rx));
+            pending.push(Pending::Queued(target.id.clone(), rx));
             jobs.push(Job {
                 session: session.clone(),
                 index: index as u32,

@@ -99,8 +99,9 @@ pub struct Summary {
     pub first_frame_at: Option<Instant>,
     /// What the live page's thumbnail shows of the last frame.
     pub last_view: Arc<LastView>,
-    /// Every target's last result, in join order.
-    pub targets: Vec<TargetSummary>,
+    /// Every target's last result, in join order (shared: a summary is cloned by every reader,
+    /// idle eviction's included).
+    pub targets: Arc<[TargetSummary]>,
 }
 
 impl Summary {
@@ -202,7 +203,11 @@ impl Session {
             last_active: Instant::now(),
             first_frame_at: None,
             last_view: Arc::new(LastView::boxed(&shown.pred)),
-            targets: targets.iter().map(Target::summary).collect(),
+            targets: targets
+                .iter()
+                .map(Target::summary)
+                .collect::<Vec<_>>()
+                .into(),
         };
         Session {
             id: meta.id,
@@ -233,7 +238,12 @@ impl Session {
     pub fn record_frame(&self, slot: &SessionSlot, frame: &PointCloud) {
         let first = slot.targets.first().map(|t| &t.last);
         let view = first.map(|r| Arc::new(LastView::capture(frame, &r.pred, &r.candidates)));
-        let targets = slot.targets.iter().map(Target::summary).collect();
+        let targets: Arc<[TargetSummary]> = slot
+            .targets
+            .iter()
+            .map(Target::summary)
+            .collect::<Vec<_>>()
+            .into();
         let mut s = lock(&self.summary);
         s.last_seq = slot.last_seq;
         if let Some(r) = first {

@@ -252,9 +252,7 @@ pub fn encode(
             })
             .collect();
     } else if let Some(t) = slot.targets.first() {
-        let mut reply = reply_message(ts, &t.last);
-        reply.batch_size = slot.last_reply.batch_size;
-        record.last_reply = Some(reply);
+        record.last_reply = Some(reply_message(ts, &t.last));
         record.tracker = Some(t.state.tracker.to_message());
     }
     record.encode_to_vec()

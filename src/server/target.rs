@@ -44,10 +44,6 @@ impl TargetPool {
         self.held.load(Ordering::Acquire)
     }
 
-    pub fn max(&self) -> usize {
-        self.max
-    }
-
     /// A permit for one more target, unless the server holds its maximum.
     pub fn reserve(&self) -> Result<TargetPermit, ServiceError> {
         self.held
@@ -215,7 +211,8 @@ impl Job {
 /// A target's part in a frame: its job, or the target itself when it joined on this frame or
 /// sits the frame out.
 pub enum Pending {
-    Queued(oneshot::Receiver<Stepped>),
+    /// The target's id, and where its job answers.
+    Queued(Arc<str>, oneshot::Receiver<Stepped>),
     Joined(Box<Target>),
     Held(Box<Target>),
 }
@@ -239,8 +236,8 @@ enum Returned {
     Stepped(Stepped),
     Joined(Target),
     Held(Target),
-    /// Its job never came back: its state is gone with it.
-    Lost,
+    /// Its job never came back (its worker went): its state is gone with it.
+    Lost(Arc<str>),
 }
 
 /// Waits for every target of a frame, puts them back in `slot` and applies the frame's
@@ -257,7 +254,9 @@ pub async fn gather(
     let mut returned = Vec::with_capacity(pending.len());
     for p in pending {
         returned.push(match p {
-            Pending::Queued(rx) => rx.await.map_or(Returned::Lost, Returned::Stepped),
+            Pending::Queued(id, rx) => rx
+                .await
+                .map_or_else(|_| Returned::Lost(id), Returned::Stepped),
             Pending::Joined(target) => Returned::Joined(*target),
             Pending::Held(target) => Returned::Held(*target),
         });
@@ -328,7 +327,16 @@ fn apply_multi(cx: &FrameContext, slot: &mut SessionSlot, returned: Vec<Returned
     let (mut queue, mut inference, mut batch) = (Duration::ZERO, Duration::ZERO, 0);
     for r in returned {
         let (target, reply) = match r {
-            Returned::Lost => continue,
+            Returned::Lost(id) => {
+                replies.push(TargetReply {
+                    result: Err(ServiceError::TargetFailed(format!(
+                        "target {id:?} left the session: the worker stepping it stopped; add it again"
+                    ))),
+                    id,
+                    joined: false,
+                });
+                continue;
+            }
             Returned::Held(target) => {
                 slot.targets.push(target);
                 continue;

@@ -813,10 +813,8 @@ async fn evaluate_through_a_kill(
     assert_eq!(summary(&local), summary(&fleet));
 }
 
-/// `eval --server A,B`: the streams of the killed server resume on the other one.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evaluator() {
-    let _cores = shared().await;
+/// [`evaluate_through_a_kill`] against two servers sharing a Redis, both listed to the client.
+async fn evaluate_over_two_through_a_kill(settings: &[&str]) {
     let redis = Redis::start();
     let mut servers = [
         Serve::with_store(&redis).await,
@@ -827,6 +825,13 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
         .map(|s| format!("http://127.0.0.1:{}", s.grpc))
         .collect::<Vec<_>>()
         .join(",");
+    evaluate_through_a_kill(&mut servers, &urls, settings, &String::new).await;
+}
+
+/// `eval --server A,B`: the streams of the killed server resume on the other one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evaluator() {
+    let _cores = shared().await;
     let settings = [
         "--search",
         "particle",
@@ -834,7 +839,7 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
         "32",
         "--best-proposal",
     ];
-    evaluate_through_a_kill(&mut servers, &urls, &settings, &String::new).await;
+    evaluate_over_two_through_a_kill(&settings).await;
 }
 
 /// `eval --server A,B --group-by-scene`: the scene's multi-target session resumes on the
@@ -842,16 +847,6 @@ async fn fleet_eval_resumes_a_killed_servers_streams_and_equals_the_local_evalua
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fleet_eval_by_scene_resumes_a_killed_servers_scene_and_equals_the_local_evaluator() {
     let _cores = shared().await;
-    let redis = Redis::start();
-    let mut servers = [
-        Serve::with_store(&redis).await,
-        Serve::with_store(&redis).await,
-    ];
-    let urls = servers
-        .iter()
-        .map(|s| format!("http://127.0.0.1:{}", s.grpc))
-        .collect::<Vec<_>>()
-        .join(",");
     let settings = [
         "--search",
         "kalman",
@@ -860,7 +855,7 @@ async fn fleet_eval_by_scene_resumes_a_killed_servers_scene_and_equals_the_local
         "--best-proposal",
         "--group-by-scene",
     ];
-    evaluate_through_a_kill(&mut servers, &urls, &settings, &String::new).await;
+    evaluate_over_two_through_a_kill(&settings).await;
 }
 
 /// The fleet's real shape: two servers behind nginx hashing on `x-session-id`, one of them
