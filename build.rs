@@ -17,6 +17,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         // Parse failures are the sender's error (src/server/codec.rs).
         .codec_path("crate::server::codec::TrackerCodec")
+        // A frame's points as `Bytes`: a client that sends one frame to several sessions (the
+        // load benchmark, fleet evaluation) shares it instead of copying 1.9 MB each time.
+        .bytes(".bevtrack.v1.PointCloud.data")
         .build_client(true)
         .build_server(true)
         .compile_fds(fds)?;

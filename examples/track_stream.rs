@@ -23,7 +23,7 @@ use bevtrack::tracker::synthetic::{SceneSpec, moving_object_sequence};
 /// Packed little-endian f32 rows of x, y, z, intensity: the wire format of every frame.
 fn wire_points(cloud: &PointCloud) -> WirePoints {
     WirePoints {
-        data: encode_packed(&cloud.points, 4),
+        data: encode_packed(&cloud.points, 4).into(),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }

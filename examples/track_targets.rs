@@ -20,7 +20,7 @@ const SIDE_M: f64 = 12.0;
 
 fn wire_points(cloud: &PointCloud) -> WirePoints {
     WirePoints {
-        data: encode_packed(&cloud.points, 4),
+        data: encode_packed(&cloud.points, 4).into(),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }

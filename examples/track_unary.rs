@@ -16,7 +16,7 @@ use tonic::Request;
 
 fn wire_points(cloud: &PointCloud) -> WirePoints {
     WirePoints {
-        data: encode_packed(&cloud.points, 4),
+        data: encode_packed(&cloud.points, 4).into(),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }

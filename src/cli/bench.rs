@@ -84,6 +84,11 @@ pub struct LoadArgs {
     /// a comma-separated list runs each with every --sessions count.
     #[arg(long, value_delimiter = ',', default_value = "1")]
     pub targets: Vec<usize>,
+    /// Frames each session sends before it waits for an answer: 1 sends the next frame once
+    /// the last is answered, 2 keeps one more in flight (the server decodes it while the last
+    /// steps). A comma-separated list runs each.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    pub pipeline: Vec<usize>,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 10.0)]
     pub duration: f64,
@@ -289,7 +294,7 @@ fn time_wire(work: &crate::bench::latency::Work) -> anyhow::Result<()> {
                     seq: seq as u64,
                     timestamp_us: 0,
                     points: Some(proto::PointCloud {
-                        data: encode_packed(&cloud.points, 4),
+                        data: encode_packed(&cloud.points, 4).into(),
                         num_points: cloud.points.len() as u32,
                         point_dim: 4,
                     }),
@@ -710,8 +715,9 @@ impl ServerStages {
 
 fn print_report(label: &str, r: &crate::fleet::load::LoadReport, cpu_seconds: Option<f64>) {
     println!(
-        "{label:<28} sessions {:>3}: {:>7.1} frames/s, round trip p50 {:>7.2} ms, p99 {:>7.2} ms, mean batch {:.2}, {} frames in {:.1} s, {} in-band errors",
+        "{label:<28} sessions {:>3}, pipeline {}: {:>7.1} frames/s, round trip p50 {:>7.2} ms, p99 {:>7.2} ms, mean batch {:.2}, {} frames in {:.1} s, {} in-band errors",
         r.sessions,
+        r.pipeline,
         r.frames_per_second,
         r.p50_ms,
         r.p99_ms,
@@ -761,9 +767,26 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         "--duration must be a positive number of seconds"
     );
     anyhow::ensure!(
-        args.sessions.iter().chain(&args.targets).all(|&n| n > 0),
-        "--sessions and --targets must be positive"
+        args.sessions
+            .iter()
+            .chain(&args.targets)
+            .chain(&args.pipeline)
+            .all(|&n| n > 0),
+        "--sessions, --targets and --pipeline must be positive"
     );
+    let shapes: Vec<load::Shape> = args
+        .targets
+        .iter()
+        .flat_map(|&targets| {
+            args.pipeline.iter().flat_map(move |&pipeline| {
+                args.sessions.iter().map(move |&sessions| load::Shape {
+                    sessions,
+                    targets,
+                    pipeline,
+                })
+            })
+        })
+        .collect();
     let sequence = load_sequence(args)?;
     let duration = std::time::Duration::from_secs_f64(args.duration);
     let points: usize = sequence.frames.iter().map(|f| f.points.len()).sum();
@@ -779,18 +802,15 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         .context("cannot start the tokio runtime")?;
     let run_id = format!("{:08x}", rand::random::<u32>());
     let connect_timeout = std::time::Duration::from_secs(60);
-    let mut one_session_p50 = None;
+    // Every measurement, for the comparisons printed at the end.
+    let mut reports: Vec<load::LoadReport> = Vec::new();
     runtime.block_on(async {
         if !args.spawn {
             let fleet = Fleet::connect(&args.server, args.access.access(), connect_timeout).await?;
-            for &t in &args.targets {
-                for &n in &args.sessions {
-                    let r = load::run(&fleet, &sequence, n, t, duration, &run_id).await?;
-                    print_report("server", &r, None);
-                    if n == 1 && t == 1 {
-                        one_session_p50 = Some(r.p50_ms);
-                    }
-                }
+            for &shape in &shapes {
+                let r = load::run(&fleet, &sequence, shape, duration, &run_id).await?;
+                print_report("server", &r, None);
+                reports.push(r);
             }
             return anyhow::Ok(());
         }
@@ -816,11 +836,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             let server = spawn_server(settings, config).await?;
             let url = format!("http://{}", server.grpc);
             let fleet = Fleet::connect(&[url], Access::default(), connect_timeout).await?;
-            let runs = args
-                .targets
-                .iter()
-                .flat_map(|&t| args.sessions.iter().map(move |&n| (n, t)));
-            for (n, t) in runs {
+            for &shape in &shapes {
                 let before = resident_mib();
                 // The spawned server lives in this process, so its memory is ours: sampled every
                 // tenth of the measurement, a leak shows as a climb, a warm-up as a plateau.
@@ -839,8 +855,8 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                 });
                 let stages_before = ServerStages::read(server.http).await?;
                 let cpu_before = process_cpu_seconds();
-                let id = format!("{run_id}-{on}-{t}");
-                let r = load::run(&fleet, &sequence, n, t, duration, &id).await?;
+                let id = format!("{run_id}-{on}-{}-{}", shape.targets, shape.pipeline);
+                let r = load::run(&fleet, &sequence, shape, duration, &id).await?;
                 let cpu = process_cpu_seconds().zip(cpu_before).map(|(a, b)| a - b);
                 sampler.abort();
                 print_report(&label, &r, cpu);
@@ -858,9 +874,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                         series.join(", ")
                     );
                 }
-                if n == 1 && t == 1 && one_session_p50.is_none() {
-                    one_session_p50 = Some(r.p50_ms);
-                }
+                reports.push(r);
             }
             drop(fleet);
             let _ = server.stop.send(());
@@ -884,7 +898,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     // gets from the shared pool.
     let mut threads = vec![1, crate::compose::available_cores()];
     threads.dedup();
-    let mut in_process_p50 = None;
+    let mut in_process = Vec::new();
     for intra in threads {
         let sets = crate::compose::open_models(&options, &dir, config, intra)?;
         // The load sessions are Car sessions.
@@ -905,16 +919,58 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
             args.scorer,
             1000.0 / p50
         );
-        in_process_p50 = Some((intra, p50));
+        in_process.push((intra, p50));
     }
-    if let (Some(grpc), Some((intra, p50))) = (one_session_p50, in_process_p50) {
+    print_comparisons(&reports, &in_process);
+    Ok(())
+}
+
+/// The lone stream against the in-process step on every core, and the most concurrent
+/// streams against the best throughput of the run and against one in-process step per core.
+fn print_comparisons(reports: &[crate::fleet::load::LoadReport], in_process: &[(usize, f64)]) {
+    let single: Vec<_> = reports.iter().filter(|r| r.targets == 1).collect();
+    if let Some(&(intra, p50)) = in_process.last() {
+        for r in single.iter().filter(|r| r.sessions == 1) {
+            println!(
+                "1-session serving overhead, pipeline {}: gRPC round trip p50 {:.2} ms vs in-process ({intra} threads) {p50:.2} ms = {:+.1} %; {:.1} frames/s = {:.0} % of the in-process frame rate",
+                r.pipeline,
+                r.p50_ms,
+                (r.p50_ms / p50 - 1.0) * 100.0,
+                r.frames_per_second,
+                r.frames_per_second * p50 / 10.0
+            );
+        }
+    }
+    let most = single.iter().map(|r| r.sessions).max().unwrap_or(0);
+    let best = single
+        .iter()
+        .max_by(|a, b| a.frames_per_second.total_cmp(&b.frames_per_second));
+    let (Some(best), true) = (best, most > 1) else {
+        return;
+    };
+    // One thread per core, each stepping its own stream: what the workers could reach with
+    // nothing else on the machine.
+    let per_core = in_process
+        .iter()
+        .find(|(intra, _)| *intra == 1)
+        .map(|&(_, p50)| crate::compose::available_cores() as f64 * 1000.0 / p50);
+    for r in single.iter().filter(|r| r.sessions == most) {
+        let against_cores = per_core.map_or(String::new(), |f| {
+            format!(
+                "; {:.0} % of one in-process 1-thread step per core ({f:.1} frames/s)",
+                100.0 * r.frames_per_second / f
+            )
+        });
         println!(
-            "1-session serving overhead: gRPC round trip p50 {grpc:.2} ms vs in-process ({intra} threads) {p50:.2} ms = {:+.1} %; frame rate {:.0} % of in-process",
-            (grpc / p50 - 1.0) * 100.0,
-            p50 / grpc * 100.0
+            "{most} sessions, pipeline {}: {:.1} frames/s = {:.0} % of the best of this run ({:.1} frames/s, {} sessions, pipeline {}){against_cores}",
+            r.pipeline,
+            r.frames_per_second,
+            100.0 * r.frames_per_second / best.frames_per_second,
+            best.frames_per_second,
+            best.sessions,
+            best.pipeline,
         );
     }
-    Ok(())
 }
 
 fn bench_sim(frames: usize, sequences: u32) -> anyhow::Result<()> {

@@ -118,7 +118,7 @@ fn small_cloud(n: usize) -> PointCloud {
 
 fn packed(cloud: &PointCloud) -> proto::PointCloud {
     proto::PointCloud {
-        data: encode_packed(&cloud.points, 4),
+        data: encode_packed(&cloud.points, 4).into(),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }
@@ -264,7 +264,8 @@ pub async fn run_suite(
     );
     case!(
         "two streams resuming one session at once",
-        &[OK, OUT_OF_ORDER],
+        // Each stream reads a frame ahead, so the session's two places may be taken.
+        &[OK, EXHAUSTED, OUT_OF_ORDER],
         resume_race(target)
     );
     case!(
@@ -662,7 +663,8 @@ async fn resume_race(t: &Target) -> Result<BTreeMap<String, u64>> {
         open.push(tx);
         answers.extend(a);
     }
-    // Whatever the interleaving, the session applied each seq once, in order.
+    // Whatever the interleaving, the session applied each seq once, in order (a frame refused
+    // for want of a place leaves the rest of that stream out of order: it may stop short of 10).
     let get = t.fleet.request(
         proto::GetSessionRequest {
             session_id: id.to_string(),
@@ -674,11 +676,10 @@ async fn resume_race(t: &Target) -> Result<BTreeMap<String, u64>> {
         .get_session(get)
         .await
         .map_err(|s| Error::Server(s.to_string()))?;
-    if info.get_ref().last_seq != 10 || info.get_ref().frames != 10 {
+    let (last_seq, frames) = (info.get_ref().last_seq, info.get_ref().frames);
+    if last_seq != frames || last_seq > 10 || !answers.iter().any(|a| a.is_ok()) {
         answers.push(Err(format!(
-            "WRONG_STATE (last_seq {}, frames {})",
-            info.get_ref().last_seq,
-            info.get_ref().frames
+            "WRONG_STATE (last_seq {last_seq}, frames {frames})"
         )));
     }
     drop(open);

@@ -54,7 +54,7 @@ const MAX_RETRIES: u32 = 40;
 
 pub(super) fn packed(cloud: &PointCloud) -> proto::PointCloud {
     proto::PointCloud {
-        data: encode_packed(&cloud.points, 4),
+        data: encode_packed(&cloud.points, 4).into(),
         num_points: cloud.points.len() as u32,
         point_dim: 4,
     }

@@ -35,7 +35,7 @@ pub struct FailoverReport {
 
 fn cloud(points: &crate::geometry::PointCloud) -> proto::PointCloud {
     proto::PointCloud {
-        data: encode_packed(&points.points, 4),
+        data: encode_packed(&points.points, 4).into(),
         num_points: points.points.len() as u32,
         point_dim: 4,
     }

@@ -36,7 +36,7 @@ impl Encoded {
                 .frames
                 .iter()
                 .map(|f| proto::PointCloud {
-                    data: encode_packed(&f.points, 4),
+                    data: encode_packed(&f.points, 4).into(),
                     num_points: f.points.len() as u32,
                     point_dim: 4,
                 })
@@ -51,6 +51,8 @@ pub struct LoadReport {
     pub sessions: usize,
     /// Targets per session (1: the single-target form).
     pub targets: usize,
+    /// Frames each session kept in flight.
+    pub pipeline: usize,
     pub frames: u64,
     /// Targets stepped (a frame of a session of N targets steps N).
     pub target_steps: u64,
@@ -83,21 +85,32 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Streams `sessions` concurrent sessions of `targets` targets each for `duration` (sessions
-/// restart at the end of the sequence) and measures every tracked frame. A session of one
-/// target uses the single-target form; of more, every target follows the sequence's object
-/// with a seed of its own.
+/// What one load measurement streams.
+#[derive(Debug, Clone, Copy)]
+pub struct Shape {
+    /// Concurrent sessions.
+    pub sessions: usize,
+    /// Targets per session (1: the single-target form).
+    pub targets: usize,
+    /// Frames a session sends before it waits for an answer (1: one at a time). The server
+    /// reads two ahead at most; a deeper pipeline waits in the stream's flow control.
+    pub pipeline: usize,
+}
+
+/// Streams `shape.sessions` concurrent sessions of `shape.targets` targets each for `duration`
+/// (sessions restart at the end of the sequence) and measures every tracked frame. A session
+/// of one target uses the single-target form; of more, every target follows the sequence's
+/// object with a seed of its own.
 pub async fn run(
     fleet: &Fleet,
     sequence: &LoadSequence,
-    sessions: usize,
-    targets: usize,
+    shape: Shape,
     duration: Duration,
     run_id: &str,
 ) -> Result<LoadReport> {
-    if sessions == 0 || targets == 0 {
+    if shape.sessions == 0 || shape.targets == 0 || shape.pipeline == 0 {
         return Err(Error::InvalidArgument(
-            "--sessions and --targets must be at least 1".into(),
+            "--sessions, --targets and --pipeline must be at least 1".into(),
         ));
     }
     if sequence.frames.len() < 2 {
@@ -108,13 +121,11 @@ pub async fn run(
     let encoded = Arc::new(Encoded::new(sequence));
     let started = Instant::now();
     let deadline = started + duration;
-    let workers = (0..sessions).map(|i| {
+    let workers = (0..shape.sessions).map(|i| {
         let encoded = encoded.clone();
         let fleet = fleet.clone();
         let prefix = format!("load-{run_id}-{i}");
-        tokio::spawn(
-            async move { session_loop(&fleet, &encoded, &prefix, targets, deadline).await },
-        )
+        tokio::spawn(async move { session_loop(&fleet, &encoded, &prefix, shape, deadline).await })
     });
     let mut all = SessionStats::default();
     for joined in futures_util::future::join_all(workers).await {
@@ -130,8 +141,9 @@ pub async fn run(
     all.latencies_ms.sort_by(f64::total_cmp);
     let frames = all.latencies_ms.len() as u64;
     Ok(LoadReport {
-        sessions,
-        targets,
+        sessions: shape.sessions,
+        targets: shape.targets,
+        pipeline: shape.pipeline,
         frames,
         target_steps: all.target_steps,
         bytes_sent: all.bytes_sent,
@@ -172,11 +184,18 @@ fn load_start(id: &str, encoded: &Encoded, round: u64, targets: usize) -> proto:
     start
 }
 
+/// A frame sent and not yet answered.
+struct Sent {
+    seq: u64,
+    index: usize,
+    at: Instant,
+}
+
 async fn session_loop(
     fleet: &Fleet,
     encoded: &Encoded,
     prefix: &str,
-    targets: usize,
+    shape: Shape,
     deadline: Instant,
 ) -> Result<SessionStats> {
     let mut stats = SessionStats::default();
@@ -185,8 +204,8 @@ async fn session_loop(
         let id = format!("{prefix}-{round}");
         round += 1;
         let server = fleet.route(&id);
-        let (tx, rx) = mpsc::channel(2);
-        let start = load_start(&id, encoded, round, targets);
+        let (tx, rx) = mpsc::channel(shape.pipeline + 1);
+        let start = load_start(&id, encoded, round, shape.targets);
         let _ = tx
             .send(proto::TrackRequest {
                 kind: Some(track_request::Kind::Start(start)),
@@ -207,51 +226,66 @@ async fn session_loop(
             .map_err(status)?
             .into_inner();
         rx.message().await.map_err(status)?;
-        let mut seq = 1u64;
-        let mut next = 1usize;
-        while next < encoded.frames.len() && Instant::now() < deadline {
-            let sent = Instant::now();
-            let request = proto::TrackRequest {
-                kind: Some(track_request::Kind::Frame(proto::Frame {
+        // The next frame to send: its seq and its index in the sequence.
+        let (mut seq, mut next) = (1u64, 1usize);
+        let mut in_flight = std::collections::VecDeque::with_capacity(shape.pipeline);
+        loop {
+            while in_flight.len() < shape.pipeline
+                && next < encoded.frames.len()
+                && Instant::now() < deadline
+            {
+                let request = proto::TrackRequest {
+                    kind: Some(track_request::Kind::Frame(proto::Frame {
+                        seq,
+                        timestamp_us: seq as i64 * 100_000,
+                        points: Some(encoded.frames[next].clone()),
+                        ..Default::default()
+                    })),
+                };
+                in_flight.push_back(Sent {
                     seq,
-                    timestamp_us: seq as i64 * 100_000,
-                    points: Some(encoded.frames[next].clone()),
-                    ..Default::default()
-                })),
-            };
-            if tx.send(request).await.is_err() {
-                return Err(Error::Server(format!(
-                    "{}: session {id:?}: stream closed",
-                    server.url
-                )));
+                    index: next,
+                    at: Instant::now(),
+                });
+                if tx.send(request).await.is_err() {
+                    return Err(Error::Server(format!(
+                        "{}: session {id:?}: stream closed",
+                        server.url
+                    )));
+                }
+                stats.bytes_sent += encoded.frames[next].data.len() as u64;
+                seq += 1;
+                next += 1;
             }
-            stats.bytes_sent += encoded.frames[next].data.len() as u64;
+            let Some(sent) = in_flight.pop_front() else {
+                break;
+            };
             let reply = rx.message().await.map_err(status)?.ok_or_else(|| {
                 Error::Server(format!("{}: session {id:?} ended early", server.url))
             })?;
-            match reply.error {
-                // A tracker failure is not applied (the seq is reused) but was real work: count it.
-                Some(e) if e.code == 13 => {
-                    stats.errors += 1;
-                    next += 1;
-                }
-                Some(_) => {
-                    stats.errors += 1;
-                    tokio::time::sleep(Duration::from_millis(5)).await;
-                }
-                None => {
-                    stats
-                        .latencies_ms
-                        .push(sent.elapsed().as_secs_f64() * 1000.0);
-                    stats.target_steps += if targets == 1 {
-                        1
-                    } else {
-                        reply.targets.iter().filter(|t| t.error.is_none()).count() as u64
-                    };
-                    stats.inverse_batch_sum += 1.0 / f64::from(reply.batch_size.max(1));
-                    seq += 1;
-                    next += 1;
-                }
+            let Some(e) = reply.error else {
+                stats
+                    .latencies_ms
+                    .push(sent.at.elapsed().as_secs_f64() * 1000.0);
+                stats.target_steps += if shape.targets == 1 {
+                    1
+                } else {
+                    reply.targets.iter().filter(|t| t.error.is_none()).count() as u64
+                };
+                stats.inverse_batch_sum += 1.0 / f64::from(reply.batch_size.max(1));
+                continue;
+            };
+            // The frame was not applied, so the frames sent after it are out of order: their
+            // answers are read and the stream goes on from its seq. A tracker failure was real
+            // work and is counted; its frame is skipped (the seq is reused).
+            stats.errors += 1;
+            for _ in in_flight.drain(..) {
+                rx.message().await.map_err(status)?;
+            }
+            seq = sent.seq;
+            next = sent.index + usize::from(e.code == 13);
+            if e.code != 13 {
+                tokio::time::sleep(Duration::from_millis(5)).await;
             }
         }
         let _ = tx

@@ -5,7 +5,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tokio::sync::mpsc;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
@@ -246,8 +246,9 @@ fn admit_and_decode(
     top_k: Option<u32>,
     received: Instant,
 ) -> Result<(FrameTicket, FrameInput), ServiceError> {
-    let ticket = svc.admit_frame(session, received)?;
+    let mut ticket = svc.admit_frame(session, received)?;
     let input = frame_from_proto(frame, top_k, svc.limits())?;
+    ticket.mark_decoded();
     Ok((ticket, input))
 }
 
@@ -623,65 +624,62 @@ async fn run_stream(
     if tx.send(Ok(reply_to_proto(&start_reply))).await.is_err() {
         return;
     }
+    // The reader decodes frame n + 1 while frame n steps, so a client that sends ahead does
+    // not wait for the decode; one message waits between them, within the session's
+    // MAX_PENDING_FRAMES_PER_SESSION, and only while the server has a read-ahead place.
+    let (ahead, mut arrived) = mpsc::channel(1);
+    let _reader = AbortOnDrop(tokio::spawn(read_ahead(
+        svc.clone(),
+        session,
+        inbound,
+        ahead,
+    )));
     loop {
         // A frame already being tracked finishes before the drain ends the stream.
-        let message = tokio::select! {
+        let next = tokio::select! {
             biased;
             _ = until_true(drain.clone()) => {
                 let _ = tx.send(Err(draining_status())).await;
                 return;
             }
-            m = inbound.message() => m,
+            m = arrived.recv() => m,
         };
-        let received = Instant::now();
-        let frame = match message {
-            Ok(Some(proto::TrackRequest {
-                kind: Some(track_request::Kind::Frame(frame)),
-            })) => frame,
-            Ok(Some(proto::TrackRequest {
-                kind: Some(track_request::Kind::End(_)),
-            }))
-            | Ok(None) => {
-                // End message or half-close: the client is done with the session.
-                let _ = svc.close_session(&tenant, &id);
-                return;
-            }
-            Ok(Some(other)) => {
-                let what = if other.kind.is_some() {
-                    "a second `start`"
-                } else {
-                    "an empty message"
-                };
-                let e = ServiceError::InvalidArgument(format!(
-                    "unexpected {what} on the stream of session {id:?}; send `frame` or `end`"
-                ));
+        let Some((next, turn)) = next else {
+            // The client went away; the session stays until it is resumed or idles out.
+            return;
+        };
+        let (seq, admitted, deadline) = match next {
+            Arrival::Frame {
+                seq,
+                admitted,
+                deadline,
+            } => (seq, admitted, deadline),
+            Arrival::Unexpected(e) => {
                 if tx.send(Ok(error_response(&id, 0, &e))).await.is_err() {
                     return;
                 }
                 continue;
             }
-            Err(status) if status.code() == tonic::Code::InvalidArgument => {
-                // A message that did not parse (src/server/codec.rs) ends the stream with
-                // that status; the session stays, to be resumed.
+            Arrival::End => {
+                // End message or half-close: the client is done with the session.
+                let _ = svc.close_session(&tenant, &id);
+                return;
+            }
+            Arrival::Unparsable(status) => {
+                // The session stays, to be resumed.
                 let _ = tx.send(Err(status)).await;
                 return;
             }
-            Err(status) => {
-                // The client went away; the session stays until it is resumed or idles out.
-                tracing::debug!(session = %id, %status, "track stream broke");
-                return;
-            }
         };
-        let seq = frame.seq;
-        let deadline = svc.frame_deadline(received, None);
-        let admitted = admit_and_decode(&svc, session.clone(), frame, None, received);
-        let tracked = match admitted {
+        let tracked = match *admitted {
             Ok((ticket, input)) => svc.track(ticket, input, deadline).await,
             Err(e) => {
                 svc.metrics.frame_rejected(&e);
                 Err(e)
             }
         };
+        // Answered: the next message the client sends after reading this is not read ahead.
+        drop(turn);
         let response = match tracked {
             Ok(reply) => Ok(reply_to_proto(&reply)),
             Err(e) if e.is_recoverable_in_stream() => Ok(error_response(&id, seq, &e)),
@@ -689,6 +687,114 @@ async fn run_stream(
         };
         let fatal = response.is_err();
         if tx.send(response).await.is_err() || fatal {
+            return;
+        }
+    }
+}
+
+/// What a stream's reader hands its tracking loop, in the order the client sent it.
+enum Arrival {
+    Frame {
+        seq: u64,
+        admitted: Box<Result<(FrameTicket, FrameInput), ServiceError>>,
+        deadline: Instant,
+    },
+    Unexpected(ServiceError),
+    End,
+    /// A message that did not parse (src/server/codec.rs): the stream ends with its status.
+    Unparsable(Status),
+}
+
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Reads, admits and decodes a stream's messages one ahead of its tracking loop. A place in
+/// `ahead` is taken before a message is read, so no more than one decoded frame waits; and
+/// each message holds a turn until it is answered: the stream's own (free when nothing of it
+/// is in flight) or, for a message that arrives while its last frame is unanswered, one of
+/// the server's read-ahead places. Without a free one, the next message is read once the last
+/// is answered, as if the client did not send ahead.
+async fn read_ahead(
+    svc: Arc<Service>,
+    session: Arc<Session>,
+    mut inbound: Streaming<proto::TrackRequest>,
+    ahead: mpsc::Sender<(Arrival, OwnedSemaphorePermit)>,
+) {
+    let own = Arc::new(Semaphore::new(1));
+    loop {
+        let Ok(place) = ahead.reserve().await else {
+            return;
+        };
+        let (message, turn) = match own.clone().try_acquire_owned() {
+            Ok(turn) => (inbound.message().await, turn),
+            Err(_) => match svc.try_read_ahead() {
+                // Read ahead only what comes while the last frame is in flight: a place is not
+                // held while the stream waits on its client.
+                Some(place) => tokio::select! {
+                    turn = own.clone().acquire_owned() => {
+                        drop(place);
+                        let Ok(turn) = turn else { return };
+                        (inbound.message().await, turn)
+                    }
+                    message = inbound.message() => {
+                        svc.metrics.frames_read_ahead.inc();
+                        (message, place)
+                    }
+                },
+                None => {
+                    let Ok(turn) = own.clone().acquire_owned().await else {
+                        return;
+                    };
+                    (inbound.message().await, turn)
+                }
+            },
+        };
+        let received = Instant::now();
+        let arrival = match message {
+            Ok(Some(proto::TrackRequest {
+                kind: Some(track_request::Kind::Frame(frame)),
+            })) => Arrival::Frame {
+                seq: frame.seq,
+                deadline: svc.frame_deadline(received, None),
+                admitted: Box::new(admit_and_decode(
+                    &svc,
+                    session.clone(),
+                    frame,
+                    None,
+                    received,
+                )),
+            },
+            Ok(Some(proto::TrackRequest {
+                kind: Some(track_request::Kind::End(_)),
+            }))
+            | Ok(None) => Arrival::End,
+            Ok(Some(other)) => {
+                let what = if other.kind.is_some() {
+                    "a second `start`"
+                } else {
+                    "an empty message"
+                };
+                Arrival::Unexpected(ServiceError::InvalidArgument(format!(
+                    "unexpected {what} on the stream of session {:?}; send `frame` or `end`",
+                    session.id
+                )))
+            }
+            Err(status) if status.code() == tonic::Code::InvalidArgument => {
+                Arrival::Unparsable(status)
+            }
+            Err(status) => {
+                tracing::debug!(session = %session.id, %status, "track stream broke");
+                return;
+            }
+        };
+        let last = matches!(arrival, Arrival::End | Arrival::Unparsable(_));
+        place.send((arrival, turn));
+        if last {
             return;
         }
     }

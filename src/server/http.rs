@@ -331,10 +331,11 @@ async fn track_frame(
     let admitted = async {
         // A frame for a session another server started is taken over from the store.
         let session = svc.session_or_take_over(&tenant, &id).await?;
-        let ticket = svc.admit_frame(session, received)?;
+        let mut ticket = svc.admit_frame(session, received)?;
         let permit = svc.admit_decode(deadline).await?;
         let input = decode_body(&svc, &headers, body, parse_frame_body).await?;
         drop(permit);
+        ticket.mark_decoded();
         Ok((ticket, input))
     };
     let (ticket, input) = admitted

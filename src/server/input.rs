@@ -90,14 +90,21 @@ pub fn decode_packed(
             data.len()
         )));
     }
-    let mut points = Vec::with_capacity(n);
-    for (i, row) in data.chunks_exact(dim * 4).enumerate() {
-        let mut p = [0f32; 4];
+    let mut points = vec![[0f32; 4]; n];
+    for (p, row) in points.iter_mut().zip(data.chunks_exact(dim * 4)) {
         for (v, bytes) in p.iter_mut().zip(row.chunks_exact(4)) {
             *v = f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
         }
-        check_finite(field, i, &p[..dim])?;
-        points.push(p);
+    }
+    // One branch-free pass over every value (intensity is 0 where it was not sent); the
+    // culprit is looked for only when there is one.
+    let all_finite = points
+        .iter()
+        .fold(true, |ok, p| ok & p.iter().all(|v| v.is_finite()));
+    if !all_finite {
+        for (i, p) in points.iter().enumerate() {
+            check_finite(field, i, &p[..dim])?;
+        }
     }
     Ok(PointCloud { points })
 }

@@ -270,6 +270,8 @@ pub struct Metrics {
     /// Times the batcher kept an idle worker back because every waiting frame's tenant held
     /// its share of the workers.
     pub share_deferrals: Counter,
+    /// Stream messages read (and frames decoded) while the stream's last frame was in flight.
+    pub frames_read_ahead: Counter,
     /// Track state changes of sessions (TRACKING, LOST, REACQUIRED), by from and to.
     pub transitions: StateTransitions,
     /// The state store's figures (rendered once a store is configured).
@@ -442,6 +444,7 @@ impl Metrics {
             quota_rejected_frames: Counter::default(),
             tenant_workers: TenantWorkers::default(),
             share_deferrals: Counter::default(),
+            frames_read_ahead: Counter::default(),
             transitions: StateTransitions::default(),
             store: StoreMetrics::default(),
             build_info: vec![
@@ -595,6 +598,12 @@ impl Metrics {
             "bevtrack_share_deferrals_total",
             "Times the batcher kept an idle worker back because every waiting frame's tenant held its share of the workers.",
             self.share_deferrals.get(),
+        );
+        counter(
+            &mut out,
+            "bevtrack_frames_read_ahead_total",
+            "Stream messages read (and frames decoded) while the stream's last frame was in flight.",
+            self.frames_read_ahead.get(),
         );
         let labels = self
             .build_info

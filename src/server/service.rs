@@ -102,6 +102,9 @@ pub struct DecodePermit {
 pub struct FrameTicket {
     session: Arc<Session>,
     received: Instant,
+    /// When its points were decoded; a pipelined stream decodes a frame while the one before
+    /// it steps, so the wait that follows is not decode time.
+    decoded: Option<Instant>,
     _in_flight: OwnedSemaphorePermit,
     _pending: PendingFrame,
 }
@@ -109,6 +112,10 @@ pub struct FrameTicket {
 impl FrameTicket {
     pub fn session(&self) -> &Arc<Session> {
         &self.session
+    }
+
+    pub fn mark_decoded(&mut self) {
+        self.decoded = Some(Instant::now());
     }
 }
 
@@ -123,6 +130,10 @@ pub struct Service {
     registry: Registry,
     decodes: Arc<Semaphore>,
     frames_in_flight: Arc<Semaphore>,
+    /// Places for a stream's frame read ahead of its frame in flight, server-wide (one per
+    /// worker): read-ahead uses spare capacity only, so many streams cannot double what they
+    /// hold of `frames_in_flight` (a bystander's frame still finds a place).
+    read_ahead: Arc<Semaphore>,
     ready: AtomicBool,
     drain: watch::Sender<bool>,
     health: HealthReporter,
@@ -172,6 +183,7 @@ impl Service {
             targets: TargetPool::new(settings.max_targets),
             decodes: Arc::new(Semaphore::new(settings.max_concurrent_decodes)),
             frames_in_flight: Arc::new(Semaphore::new(settings.max_frames_in_flight())),
+            read_ahead: Arc::new(Semaphore::new(settings.workers())),
             settings,
             model,
             metrics,
@@ -410,9 +422,15 @@ impl Service {
         Ok(FrameTicket {
             session,
             received,
+            decoded: None,
             _in_flight: in_flight,
             _pending: pending,
         })
+    }
+
+    /// A place to read a stream's next frame before its last is answered, if one is free.
+    pub fn try_read_ahead(&self) -> Option<OwnedSemaphorePermit> {
+        self.read_ahead.clone().try_acquire_owned().ok()
     }
 
     fn admit_new_session(&self) -> Result<(), ServiceError> {
@@ -840,9 +858,10 @@ impl Service {
         deadline: Instant,
     ) -> Result<TrackReply, ServiceError> {
         let received = ticket.received;
+        let decoded = ticket.decoded.unwrap_or_else(Instant::now);
         self.metrics
             .decode_seconds
-            .observe_duration(received.elapsed());
+            .observe_duration(decoded.saturating_duration_since(received));
         let result = self.step(&ticket.session, input, received, deadline).await;
         match &result {
             Ok((reply, replayed)) => {

@@ -28,6 +28,8 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
             "4",
             "--workers",
             "1",
+            "--pipeline",
+            "1,2",
         ])
         .env("BEVTRACK_LOG", "warn")
         .output()
@@ -38,11 +40,12 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
         "{}\n{stdout}",
         String::from_utf8_lossy(&out.stderr)
     );
-    for mode in ["batching on (max batch 8)", "batching off (max batch 1)"] {
+    let modes = ["batching on (max batch 8)", "batching off (max batch 1)"];
+    for (mode, pipeline) in modes.iter().flat_map(|m| [(m, 1), (m, 2)]) {
         let line = stdout
             .lines()
-            .find(|l| l.starts_with(mode))
-            .unwrap_or_else(|| panic!("no {mode} line in\n{stdout}"));
+            .find(|l| l.starts_with(mode) && l.contains(&format!("pipeline {pipeline}:")))
+            .unwrap_or_else(|| panic!("no {mode} line of pipeline {pipeline} in\n{stdout}"));
         let fps: f64 = line
             .split("frames/s")
             .next()
@@ -53,6 +56,7 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
             .unwrap();
         assert!(fps > 0.0, "{line}");
         assert!(line.contains("sessions   2"), "{line}");
+        assert!(line.contains(" 0 in-band errors"), "{line}");
     }
     assert!(stdout.contains("in-process step"), "{stdout}");
     // Where the round trip goes on the server's side, once per measurement.
@@ -60,7 +64,7 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
         .lines()
         .filter(|l| l.contains("server side, mean ms a frame: decode"))
         .count();
-    assert_eq!(stages, 2, "{stdout}");
+    assert_eq!(stages, 4, "{stdout}");
 }
 
 #[test]

@@ -68,6 +68,12 @@ async fn streaming_tracks_a_moving_car_exactly_like_the_in_process_tracker() {
     }
     let mean_iou = iou / (seq.frames.len() - 1) as f64;
     assert!(mean_iou > 0.7, "mean IoU {mean_iou:.3}: the car was lost");
+    // A client that waits for each answer has nothing read ahead of it.
+    let read_ahead = metric(
+        &server.metrics_text().await,
+        "bevtrack_frames_read_ahead_total",
+    );
+    assert_eq!(read_ahead, 0.0);
 
     // `end` closes the stream and the session.
     stream
@@ -85,6 +91,69 @@ async fn streaming_tracks_a_moving_car_exactly_like_the_in_process_tracker() {
         .await
         .unwrap_err();
     assert_eq!(gone.code(), Code::NotFound);
+    server.shutdown().await;
+}
+
+/// A client may send frames before the last is answered: the server reads and decodes the next
+/// while one steps, answers each in the order sent, and a refused frame refuses those sent
+/// after it (out of order) without losing the session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_that_sends_ahead_is_answered_in_order_like_one_at_a_time() {
+    let _cores = shared().await;
+    let server = TestServer::start(test_settings()).await;
+    server.wait_ready().await;
+    let seq = car_sequence(11);
+    let expected = in_process_track(&seq.boxes, &seq.frames, 11);
+    let mut client = server.client().await;
+    let mut stream = TrackStream::open(&mut client).await;
+    let start = start_message("ahead", &seq.boxes[0], &seq.frames[0], 11);
+    stream.ok(start_request(start)).await;
+
+    // Frames 1..=5 all at once (more than the two a session may have in flight: the server
+    // reads on as places free up), then frame 6 with a NaN, then 7 and 8.
+    let mut nan = seq.frames[6].clone();
+    nan.points[3][1] = f32::NAN;
+    let sent: Vec<proto::TrackRequest> = (1..=5)
+        .map(|i| frame_request(i, &seq.frames[i as usize]))
+        .chain([frame_request(6, &nan)])
+        .chain((7..=8).map(|i| frame_request(i, &seq.frames[i as usize])))
+        .collect();
+    let tx = stream.tx.clone();
+    let writer = tokio::spawn(async move {
+        for request in sent {
+            tx.send(request).await.expect("stream open");
+        }
+    });
+    for i in 1..=5u64 {
+        let r = stream.rx.message().await.unwrap().expect("an answer");
+        assert!(r.error.is_none(), "frame {i}: {:?}", r.error);
+        assert_eq!(r.seq, i);
+        let pred = from_proto_box(r.r#box.as_ref().unwrap());
+        assert_eq!(pred, expected[i as usize - 1], "frame {i}");
+    }
+    let refused = stream.rx.message().await.unwrap().expect("an answer");
+    let e = refused.error.expect("the NaN frame is refused in band");
+    assert_eq!(e.code, Code::InvalidArgument as i32);
+    assert!(e.message.contains("non-finite y"), "{}", e.message);
+    for i in 7..=8u64 {
+        let r = stream.rx.message().await.unwrap().expect("an answer");
+        let e = r
+            .error
+            .expect("a frame after the refused one is out of order");
+        assert_eq!(e.code, Code::FailedPrecondition as i32, "frame {i}");
+        assert!(e.message.contains("expects 6"), "{}", e.message);
+    }
+    writer.await.unwrap();
+    let read_ahead = metric(
+        &server.metrics_text().await,
+        "bevtrack_frames_read_ahead_total",
+    );
+    assert!(read_ahead >= 1.0, "no frame was read ahead: {read_ahead}");
+    // The session is as it was after frame 5: the rest goes on from 6.
+    for i in 6..seq.frames.len() {
+        let r = stream.ok(frame_request(i as u64, &seq.frames[i])).await;
+        assert_eq!(from_proto_box(r.r#box.as_ref().unwrap()), expected[i - 1]);
+    }
     server.shutdown().await;
 }
 
@@ -347,7 +416,7 @@ async fn bad_input_is_rejected_in_band_and_the_session_keeps_working() {
         ),
         (
             proto::PointCloud {
-                data: vec![],
+                data: Default::default(),
                 num_points: 0,
                 point_dim: 4,
             },

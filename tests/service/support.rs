@@ -208,7 +208,7 @@ pub fn car_sequence(seed: u64) -> Sequence {
 
 pub fn packed(cloud: &PointCloud, dim: u32) -> proto::PointCloud {
     proto::PointCloud {
-        data: encode_packed(&cloud.points, dim as usize),
+        data: encode_packed(&cloud.points, dim as usize).into(),
         num_points: cloud.points.len() as u32,
         point_dim: dim,
     }

@@ -5,9 +5,10 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import pytest
 from conftest import INIT_BOX, Server, packed_json
 
-from bevtrack_client import AsyncClient, Box, Client, TrackResult
+from bevtrack_client import AsyncClient, Box, Client, InvalidArgumentError, TrackResult
 
 SETTINGS = {"search": "kalman", "candidates": 24, "aggregation": "first-and-previous"}
 
@@ -85,3 +86,65 @@ def test_closing_a_session_removes_it_from_the_server(server, frames):
 def test_a_server_issued_id_is_reported(server, frames):
     with Client(f"http://{server.grpc}") as client, client.session(INIT_BOX, frames[0]) as s:
         assert len(s.id) == 32 and s.track(frames[1]).session_id == s.id
+
+
+def boxes_one_at_a_time(server: Server, frames: list[np.ndarray], session_id: str) -> list[Box]:
+    with (
+        Client(server.grpc) as client,
+        client.session(INIT_BOX, frames[0], "Car", session_id=session_id, seed=5, **SETTINGS) as s,
+    ):
+        return [s.track(p).box for p in frames[1:]]
+
+
+def test_track_all_sends_ahead_and_equals_one_frame_at_a_time(server, frames):
+    expected = boxes_one_at_a_time(server, frames, "py-one-by-one")
+    with Client(server.grpc) as client:
+        for pipeline in (1, 2, 3):
+            with client.session(
+                INIT_BOX, frames[0], "Car", session_id=f"py-ahead-{pipeline}", seed=5, **SETTINGS
+            ) as s:
+                results = list(s.track_all(frames[1:], pipeline=pipeline))
+                assert [r.seq for r in results] == list(range(1, len(frames)))
+                assert [r.box for r in results] == expected, f"pipeline {pipeline}"
+                assert s.last.seq == len(frames) - 1
+
+
+def test_a_refused_frame_in_track_all_raises_and_the_session_goes_on(server, frames):
+    expected = boxes_one_at_a_time(server, frames, "py-one-by-one-2")
+    bad = frames[3].copy()
+    bad[5, 2] = np.nan
+    sent = [*frames[1:3], bad, *frames[4:]]
+    with (
+        Client(server.grpc) as client,
+        client.session(
+            INIT_BOX, frames[0], "Car", session_id="py-ahead-bad", seed=5, **SETTINGS
+        ) as s,
+    ):
+        got = []
+        with pytest.raises(InvalidArgumentError, match="non-finite z"):
+            for r in s.track_all(sent, pipeline=2):
+                got.append(r.box)
+        assert got == expected[:2] and s.last.seq == 2 and s.next_seq == 3
+        # The frame sent after the refused one was refused too; its answer is dropped here.
+        assert [r.box for r in s.track_all(frames[3:])] == expected[2:]
+
+
+def test_async_track_all_equals_sync(server, frames):
+    expected = boxes_one_at_a_time(server, frames, "py-one-by-one-3")
+
+    async def live_source():
+        for p in frames[1:]:
+            await asyncio.sleep(0)
+            yield p
+
+    async def run() -> tuple[list[Box], list[Box]]:
+        async with AsyncClient(server.grpc) as client:
+            boxes = []
+            for source in (frames[1:], live_source()):
+                s = await client.session(INIT_BOX, frames[0], "Car", seed=5, **SETTINGS)
+                async with s:
+                    boxes.append([r.box async for r in s.track_all(source, pipeline=2)])
+            return boxes[0], boxes[1]
+
+    listed, live = asyncio.run(run())
+    assert listed == expected and live == expected

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterable, AsyncIterator, Awaitable, Callable, Iterable
 from types import TracebackType
 from typing import Any, Generic, TypeVar
 
@@ -43,8 +43,18 @@ from .points import BoxLike, Points
 from .results import MultiTrackResult, SessionInfo, TrackResult
 
 R = TypeVar("R")
+P = TypeVar("P")
 T = TypeVar("T", TrackResult, MultiTrackResult)
 S = TypeVar("S", bound="_AsyncStreamSession")  # type: ignore[type-arg]
+
+
+async def _aiter(items: Iterable[P] | AsyncIterable[P]) -> AsyncIterator[P]:
+    if isinstance(items, AsyncIterable):
+        async for item in items:
+            yield item
+    else:
+        for item in items:
+            yield item
 
 
 class _AsyncStream:
@@ -57,6 +67,7 @@ class _AsyncStream:
         # timeout around `track`) must not cancel the read, since grpc.aio would cancel the
         # whole call and the server would close the session; the next exchange drops it.
         self._reading: asyncio.Future[Any] | None = None
+        self._unanswered = 0
 
     async def _receive(self) -> pb.TrackResponse:
         assert self._reading is not None
@@ -79,13 +90,12 @@ class _AsyncStream:
             )
         return response
 
-    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+    async def send(self, request: pb.TrackRequest) -> None:
+        """Writes a request without waiting for its answer (`receive` reads answers in order)."""
         if self.broken:
             raise UnavailableError(
                 "this session's stream has ended; call resume() to re-attach to the session"
             )
-        if self._reading is not None:
-            await self._receive()  # the answer nobody waited for
         try:
             await self._call.write(request)
         except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as e:
@@ -95,8 +105,26 @@ class _AsyncStream:
             # Whether the request left is unknown, so the stream cannot be trusted any more.
             self.cancel()
             raise
-        self._reading = asyncio.ensure_future(self._call.read())
-        return await self._receive()
+        self._unanswered += 1
+
+    async def receive(self) -> pb.TrackResponse:
+        """The answer to the oldest request written and not yet answered."""
+        if self._reading is None:
+            self._reading = asyncio.ensure_future(self._call.read())
+        response = await self._receive()
+        self._unanswered -= 1
+        return response
+
+    async def drop_unanswered(self) -> None:
+        """Reads and drops the answers nobody waited for (a caller cancelled while awaiting
+        one, frames sent after a refused one), so that answers stay matched to requests."""
+        while self._unanswered and not self.broken:
+            await self.receive()
+
+    async def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        await self.drop_unanswered()
+        await self.send(request)
+        return await self.receive()
 
     async def _status_error(self, error: Exception) -> BevtrackError:
         """The call's own final status: a write to a call the server already ended (a refused
@@ -148,6 +176,29 @@ class _AsyncStreamSession(Generic[T]):
 
     async def _exchange(self, request: pb.TrackRequest) -> T:
         result = type(self)._parse(await self._stream.exchange(request))
+        self.last = result
+        return result
+
+    async def _pipelined(
+        self, requests: AsyncIterator[pb.TrackRequest], pipeline: int
+    ) -> AsyncIterator[T]:
+        """Writes `requests` with up to `pipeline` unanswered and yields their results in order
+        (see `client._StreamSession._pipelined`)."""
+        if pipeline < 1:
+            raise ValueError(f"pipeline must be at least 1, got {pipeline}")
+        await self._stream.drop_unanswered()
+        in_flight = 0
+        async for request in requests:
+            await self._stream.send(request)
+            in_flight += 1
+            if in_flight == pipeline:
+                in_flight -= 1
+                yield await self._take()
+        for _ in range(in_flight):
+            yield await self._take()
+
+    async def _take(self) -> T:
+        result = type(self)._parse(await self._stream.receive())
         self.last = result
         return result
 
@@ -209,6 +260,25 @@ class AsyncSession(_AsyncStreamSession[TrackResult]):
             self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
         )
         return await self._exchange(request)
+
+    def track_all(
+        self,
+        frames: Iterable[Points] | AsyncIterable[Points],
+        *,
+        pipeline: int = 2,
+        timestamp_us: int = 0,
+    ) -> AsyncIterator[TrackResult]:
+        """Tracks the object through `frames` (an iterable or an async iterable), yielding
+        each frame's result with up to `pipeline` frames unanswered; see `Session.track_all`."""
+        first = self.next_seq
+
+        async def requests() -> AsyncIterator[pb.TrackRequest]:
+            i = 0
+            async for points in _aiter(frames):
+                yield frame_request(first + i, points, timestamp_us, None)
+                i += 1
+
+        return self._pipelined(requests(), pipeline)
 
 
 class AsyncMultiSession(_AsyncStreamSession[MultiTrackResult]):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import queue
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from types import TracebackType
 from typing import Generic, TypeVar
 
@@ -69,15 +69,27 @@ class _Stream:
         self._unanswered -= 1
         return response
 
-    def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+    def send(self, request: pb.TrackRequest) -> None:
+        """Sends a request without waiting for its answer (`receive` reads answers in order)."""
         if self.broken:
             raise UnavailableError(
                 "this session's stream has ended; call resume() to re-attach to the session"
             )
-        while self._unanswered:
-            self._receive()
         self._requests.put(request)
         self._unanswered += 1
+
+    def receive(self) -> pb.TrackResponse:
+        """The answer to the oldest request sent and not yet answered."""
+        return self._receive()
+
+    def drop_unanswered(self) -> None:
+        """Reads and drops the answers nobody waited for, so that answers stay matched."""
+        while self._unanswered and not self.broken:
+            self._receive()
+
+    def exchange(self, request: pb.TrackRequest) -> pb.TrackResponse:
+        self.drop_unanswered()
+        self.send(request)
         return self._receive()
 
     def end(self) -> None:
@@ -123,6 +135,28 @@ class _StreamSession(Generic[T]):
 
     def _exchange(self, request: pb.TrackRequest) -> T:
         result = type(self)._parse(self._stream.exchange(request))
+        self.last = result
+        return result
+
+    def _pipelined(self, requests: Iterator[pb.TrackRequest], pipeline: int) -> Iterator[T]:
+        """Sends `requests` with up to `pipeline` unanswered and yields their results in order.
+        A refused frame raises; the frames sent after it are refused too (out of order), and
+        their answers are dropped by the next exchange."""
+        if pipeline < 1:
+            raise ValueError(f"pipeline must be at least 1, got {pipeline}")
+        self._stream.drop_unanswered()
+        in_flight = 0
+        for request in requests:
+            self._stream.send(request)
+            in_flight += 1
+            if in_flight == pipeline:
+                in_flight -= 1
+                yield self._take()
+        for _ in range(in_flight):
+            yield self._take()
+
+    def _take(self) -> T:
+        result = type(self)._parse(self._stream.receive())
         self.last = result
         return result
 
@@ -194,6 +228,22 @@ class Session(_StreamSession[TrackResult]):
             self.next_seq if seq is None else seq, points, timestamp_us, oracle_box
         )
         return self._exchange(request)
+
+    def track_all(
+        self, frames: Iterable[Points], *, pipeline: int = 2, timestamp_us: int = 0
+    ) -> Iterator[TrackResult]:
+        """Tracks the object through `frames` in order, yielding each frame's result.
+
+        Up to `pipeline` frames are sent before the oldest is answered, so the server decodes
+        the next frame while the last one steps (`pipeline=1` is `track` in a loop). A refused
+        frame raises with `last` the last frame applied; the session goes on from `next_seq`.
+        Frames arrive from `frames` as the results are taken: it may be a live source.
+        """
+        first = self.next_seq
+        requests = (
+            frame_request(first + i, points, timestamp_us, None) for i, points in enumerate(frames)
+        )
+        return self._pipelined(requests, pipeline)
 
 
 class MultiSession(_StreamSession[MultiTrackResult]):
