@@ -788,6 +788,7 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         })
         .collect();
     let sequence = load_sequence(args)?;
+    let before = in_process_steps(args, config, &sequence, "before")?;
     let duration = std::time::Duration::from_secs_f64(args.duration);
     let points: usize = sequence.frames.iter().map(|f| f.points.len()).sum();
     println!(
@@ -884,6 +885,25 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     })?;
     runtime.shutdown_timeout(std::time::Duration::from_millis(100));
 
+    let after = in_process_steps(args, config, &sequence, "after")?;
+    // The host's speed drifts over a minute's run: the reference is the mean of both sides.
+    let in_process: Vec<(usize, f64)> = before
+        .iter()
+        .zip(&after)
+        .map(|(&(intra, a), &(_, b))| (intra, (a + b) / 2.0))
+        .collect();
+    print_comparisons(&reports, &in_process);
+    Ok(())
+}
+
+/// The same tracker stepped in this process on 1 thread and on every core: `(threads, p50 ms)`,
+/// each printed; `when` says whether the servers ran before or after.
+fn in_process_steps(
+    args: &LoadArgs,
+    config: &Config,
+    sequence: &crate::fleet::load::LoadSequence,
+    when: &str,
+) -> anyhow::Result<Vec<(usize, f64)>> {
     let options = TrackerOptions {
         search: args.search,
         candidates: args.candidates,
@@ -898,31 +918,30 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     // gets from the shared pool.
     let mut threads = vec![1, crate::compose::available_cores()];
     threads.dedup();
-    let mut in_process = Vec::new();
+    let mut steps = Vec::new();
     for intra in threads {
         let sets = crate::compose::open_models(&options, &dir, config, intra)?;
         // The load sessions are Car sessions.
         let bundle = sets
             .as_ref()
             .map(|s| &**s.for_class(Some(ObjectClass::Car)));
-        let (p50, p99, n) = load::in_process_latency(
+        let (p50, p99, n) = crate::fleet::load::in_process_latency(
             &config.tracker,
             &options,
             bundle,
-            &sequence,
+            sequence,
             args.in_process_frames,
         )?;
         println!(
-            "in-process step ({:?}, C = {}, scorer {:?}, {intra} intra-op threads): p50 {p50:.2} ms, p99 {p99:.2} ms, {:.1} frames/s over {n} frames",
+            "in-process step {when} the servers ({:?}, C = {}, scorer {:?}, {intra} intra-op threads): p50 {p50:.2} ms, p99 {p99:.2} ms, {:.1} frames/s over {n} frames",
             args.search,
             args.candidates,
             args.scorer,
             1000.0 / p50
         );
-        in_process.push((intra, p50));
+        steps.push((intra, p50));
     }
-    print_comparisons(&reports, &in_process);
-    Ok(())
+    Ok(steps)
 }
 
 /// The lone stream against the in-process step on every core, and the most concurrent
@@ -932,7 +951,7 @@ fn print_comparisons(reports: &[crate::fleet::load::LoadReport], in_process: &[(
     if let Some(&(intra, p50)) = in_process.last() {
         for r in single.iter().filter(|r| r.sessions == 1) {
             println!(
-                "1-session serving overhead, pipeline {}: gRPC round trip p50 {:.2} ms vs in-process ({intra} threads) {p50:.2} ms = {:+.1} %; {:.1} frames/s = {:.0} % of the in-process frame rate",
+                "1-session serving overhead, pipeline {}: gRPC round trip p50 {:.2} ms vs in-process ({intra} threads, mean of before and after) {p50:.2} ms = {:+.1} %; {:.1} frames/s = {:.0} % of the in-process frame rate",
                 r.pipeline,
                 r.p50_ms,
                 (r.p50_ms / p50 - 1.0) * 100.0,
