@@ -252,6 +252,10 @@ pub async fn run_with_backend(
 
     let (stop_tx, stop_rx) = watch::channel(false);
     let grpc_routes = tonic::transport::Server::builder()
+        // A 116k-point frame is 1.9 MB: 16 KiB HTTP/2 frames (the default) cut it into ~115,
+        // each parsed on its own. The flow-control windows, which bound what an unread stream
+        // buffers, stay at their defaults.
+        .max_frame_size(Some(1 << 20))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
