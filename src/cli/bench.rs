@@ -127,6 +127,12 @@ pub struct LoadArgs {
     /// Frames stepped in this process for the in-process latency comparison.
     #[arg(long, default_value_t = 60)]
     pub in_process_frames: usize,
+    /// With --spawn: after the runs, this many rounds of the in-process step on every core and
+    /// then one stream at each --pipeline depth, back to back; each round's frame-rate ratios
+    /// and their medians are printed, so that a host whose speed drifts compares like with
+    /// like.
+    #[arg(long, default_value_t = 0)]
+    pub alternate: usize,
     /// With --spawn: the servers keep every session in this Redis (`serve --state-store`), to
     /// measure what the snapshots cost.
     #[arg(long, value_name = "URL")]
@@ -877,6 +883,9 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
                 }
                 reports.push(r);
             }
+            if args.alternate > 0 && !on {
+                alternate(args, config, &sequence, &fleet, &format!("{run_id}-alternate")).await?;
+            }
             drop(fleet);
             let _ = server.stop.send(());
             server.task.await.context("the spawned server panicked")??;
@@ -893,6 +902,80 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
         .map(|(&(intra, a), &(_, b))| (intra, (a + b) / 2.0))
         .collect();
     print_comparisons(&reports, &in_process);
+    Ok(())
+}
+
+/// Rounds of the in-process step on every core, then one stream for the same number of frames'
+/// time, back to back: each round's ratio of frame rates, and their median.
+async fn alternate(
+    args: &LoadArgs,
+    config: &Config,
+    sequence: &crate::fleet::load::LoadSequence,
+    fleet: &crate::fleet::Fleet,
+    run_id: &str,
+) -> anyhow::Result<()> {
+    use crate::fleet::load;
+    let options = TrackerOptions {
+        search: args.search,
+        candidates: args.candidates,
+        aggregation: Aggregation::All,
+        scorer: args.scorer,
+    };
+    let dir = args
+        .models
+        .clone()
+        .unwrap_or_else(crate::learned::default_models_dir);
+    let cores = crate::compose::available_cores();
+    let sets = crate::compose::open_models(&options, &dir, config, cores)?;
+    let bundle = sets
+        .as_ref()
+        .map(|s| &**s.for_class(Some(ObjectClass::Car)));
+    let duration = std::time::Duration::from_secs_f64(args.duration);
+    // Per pipeline depth, each round's ratio of frame rates.
+    let mut ratios = vec![Vec::with_capacity(args.alternate); args.pipeline.len()];
+    for round in 0..args.alternate {
+        let (p50, _, _) = tokio::task::block_in_place(|| {
+            load::in_process_latency(
+                &config.tracker,
+                &options,
+                bundle,
+                sequence,
+                args.in_process_frames,
+            )
+        })?;
+        let mut line = format!(
+            "alternating round {}: in-process ({cores} threads) {:.1} frames/s, then 1 stream",
+            round + 1,
+            1000.0 / p50
+        );
+        for (depth, &pipeline) in args.pipeline.iter().enumerate() {
+            let shape = load::Shape {
+                sessions: 1,
+                targets: 1,
+                pipeline,
+            };
+            let id = format!("{run_id}-{round}-{pipeline}");
+            let r = load::run(fleet, sequence, shape, duration, &id).await?;
+            let ratio = r.frames_per_second * p50 / 1000.0;
+            line += &format!(
+                ", pipeline {pipeline}: {:.1} frames/s = {:.0} %",
+                r.frames_per_second,
+                100.0 * ratio
+            );
+            ratios[depth].push(ratio);
+        }
+        println!("{line}");
+    }
+    for (ratios, pipeline) in ratios.iter_mut().zip(&args.pipeline) {
+        ratios.sort_by(f64::total_cmp);
+        println!(
+            "alternating, {} rounds: 1 stream, pipeline {pipeline} = {:.0} % of the in-process frame rate (median; {:.0}–{:.0} %)",
+            ratios.len(),
+            100.0 * load::quantile(ratios, 0.5),
+            100.0 * ratios[0],
+            100.0 * ratios[ratios.len() - 1]
+        );
+    }
     Ok(())
 }
 

@@ -30,6 +30,8 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
             "1",
             "--pipeline",
             "1,2",
+            "--alternate",
+            "1",
         ])
         .env("BEVTRACK_LOG", "warn")
         .output()
@@ -65,6 +67,20 @@ fn bench_load_spawn_prints_figures_for_both_batching_modes() {
         .filter(|l| l.contains("server side, mean ms a frame: decode"))
         .count();
     assert_eq!(stages, 4, "{stdout}");
+    // One alternating round (batching off only): the in-process step, then one stream at
+    // each depth, and a median line per depth.
+    let round = stdout
+        .lines()
+        .find(|l| l.starts_with("alternating round 1:"))
+        .unwrap_or_else(|| panic!("no alternating round in\n{stdout}"));
+    assert!(
+        round.contains("pipeline 1:") && round.contains("pipeline 2:"),
+        "{round}"
+    );
+    for pipeline in [1, 2] {
+        let median = format!("alternating, 1 rounds: 1 stream, pipeline {pipeline} = ");
+        assert!(stdout.contains(&median), "no `{median}` in\n{stdout}");
+    }
 }
 
 #[test]
