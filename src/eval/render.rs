@@ -126,7 +126,7 @@ pub fn render_tracklet<S: PointSource>(
         let scene = BevScene {
             points: Some(&points),
             ground_truth: Some(&gt),
-            prediction: Some(&pred),
+            predictions: std::slice::from_ref(&pred),
             candidates: &candidates,
         };
         let canvas = draw_bev(&view, &scene);

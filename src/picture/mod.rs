@@ -66,7 +66,8 @@ impl BevView {
 pub struct BevScene<'a> {
     pub points: Option<&'a PointCloud>,
     pub ground_truth: Option<&'a Box3>,
-    pub prediction: Option<&'a Box3>,
+    /// The tracker's boxes: one, or one per target of a multi-target session.
+    pub predictions: &'a [Box3],
     pub candidates: &'a [(Box3, f64)],
 }
 
@@ -98,7 +99,7 @@ pub fn draw_bev(view: &BevView, scene: &BevScene<'_>) -> Canvas {
     if let Some(gt) = scene.ground_truth {
         draw_box(&mut canvas, view, gt, colour::GROUND_TRUTH, thick);
     }
-    if let Some(pred) = scene.prediction {
+    for pred in scene.predictions {
         draw_box(&mut canvas, view, pred, colour::PREDICTION, thick);
     }
     canvas
@@ -172,7 +173,7 @@ mod tests {
         let scene = BevScene {
             points: Some(&points),
             ground_truth: Some(&target),
-            prediction: None,
+            predictions: &[],
             candidates: &candidates,
         };
         let c = draw_bev(&view, &scene);

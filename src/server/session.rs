@@ -202,7 +202,9 @@ impl Session {
             frames: last_seq,
             last_active: Instant::now(),
             first_frame_at: None,
-            last_view: Arc::new(LastView::boxed(&shown.pred)),
+            last_view: Arc::new(LastView::boxed(
+                &targets.iter().map(|t| t.last.pred).collect::<Vec<_>>(),
+            )),
             targets: targets
                 .iter()
                 .map(Target::summary)
@@ -237,7 +239,9 @@ impl Session {
     /// captured before the summary lock: a readers' lock is never held over a frame's points.
     pub fn record_frame(&self, slot: &SessionSlot, frame: &PointCloud) {
         let first = slot.targets.first().map(|t| &t.last);
-        let view = first.map(|r| Arc::new(LastView::capture(frame, &r.pred, &r.candidates)));
+        // Every target's box in one picture; a session of one target also shows its candidates.
+        let preds: Vec<Box3> = slot.targets.iter().map(|t| t.last.pred).collect();
+        let view = first.map(|r| Arc::new(LastView::capture(frame, &preds, &r.candidates)));
         let targets: Arc<[TargetSummary]> = slot
             .targets
             .iter()
