@@ -905,16 +905,13 @@ fn bench_load(args: &LoadArgs, config: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Rounds of the in-process step on every core, then one stream for the same number of frames'
-/// time, back to back: each round's ratio of frame rates, and their median.
-async fn alternate(
+/// The servers' tracker for stepping in this process: its options and model sets, with
+/// `intra` ONNX Runtime threads.
+fn in_process_tracker(
     args: &LoadArgs,
     config: &Config,
-    sequence: &crate::fleet::load::LoadSequence,
-    fleet: &crate::fleet::Fleet,
-    run_id: &str,
-) -> anyhow::Result<()> {
-    use crate::fleet::load;
+    intra: usize,
+) -> anyhow::Result<(TrackerOptions, Option<crate::learned::ModelSets>)> {
     let options = TrackerOptions {
         search: args.search,
         candidates: args.candidates,
@@ -925,8 +922,22 @@ async fn alternate(
         .models
         .clone()
         .unwrap_or_else(crate::learned::default_models_dir);
+    let sets = crate::compose::open_models(&options, &dir, config, intra)?;
+    Ok((options, sets))
+}
+
+/// Rounds of the in-process step on every core, then one stream for the same number of frames'
+/// time, back to back: each round's ratio of frame rates, and their median.
+async fn alternate(
+    args: &LoadArgs,
+    config: &Config,
+    sequence: &crate::fleet::load::LoadSequence,
+    fleet: &crate::fleet::Fleet,
+    run_id: &str,
+) -> anyhow::Result<()> {
+    use crate::fleet::load;
     let cores = crate::compose::available_cores();
-    let sets = crate::compose::open_models(&options, &dir, config, cores)?;
+    let (options, sets) = in_process_tracker(args, config, cores)?;
     let bundle = sets
         .as_ref()
         .map(|s| &**s.for_class(Some(ObjectClass::Car)));
@@ -987,23 +998,13 @@ fn in_process_steps(
     sequence: &crate::fleet::load::LoadSequence,
     when: &str,
 ) -> anyhow::Result<Vec<(usize, f64)>> {
-    let options = TrackerOptions {
-        search: args.search,
-        candidates: args.candidates,
-        aggregation: Aggregation::All,
-        scorer: args.scorer,
-    };
-    let dir = args
-        .models
-        .clone()
-        .unwrap_or_else(crate::learned::default_models_dir);
     // One thread is what each worker had with its own pool; every core is what a lone stream
     // gets from the shared pool.
     let mut threads = vec![1, crate::compose::available_cores()];
     threads.dedup();
     let mut steps = Vec::new();
     for intra in threads {
-        let sets = crate::compose::open_models(&options, &dir, config, intra)?;
+        let (options, sets) = in_process_tracker(args, config, intra)?;
         // The load sessions are Car sessions.
         let bundle = sets
             .as_ref()
