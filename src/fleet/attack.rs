@@ -14,11 +14,11 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 
 use super::connect::Fleet;
+use super::eval::packed;
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
 use crate::server::error::grpc_code_name;
 use crate::server::grpc::box_to_proto;
-use crate::server::input::encode_packed;
 use crate::server::proto::{self, track_request};
 use crate::tracker::synthetic::{SceneSpec, moving_object_sequence};
 
@@ -113,14 +113,6 @@ fn small_cloud(n: usize) -> PointCloud {
                 ]
             })
             .collect(),
-    }
-}
-
-fn packed(cloud: &PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        data: encode_packed(&cloud.points, 4).into(),
-        num_points: cloud.points.len() as u32,
-        point_dim: 4,
     }
 }
 

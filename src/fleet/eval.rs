@@ -52,6 +52,7 @@ const CODE_INTERNAL: i32 = 13;
 /// Overloaded or stale frames are retried this many times, backing off 50 ms more each time.
 const MAX_RETRIES: u32 = 40;
 
+/// A cloud as the `Track` messages carry it: packed little-endian f32, four values a point.
 pub(super) fn packed(cloud: &PointCloud) -> proto::PointCloud {
     proto::PointCloud {
         data: encode_packed(&cloud.points, 4).into(),

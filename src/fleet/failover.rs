@@ -9,12 +9,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use super::connect::Fleet;
-use super::eval::{Failure, fail_over, open_start};
+use super::eval::{Failure, fail_over, open_start, packed};
 use super::load::LoadSequence;
 use crate::error::{Error, Result};
 use crate::geometry::Box3;
 use crate::server::grpc::box_to_proto;
-use crate::server::input::encode_packed;
 use crate::server::proto::{self, track_request};
 
 /// What one failover run saw.
@@ -33,14 +32,6 @@ pub struct FailoverReport {
     pub seconds: f64,
 }
 
-fn cloud(points: &crate::geometry::PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        data: encode_packed(&points.points, 4).into(),
-        num_points: points.points.len() as u32,
-        point_dim: 4,
-    }
-}
-
 /// One session, resumed on another server when its stream fails.
 async fn session(
     fleet: &Fleet,
@@ -54,7 +45,7 @@ async fn session(
         session_id: id.clone(),
         object_class: "Car".into(),
         init_box: Some(box_to_proto(&seq.first_box)),
-        init_points: Some(cloud(&seq.frames[0])),
+        init_points: Some(packed(&seq.frames[0])),
         seed: Some(7),
         ..Default::default()
     };
@@ -139,7 +130,7 @@ fn frame_request(n: usize, seq: &LoadSequence) -> proto::TrackRequest {
         kind: Some(track_request::Kind::Frame(proto::Frame {
             seq: n as u64,
             timestamp_us: n as i64 * 100_000,
-            points: Some(cloud(&seq.frames[n])),
+            points: Some(packed(&seq.frames[n])),
             ..Default::default()
         })),
     }

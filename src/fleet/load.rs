@@ -9,10 +9,10 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 
 use super::connect::Fleet;
+use super::eval::packed;
 use crate::error::{Error, Result};
 use crate::geometry::{Box3, PointCloud};
 use crate::server::grpc::box_to_proto;
-use crate::server::input::encode_packed;
 use crate::server::proto::{self, track_request};
 
 /// What every session streams: the first box, then frames 0..n (frame 0 starts the session).
@@ -32,15 +32,7 @@ impl Encoded {
     fn new(seq: &LoadSequence) -> Encoded {
         Encoded {
             first_box: box_to_proto(&seq.first_box),
-            frames: seq
-                .frames
-                .iter()
-                .map(|f| proto::PointCloud {
-                    data: encode_packed(&f.points, 4).into(),
-                    num_points: f.points.len() as u32,
-                    point_dim: 4,
-                })
-                .collect(),
+            frames: seq.frames.iter().map(packed).collect(),
         }
     }
 }
@@ -93,7 +85,8 @@ pub struct Shape {
     /// Targets per session (1: the single-target form).
     pub targets: usize,
     /// Frames a session sends before it waits for an answer (1: one at a time). The server
-    /// reads two ahead at most; a deeper pipeline waits in the stream's flow control.
+    /// holds two of a session's frames at most (one stepping, one read ahead); the rest of a
+    /// deeper pipeline waits in the stream's flow control.
     pub pipeline: usize,
 }
 

@@ -90,12 +90,17 @@ pub fn decode_packed(
             data.len()
         )));
     }
-    let mut points = vec![[0f32; 4]; n];
-    for (p, row) in points.iter_mut().zip(data.chunks_exact(dim * 4)) {
-        for (v, bytes) in p.iter_mut().zip(row.chunks_exact(4)) {
-            *v = f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
-        }
-    }
+    // `chunks_exact` knows its length: one allocation of `n` points, not zero-filled first.
+    let points: Vec<[f32; 4]> = data
+        .chunks_exact(dim * 4)
+        .map(|row| {
+            let mut p = [0f32; 4];
+            for (v, bytes) in p.iter_mut().zip(row.chunks_exact(4)) {
+                *v = f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+            }
+            p
+        })
+        .collect();
     // One branch-free pass over every value (intensity is 0 where it was not sent); the
     // culprit is looked for only when there is one.
     let all_finite = points

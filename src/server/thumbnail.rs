@@ -45,19 +45,25 @@ impl LastView {
         // The square's circumscribed circle: a cheap test that keeps every point the square shows.
         let r = view.extent_m * std::f64::consts::FRAC_1_SQRT_2;
         let [cx, cy, _] = view.center;
-        let near: Vec<[f32; 4]> = frame
-            .points
-            .iter()
-            .filter(|p| {
-                let (dx, dy) = (f64::from(p[0]) - cx, f64::from(p[1]) - cy);
-                dx * dx + dy * dy <= r * r
-            })
-            .copied()
-            .collect();
-        let stride = near.len().div_ceil(THUMBNAIL_MAX_POINTS).max(1);
+        let inside = |p: &&[f32; 4]| {
+            let (dx, dy) = (f64::from(p[0]) - cx, f64::from(p[1]) - cy);
+            dx * dx + dy * dy <= r * r
+        };
+        // Counted first, so only the kept points are copied: a wide square holds most of the
+        // frame, and this runs on every frame.
+        let near = frame.points.iter().filter(inside).count();
+        let stride = near.div_ceil(THUMBNAIL_MAX_POINTS).max(1);
         let shown = if preds.len() == 1 { candidates } else { &[] };
         LastView {
-            points: PointCloud::new(near.into_iter().step_by(stride).collect()),
+            points: PointCloud::new(
+                frame
+                    .points
+                    .iter()
+                    .filter(inside)
+                    .step_by(stride)
+                    .copied()
+                    .collect(),
+            ),
             preds: preds.to_vec(),
             candidates: shown
                 .iter()
